@@ -1,0 +1,23 @@
+//! Physics and task core for Najafi-Golestanian three-sphere swimmers in Stokes flow.
+//!
+//! N colinear swimmers (swimmer 0 at the back, swimming towards +x) interact through the
+//! Oseen tensor (or, optionally, Rotne-Prager-Yamakawa). Each learning step every swimmer
+//! idles or toggles one arm; [`Chain::step`] integrates the sphere positions over the step.
+//! [`mobility3d`] assembles the general 3-D mobility over arbitrary sphere positions with
+//! glam; the tests use it to check the fast colinear path. No Python here: the binding crate
+//! wraps this one.
+#![warn(missing_docs)]
+
+pub mod batch;
+mod chain;
+mod error;
+pub mod mobility3d;
+mod params;
+mod table;
+mod task;
+
+pub use chain::{check_action, Chain, Evaluation, IDLE, TOGGLE_ARM_1, TOGGLE_ARM_2};
+pub use error::SwimmerError;
+pub use params::{Mobility, SwimmerParams};
+pub use table::StepTable;
+pub use task::{state_dim, Outcome, Task, TaskParams, AGENT_OBS_DIM};

@@ -1,0 +1,137 @@
+//! The physical parameters of a chain of three-sphere swimmers, in one validated struct.
+
+use crate::error::SwimmerError;
+
+/// Which pair mobility couples two distinct spheres.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mobility {
+    /// Oseen tensor `(I + r r / |r|^2) / (8 pi mu |r|)`: leading order in `R / |r|`, the paper's model.
+    Oseen,
+    /// Rotne-Prager-Yamakawa tensor for equal spheres that do not overlap:
+    /// `[(1 + 2R^2/(3r^2)) I + (1 - 2R^2/r^2) r r / r^2] / (8 pi mu r)`.
+    RotnePragerYamakawa,
+}
+
+impl Mobility {
+    /// Parses the names used on the Python side (`"oseen"`, `"rpy"`).
+    pub fn from_name(name: &str) -> Result<Self, SwimmerError> {
+        match name {
+            "oseen" => Ok(Self::Oseen),
+            "rpy" => Ok(Self::RotnePragerYamakawa),
+            other => Err(SwimmerError::UnknownMobility(other.to_string())),
+        }
+    }
+
+    /// The name accepted by [`Mobility::from_name`].
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Oseen => "oseen",
+            Self::RotnePragerYamakawa => "rpy",
+        }
+    }
+}
+
+/// Everything that fixes the mechanics of one swimmer chain.
+///
+/// Lengths are in units of the sphere radius when `radius = 1` (the paper's scaling), the
+/// viscosity is 1, and one learning step is one unit of time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SwimmerParams {
+    /// Sphere radius `R` (length). Default 1.
+    pub radius: f64,
+    /// Centre-to-centre length of an extended arm (length). Default 10.
+    pub arm_extended: f64,
+    /// Centre-to-centre length of a contracted arm (length). Default 6. Must be `< arm_extended`
+    /// and `>= 2 radius` so that the spheres of one swimmer never overlap.
+    pub arm_contracted: f64,
+    /// Dynamic viscosity `mu`. Default 1.
+    pub viscosity: f64,
+    /// Pair mobility between distinct spheres. Default [`Mobility::Oseen`].
+    pub mobility: Mobility,
+    /// Number of classical fourth-order Runge-Kutta substeps per learning step: the accuracy
+    /// knob of the integrator. The error of the per-step displacement falls as `substeps^-4`;
+    /// the default 256 keeps it below 1e-9 for the default geometry, even for steps that end
+    /// with spheres nearly touching (`cargo run --release --example accuracy`).
+    pub substeps: usize,
+    /// For a pair (N = 2), step through the tabulated step map ([`crate::StepTable`]) built
+    /// once per parameter set from this integrator, instead of integrating every step.
+    /// Default `true`; other N always integrate.
+    pub tabulate: bool,
+}
+
+impl Default for SwimmerParams {
+    fn default() -> Self {
+        Self {
+            radius: 1.0,
+            arm_extended: 10.0,
+            arm_contracted: 6.0,
+            viscosity: 1.0,
+            mobility: Mobility::Oseen,
+            substeps: 256,
+            tabulate: true,
+        }
+    }
+}
+
+impl SwimmerParams {
+    /// Checks every field; the error names the offending value.
+    pub fn validate(&self) -> Result<(), SwimmerError> {
+        for (name, value) in [
+            ("radius", self.radius),
+            ("arm_extended", self.arm_extended),
+            ("arm_contracted", self.arm_contracted),
+            ("viscosity", self.viscosity),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(SwimmerError::NonPositive { name, value });
+            }
+        }
+        if self.arm_contracted >= self.arm_extended {
+            return Err(SwimmerError::ContractedNotShorter {
+                contracted: self.arm_contracted,
+                extended: self.arm_extended,
+            });
+        }
+        if self.arm_contracted < 2.0 * self.radius {
+            return Err(SwimmerError::Overlap {
+                what: "arm_contracted",
+                distance: self.arm_contracted,
+                min: 2.0 * self.radius,
+            });
+        }
+        if self.substeps == 0 || self.substeps > 1 << 20 {
+            return Err(SwimmerError::BadSubsteps(self.substeps));
+        }
+        Ok(())
+    }
+
+    /// Arm length for an arm state (`true` = extended).
+    #[inline]
+    pub fn arm_length(&self, extended: bool) -> f64 {
+        if extended {
+            self.arm_extended
+        } else {
+            self.arm_contracted
+        }
+    }
+
+    /// Self mobility `1 / (6 pi mu R)`.
+    #[inline]
+    pub fn self_mobility(&self) -> f64 {
+        1.0 / (6.0 * std::f64::consts::PI * self.viscosity * self.radius)
+    }
+
+    /// Axial pair mobility of two distinct spheres a distance `r > 0` apart on the common axis:
+    /// the `xx` entry of the pair tensor for a separation along `x`.
+    #[inline]
+    pub fn axial_mobility(&self, r: f64) -> f64 {
+        let oseen = 1.0 / (4.0 * std::f64::consts::PI * self.viscosity * r);
+        match self.mobility {
+            Mobility::Oseen => oseen,
+            Mobility::RotnePragerYamakawa => {
+                let a2 = self.radius * self.radius;
+                oseen * (1.0 - 2.0 * a2 / (3.0 * r * r))
+            }
+        }
+    }
+}

@@ -1,0 +1,163 @@
+//! The tabulated step map of a pair of swimmers.
+//!
+//! By translation invariance the step of two swimmers depends only on their four arm states,
+//! their two actions and the gap `d` at the start of the step. For each of the 16 x 8 moving
+//! combinations this module tabulates the rear-sphere displacements of both swimmers as
+//! piecewise Chebyshev series in `u = 1 / d` on `[0, 1 / d_min]`, so every gap up to infinity
+//! is covered. The node values come from the RK4 integrator of [`crate::Chain`] at the chain's
+//! `substeps`; the interpolation error is far below that integration error (see
+//! `tests/table.rs`, which compares the table with a finer direct integration).
+//!
+//! Below `d_min` of a combination (where a step would bring two spheres into contact, plus a
+//! margin) the chain integrates directly, so contact is still detected exactly.
+
+use std::sync::{Arc, Mutex, OnceLock};
+
+use rayon::prelude::*;
+
+use crate::chain::Chain;
+use crate::params::SwimmerParams;
+
+/// Width of one Chebyshev piece in `u = 1 / d`.
+const PIECE_WIDTH: f64 = 0.02;
+/// Nodes (and coefficients) per piece.
+const NODES: usize = 12;
+/// Safety margin in gap added above the contact threshold of a combination.
+const CONTACT_MARGIN: f64 = 0.25;
+/// Smallest start gap considered at all (spheres touch at 2 R).
+const MIN_GAP_RADII: f64 = 2.0;
+
+/// One moving combination: Chebyshev coefficients of the two rear-sphere displacements.
+#[derive(Debug)]
+struct Series {
+    /// Smallest start gap served by the table.
+    d_min: f64,
+    /// `pieces x NODES x 2` coefficients.
+    coef: Vec<[f64; 2]>,
+}
+
+/// The step map of a pair for one set of physical parameters.
+#[derive(Debug)]
+pub struct StepTable {
+    /// Indexed by `config * 8 + joint - 1`, see [`StepTable::index`].
+    series: Vec<Series>,
+}
+
+impl StepTable {
+    /// Index of a moving combination: `config = a1 + 2 b1 + 4 a2 + 8 b2` (bits of the arm
+    /// states of swimmer 0 then 1), `joint = a_0 + 3 a_1` in `1..9`.
+    #[inline]
+    fn index(config: usize, joint: usize) -> usize {
+        config * 8 + joint - 1
+    }
+
+    /// Builds the table; the work is spread over rayon's pool.
+    pub fn build(params: &SwimmerParams) -> Self {
+        let series = (0..16 * 8)
+            .into_par_iter()
+            .map(|i| build_series(params, i / 8, i % 8 + 1))
+            .collect();
+        Self { series }
+    }
+
+    /// The shared table for `params`, built on first use and kept for the process.
+    pub fn shared(params: &SwimmerParams) -> Arc<StepTable> {
+        static CACHE: OnceLock<Mutex<Vec<(SwimmerParams, Arc<StepTable>)>>> = OnceLock::new();
+        let cache = CACHE.get_or_init(|| Mutex::new(Vec::new()));
+        let mut guard = cache.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, t)) = guard.iter().find(|(p, _)| p == params) {
+            return t.clone();
+        }
+        let table = Arc::new(Self::build(params));
+        guard.push((*params, table.clone()));
+        table
+    }
+
+    /// Rear-sphere displacements `[swimmer 0, swimmer 1]` of one step, or `None` where the
+    /// start gap is below the table's range for this combination.
+    #[inline]
+    pub fn lookup(&self, config: usize, joint: usize, gap: f64) -> Option<[f64; 2]> {
+        let s = &self.series[Self::index(config, joint)];
+        if !(gap >= s.d_min) {
+            return None;
+        }
+        let u = 1.0 / gap;
+        let piece = ((u / PIECE_WIDTH) as usize).min(s.coef.len() / NODES - 1);
+        let t = 2.0 * (u / PIECE_WIDTH - piece as f64) - 1.0;
+        Some(clenshaw(&s.coef[piece * NODES..(piece + 1) * NODES], t))
+    }
+}
+
+/// Evaluates a Chebyshev series with two outputs at `t` in `[-1, 1]`.
+#[inline]
+fn clenshaw(c: &[[f64; 2]], t: f64) -> [f64; 2] {
+    let mut b1 = [0.0; 2];
+    let mut b2 = [0.0; 2];
+    for cj in c[1..].iter().rev() {
+        for o in 0..2 {
+            let b = 2.0 * t * b1[o] - b2[o] + cj[o];
+            b2[o] = b1[o];
+            b1[o] = b;
+        }
+    }
+    [c[0][0] + t * b1[0] - b2[0], c[0][1] + t * b1[1] - b2[1]]
+}
+
+/// Arm states of a pair from its configuration bits.
+pub(crate) fn config_arms(config: usize) -> [[bool; 2]; 2] {
+    [[config & 1 != 0, config & 2 != 0], [config & 4 != 0, config & 8 != 0]]
+}
+
+/// Direct rear-sphere displacements of one step from gap `gap`, `None` on contact.
+fn direct(params: &SwimmerParams, config: usize, joint: usize, gap: f64) -> Option<[f64; 2]> {
+    let arms = config_arms(config);
+    let mut chain = Chain::new(SwimmerParams { tabulate: false, ..*params }, &[gap], &arms).ok()?;
+    let before = [chain.sphere_x(0)[0], chain.sphere_x(1)[0]];
+    let mut disp = [0.0; 2];
+    chain.step(&[(joint % 3) as i64, (joint / 3) as i64], &mut disp).ok()?;
+    Some([chain.sphere_x(0)[0] - before[0], chain.sphere_x(1)[0] - before[1]])
+}
+
+fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Series {
+    // Contact happens for start gaps below a threshold; find it by bisection.
+    let floor = MIN_GAP_RADII * params.radius;
+    let mut d_min = floor;
+    if direct(params, config, joint, floor).is_none() {
+        let (mut lo, mut hi) = (floor, floor + 4.0 * params.arm_extended);
+        while hi - lo > 1e-6 {
+            let mid = 0.5 * (lo + hi);
+            if direct(params, config, joint, mid).is_some() {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        d_min = hi + CONTACT_MARGIN * params.radius;
+    }
+    // Whole pieces only, so that no node lies below d_min.
+    let pieces = ((1.0 / d_min) / PIECE_WIDTH).floor() as usize;
+    let d_min = if pieces == 0 { f64::INFINITY } else { 1.0 / (pieces as f64 * PIECE_WIDTH) };
+    let mut coef = vec![[0.0; 2]; pieces * NODES];
+    for piece in 0..pieces {
+        let values: Vec<[f64; 2]> = (0..NODES)
+            .map(|k| {
+                let theta = std::f64::consts::PI * (k as f64 + 0.5) / NODES as f64;
+                let u = PIECE_WIDTH * (piece as f64 + 0.5 * (1.0 + theta.cos()));
+                direct(params, config, joint, 1.0 / u).unwrap_or_else(|| {
+                    panic!("contact inside the tabulated range: config {config}, joint {joint}, gap {}", 1.0 / u)
+                })
+            })
+            .collect();
+        for j in 0..NODES {
+            let mut c = [0.0; 2];
+            for (k, v) in values.iter().enumerate() {
+                let w = (std::f64::consts::PI * j as f64 * (k as f64 + 0.5) / NODES as f64).cos();
+                c[0] += v[0] * w;
+                c[1] += v[1] * w;
+            }
+            let scale = if j == 0 { 1.0 } else { 2.0 } / NODES as f64;
+            coef[piece * NODES + j] = [c[0] * scale, c[1] * scale];
+        }
+    }
+    Series { d_min, coef }
+}
