@@ -1,0 +1,154 @@
+//! Typed errors of the core and the task's reward, termination, truncation and resets.
+
+use swimmers::batch::for_each_system;
+use swimmers::{Chain, Outcome, SwimmerError, SwimmerParams, Task, TaskParams};
+
+#[test]
+fn bad_parameters_are_typed_errors_naming_the_value() {
+    let bad = |p: SwimmerParams| Chain::new(p, &[10.0], &[[true, true]; 2]).unwrap_err();
+    let d = SwimmerParams::default();
+    assert_eq!(
+        bad(SwimmerParams { radius: -1.0, ..d }),
+        SwimmerError::NonPositive { name: "radius", value: -1.0 }
+    );
+    assert_eq!(
+        bad(SwimmerParams { arm_extended: 0.0, ..d }),
+        SwimmerError::NonPositive { name: "arm_extended", value: 0.0 }
+    );
+    assert!(matches!(
+        bad(SwimmerParams { arm_contracted: 10.0, ..d }),
+        SwimmerError::ContractedNotShorter { contracted, extended } if contracted == 10.0 && extended == 10.0
+    ));
+    assert!(matches!(bad(SwimmerParams { arm_contracted: 1.5, ..d }), SwimmerError::Overlap { .. }));
+    assert_eq!(bad(SwimmerParams { substeps: 0, ..d }), SwimmerError::BadSubsteps(0));
+    let e = Chain::new(d, &[1.0], &[[true, true]; 2]).unwrap_err();
+    assert!(matches!(e, SwimmerError::Overlap { what: "gap", distance, .. } if distance == 1.0));
+    assert!(e.to_string().contains("1"), "{e}");
+    let e = Chain::new(d, &[f64::NAN], &[[true, true]; 2]).unwrap_err();
+    assert!(matches!(e, SwimmerError::NonFiniteGap { index: 0, .. }));
+}
+
+#[test]
+fn unknown_action_codes_are_refused_without_moving() {
+    let mut c = Chain::new(SwimmerParams::default(), &[10.0], &[[true, true]; 2]).unwrap();
+    let mut d = [0.0; 2];
+    let e = c.step(&[1, 3], &mut d).unwrap_err();
+    assert_eq!(e, SwimmerError::UnknownAction { swimmer: 1, value: 3 });
+    assert!(e.to_string().contains('3'));
+    assert_eq!(c.step(&[-1, 0], &mut d).unwrap_err(), SwimmerError::UnknownAction { swimmer: 0, value: -1 });
+    assert!(matches!(c.step(&[1], &mut d).unwrap_err(), SwimmerError::Length { .. }));
+    assert_eq!(c.gap(0), 10.0);
+}
+
+#[test]
+fn inconsistent_task_bounds_are_refused() {
+    let d = TaskParams::default();
+    for p in [
+        TaskParams { d_lower: 6.0, ..d },
+        TaskParams { d_soft: 80.0, ..d },
+        TaskParams { reset_gap_low: 4.0, ..d },
+        TaskParams { reset_gap_high: 70.0, ..d },
+        TaskParams { r_soft: f64::NAN, ..d },
+        TaskParams { max_steps: 0, ..d },
+    ] {
+        let e = Task::new(SwimmerParams::default(), p, 2, 0, 0).unwrap_err();
+        assert!(matches!(e, SwimmerError::Task(_)), "{p:?}: {e:?}");
+    }
+}
+
+fn task() -> Task {
+    Task::new(SwimmerParams::default(), TaskParams::default(), 2, 1, 0).unwrap()
+}
+
+#[test]
+fn reward_follows_eq4() {
+    let arms = [[true, true], [true, true]];
+    let mut t = task();
+    // Far from the bounds: the reward is the summed centroid displacement.
+    t.reset(None, Some(&[20.0]), Some(&arms)).unwrap();
+    let out = t.step(&[1, 1]).unwrap();
+    let sum: f64 = t.displacement().iter().sum();
+    assert_eq!(out, Outcome { reward: sum, ..Default::default() });
+    assert!(sum.abs() > 1e-3, "{sum}");
+    // Inside the soft zone: r_soft.
+    t.reset(None, Some(&[5.6]), Some(&arms)).unwrap();
+    assert_eq!(t.step(&[0, 0]).unwrap().reward, -0.3);
+    // Past d_upper: terminate with r_terminate.
+    t.reset(None, Some(&[69.9]), Some(&[[true, false], [true, true]])).unwrap();
+    let out = t.step(&[2, 0]).unwrap();
+    assert!(t.chain().gap(0) < 69.9, "the back swimmer's front sphere moved forward");
+    assert!(!out.terminated);
+    t.reset(None, Some(&[69.95]), Some(&arms)).unwrap();
+    let out = t.step(&[0, 2]).unwrap();
+    assert!(t.chain().gap(0) >= 70.0 && out.terminated && out.reward == -1.0, "{out:?}");
+    assert_eq!(t.step(&[0, 0]).unwrap_err(), SwimmerError::EpisodeOver(0));
+    // Contact is a collision.
+    t.reset(None, Some(&[5.5]), Some(&[[true, false], [false, true]])).unwrap();
+    let out = t.step(&[2, 1]).unwrap();
+    assert!(out.terminated && out.collided && out.reward == -1.0);
+}
+
+#[test]
+fn episodes_truncate_at_max_steps() {
+    let p = TaskParams { max_steps: 3, ..Default::default() };
+    let mut t = Task::new(SwimmerParams::default(), p, 2, 0, 0).unwrap();
+    t.reset(None, Some(&[20.0]), None).unwrap();
+    let flags: Vec<bool> = (0..3).map(|_| t.step(&[0, 0]).unwrap().truncated).collect();
+    assert_eq!(flags, [false, false, true]);
+    assert!(t.is_over());
+}
+
+#[test]
+fn resets_are_seeded_and_explicit_gaps_are_checked() {
+    let snapshot = |t: &Task| (t.chain().gap(0), t.chain().arms(0), t.chain().arms(1));
+    let (mut a, mut b) = (task(), task());
+    let mut seen = Vec::new();
+    for _ in 0..20 {
+        a.reset(None, None, None).unwrap();
+        b.reset(None, None, None).unwrap();
+        assert_eq!(snapshot(&a), snapshot(&b));
+        let g = a.chain().gap(0);
+        assert!((6.0..30.0).contains(&g), "{g}");
+        seen.push(snapshot(&a));
+    }
+    assert!(seen.windows(2).any(|w| w[0] != w[1]));
+    a.reset(Some(99), None, None).unwrap();
+    let first = snapshot(&a);
+    a.reset(Some(99), None, None).unwrap();
+    assert_eq!(snapshot(&a), first);
+    // Another stream of the same seed gives another draw.
+    let mut c = Task::new(SwimmerParams::default(), TaskParams::default(), 2, 1, 5).unwrap();
+    c.reset(Some(99), None, None).unwrap();
+    assert_ne!(snapshot(&c), first);
+    for (gap, want) in [(f64::NAN, "NaN"), (-3.0, "-3"), (1.5, "1.5"), (5.0, "5"), (71.0, "71")] {
+        let e = a.reset(None, Some(&[gap]), None).unwrap_err();
+        assert!(e.to_string().contains(want), "{e}");
+    }
+}
+
+#[test]
+fn batch_equals_a_loop_over_single_systems() {
+    let make = |i: u64| Task::new(SwimmerParams::default(), TaskParams::default(), 2, 3, i).unwrap();
+    let b = 100;
+    let mut batch: Vec<Task> = (0..b as u64).map(make).collect();
+    let mut single: Vec<Task> = (0..b as u64).map(make).collect();
+    let mut out = vec![Outcome::default(); b];
+    for s in 0..50usize {
+        let acts: Vec<i64> = (0..2 * b).map(|i| ((i * 7 + s * 3) % 3) as i64).collect();
+        for_each_system(&mut batch, &acts, 2, &mut out, 1, |_, t, a, o| {
+            if t.is_over() {
+                t.reset(None, None, None)?;
+            }
+            o[0] = t.step(a)?;
+            Ok::<(), SwimmerError>(())
+        })
+        .unwrap();
+        for (i, t) in single.iter_mut().enumerate() {
+            if t.is_over() {
+                t.reset(None, None, None).unwrap();
+            }
+            assert_eq!(t.step(&acts[2 * i..2 * i + 2]).unwrap(), out[i]);
+            assert_eq!(t.chain().gap(0), batch[i].chain().gap(0));
+        }
+    }
+}
