@@ -1,1 +1,374 @@
+//! `marl._kernel`: the thin Python binding of the `swimmers` core.
+//!
+//! Converts and checks numpy inputs, runs the core with the GIL released, maps the core's
+//! errors to `ValueError` (`RuntimeError` for stepping a finished episode). Nothing else.
 
+use numpy::ndarray::{Array1, Array2, Array3, Array4, ArrayView2};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use swimmers::batch::for_each_system;
+use swimmers::{state_dim, Chain, Mobility, Outcome, SwimmerError, SwimmerParams, Task, TaskParams, AGENT_OBS_DIM};
+
+fn to_py(e: SwimmerError) -> PyErr {
+    match e {
+        SwimmerError::EpisodeOver(_) => PyRuntimeError::new_err(e.to_string()),
+        _ => PyValueError::new_err(e.to_string()),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn swimmer_params(
+    radius: f64,
+    arm_extended: f64,
+    arm_contracted: f64,
+    viscosity: f64,
+    mobility: &str,
+    substeps: usize,
+    tabulate: bool,
+) -> PyResult<SwimmerParams> {
+    let p = SwimmerParams {
+        radius,
+        arm_extended,
+        arm_contracted,
+        viscosity,
+        mobility: Mobility::from_name(mobility).map_err(to_py)?,
+        substeps,
+        tabulate,
+    };
+    p.validate().map_err(to_py)?;
+    Ok(p)
+}
+
+/// Reads an int64 action array of shape (batch, n) into a flat vector.
+fn read_actions(actions: &Bound<'_, PyAny>, batch: usize, n: usize) -> PyResult<Vec<i64>> {
+    let arr: PyReadonlyArray2<i64> = actions.extract().map_err(|_| {
+        let desc = match actions.getattr("dtype") {
+            Ok(d) => format!("an array of dtype {d} and shape {}", actions.getattr("shape").map(|s| s.to_string()).unwrap_or_default()),
+            Err(_) => format!("{}", actions.get_type().name().map(|s| s.to_string()).unwrap_or_default()),
+        };
+        PyValueError::new_err(format!("actions must be an int64 numpy array of shape ({batch}, {n}), got {desc}"))
+    })?;
+    if arr.shape() != [batch, n] {
+        return Err(PyValueError::new_err(format!(
+            "actions must have shape ({batch}, {n}), got {:?}",
+            arr.shape()
+        )));
+    }
+    Ok(arr.as_array().iter().copied().collect())
+}
+
+fn read_gaps(gaps: ArrayView2<'_, f64>, batch: usize, n: usize) -> PyResult<Vec<f64>> {
+    if gaps.shape() != [batch, n - 1] {
+        return Err(PyValueError::new_err(format!(
+            "gaps must have shape ({batch}, {}), got {:?}",
+            n - 1,
+            gaps.shape()
+        )));
+    }
+    Ok(gaps.iter().copied().collect())
+}
+
+/// Sphere positions of a chain as (n, 3, 3): swimmer, sphere (rear to front), xyz.
+fn write_positions(chain: &Chain, out: &mut [f64]) {
+    for k in 0..chain.n_swimmers() {
+        for (s, x) in chain.sphere_x(k).into_iter().enumerate() {
+            out[(3 * k + s) * 3..(3 * k + s) * 3 + 3].copy_from_slice(&[x, 0.0, 0.0]);
+        }
+    }
+}
+
+/// A batch of `batch` independent chains of `n_swimmers` swimmers, stepped together.
+///
+/// `gaps` (batch, n-1) float64 and `extended` (batch, n, 2) bool give the start; swimmer 0's
+/// rear sphere starts at x = 0.
+#[pyclass(module = "marl._kernel")]
+struct Swimmers {
+    chains: Vec<Chain>,
+    n: usize,
+}
+
+#[pymethods]
+impl Swimmers {
+    #[new]
+    #[pyo3(signature = (gaps, extended, *, radius=1.0, arm_extended=10.0, arm_contracted=6.0, viscosity=1.0, mobility="oseen", substeps=256, tabulate=true))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        gaps: PyReadonlyArray2<'_, f64>,
+        extended: numpy::PyReadonlyArray3<'_, bool>,
+        radius: f64,
+        arm_extended: f64,
+        arm_contracted: f64,
+        viscosity: f64,
+        mobility: &str,
+        substeps: usize,
+        tabulate: bool,
+    ) -> PyResult<Self> {
+        let p = swimmer_params(radius, arm_extended, arm_contracted, viscosity, mobility, substeps, tabulate)?;
+        let ext = extended.as_array();
+        let (batch, n) = (ext.shape()[0], ext.shape()[1]);
+        if ext.shape()[2] != 2 || n == 0 || batch == 0 {
+            return Err(PyValueError::new_err(format!(
+                "extended must have shape (batch >= 1, n_swimmers >= 1, 2), got {:?}",
+                ext.shape()
+            )));
+        }
+        let g = read_gaps(gaps.as_array(), batch, n)?;
+        let arms: Vec<[bool; 2]> = ext.outer_iter().flat_map(|s| s.outer_iter().map(|a| [a[0], a[1]]).collect::<Vec<_>>()).collect();
+        let chains = py.detach(|| {
+            (0..batch)
+                .map(|b| Chain::new(p, &g[b * (n - 1)..(b + 1) * (n - 1)], &arms[b * n..(b + 1) * n]))
+                .collect::<Result<Vec<_>, _>>()
+        });
+        Ok(Self { chains: chains.map_err(to_py)?, n })
+    }
+
+    /// Number of systems B.
+    #[getter]
+    fn batch(&self) -> usize {
+        self.chains.len()
+    }
+
+    /// Swimmers per system N.
+    #[getter]
+    fn n_swimmers(&self) -> usize {
+        self.n
+    }
+
+    /// Steps every system once. `actions`: int64 (B, N) codes 0 idle, 1 toggle arm 1,
+    /// 2 toggle arm 2. Returns the centroid displacements (B, N) float64. On error no
+    /// system has moved... except when the error is a contact found while stepping, which
+    /// leaves the chain that touched unchanged but the others stepped.
+    fn step<'py>(&mut self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let (b, n) = (self.chains.len(), self.n);
+        let acts = read_actions(actions, b, n)?;
+        for (i, a) in acts.iter().enumerate() {
+            swimmers::check_action(i % n, *a).map_err(to_py)?;
+        }
+        let mut out = vec![0.0; b * n];
+        py.detach(|| for_each_system(&mut self.chains, &acts, n, &mut out, n, |_, c, a, o| c.step(a, o)))
+            .map_err(to_py)?;
+        Ok(Array2::from_shape_vec((b, n), out).expect("shape").into_pyarray(py))
+    }
+
+    /// Sphere positions (B, N, 3, 3) float64: system, swimmer, sphere (rear to front), xyz.
+    fn positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray4<f64>> {
+        let (b, n) = (self.chains.len(), self.n);
+        let mut out = vec![0.0; b * n * 9];
+        for (c, o) in self.chains.iter().zip(out.chunks_mut(n * 9)) {
+            write_positions(c, o);
+        }
+        Array4::from_shape_vec((b, n, 3, 3), out).expect("shape").into_pyarray(py)
+    }
+
+    /// Gaps (B, N-1) float64.
+    fn gaps<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let n = self.n;
+        let v: Vec<f64> = self.chains.iter().flat_map(|c| (0..n - 1).map(move |k| c.gap(k))).collect();
+        Array2::from_shape_vec((self.chains.len(), n - 1), v).expect("shape").into_pyarray(py)
+    }
+
+    /// Centroids (B, N) float64.
+    fn centroids<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let n = self.n;
+        let v: Vec<f64> = self.chains.iter().flat_map(|c| (0..n).map(move |k| c.centroid(k))).collect();
+        Array2::from_shape_vec((self.chains.len(), n), v).expect("shape").into_pyarray(py)
+    }
+
+    /// Arm states (B, N, 2) bool, True = extended.
+    fn arms<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray3<bool>> {
+        let n = self.n;
+        let v: Vec<bool> = self.chains.iter().flat_map(|c| (0..n).flat_map(move |k| c.arms(k))).collect();
+        Array3::from_shape_vec((self.chains.len(), n, 2), v).expect("shape").into_pyarray(py)
+    }
+}
+
+/// A batch of `batch` independent episodes of the task (Eq. 4 of the paper).
+///
+/// System `i` draws its random resets from ChaCha8 seeded with `seed` on stream `i`, so system
+/// 0 of any batch replays a batch of one with the same seed.
+#[pyclass(module = "marl._kernel")]
+struct TaskBatch {
+    tasks: Vec<Task>,
+    n: usize,
+}
+
+#[pymethods]
+impl TaskBatch {
+    #[new]
+    #[pyo3(signature = (batch, n_swimmers=2, seed=0, *, radius=1.0, arm_extended=10.0, arm_contracted=6.0, viscosity=1.0, mobility="oseen", substeps=256, tabulate=true, d_lower=5.0, d_soft=6.0, d_upper=70.0, r_soft=-0.3, r_terminate=-1.0, max_steps=16384, reset_gap_low=6.0, reset_gap_high=30.0))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        batch: usize,
+        n_swimmers: usize,
+        seed: u64,
+        radius: f64,
+        arm_extended: f64,
+        arm_contracted: f64,
+        viscosity: f64,
+        mobility: &str,
+        substeps: usize,
+        tabulate: bool,
+        d_lower: f64,
+        d_soft: f64,
+        d_upper: f64,
+        r_soft: f64,
+        r_terminate: f64,
+        max_steps: u64,
+        reset_gap_low: f64,
+        reset_gap_high: f64,
+    ) -> PyResult<Self> {
+        if batch == 0 {
+            return Err(PyValueError::new_err("batch must be >= 1, got 0"));
+        }
+        if n_swimmers == 0 {
+            return Err(to_py(SwimmerError::NoSwimmers(0)));
+        }
+        let p = swimmer_params(radius, arm_extended, arm_contracted, viscosity, mobility, substeps, tabulate)?;
+        let t = TaskParams { d_lower, d_soft, d_upper, r_soft, r_terminate, max_steps, reset_gap_low, reset_gap_high };
+        t.validate().map_err(to_py)?;
+        let tasks = py.detach(|| {
+            (0..batch).map(|i| Task::new(p, t, n_swimmers, seed, i as u64)).collect::<Result<Vec<_>, _>>()
+        });
+        Ok(Self { tasks: tasks.map_err(to_py)?, n: n_swimmers })
+    }
+
+    /// Number of systems B.
+    #[getter]
+    fn batch(&self) -> usize {
+        self.tasks.len()
+    }
+
+    /// Swimmers per system N.
+    #[getter]
+    fn n_swimmers(&self) -> usize {
+        self.n
+    }
+
+    /// Random resets of the systems where `mask` (bool (B,)) is true, all if None. `seed`
+    /// re-seeds each reset system (stream = its index); otherwise its generator continues.
+    #[pyo3(signature = (mask=None, seed=None))]
+    fn reset(&mut self, py: Python<'_>, mask: Option<numpy::PyReadonlyArray1<'_, bool>>, seed: Option<u64>) -> PyResult<()> {
+        let b = self.tasks.len();
+        let mask: Vec<bool> = match mask {
+            Some(m) if m.len() != b => {
+                return Err(PyValueError::new_err(format!("mask must have shape ({b},), got {:?}", m.shape())))
+            }
+            Some(m) => m.as_array().to_vec(),
+            None => vec![true; b],
+        };
+        let mut unused = vec![0u8; b];
+        py.detach(|| {
+            for_each_system(&mut self.tasks, &mask, 1, &mut unused, 1, |_, t, m, _| {
+                if m[0] {
+                    t.reset(seed, None, None)?;
+                }
+                Ok(())
+            })
+        })
+        .map_err(to_py)
+    }
+
+    /// Resets system `index` from explicit initial conditions: `gaps` (N-1 floats) and/or
+    /// `extended` (N pairs of bools); what is not given is drawn at random.
+    #[pyo3(signature = (index, seed=None, gaps=None, extended=None))]
+    fn reset_one(&mut self, index: usize, seed: Option<u64>, gaps: Option<Vec<f64>>, extended: Option<Vec<[bool; 2]>>) -> PyResult<()> {
+        let b = self.tasks.len();
+        let task = self
+            .tasks
+            .get_mut(index)
+            .ok_or_else(|| PyValueError::new_err(format!("index {index} out of range for a batch of {b}")))?;
+        task.reset(seed, gaps.as_deref(), extended.as_deref()).map_err(to_py)
+    }
+
+    /// Steps every system. `actions` int64 (B, N). Returns (reward float64 (B,), terminated
+    /// bool (B,), truncated bool (B,), collided bool (B,)). Nothing moves on error.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: &Bound<'py, PyAny>,
+    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<bool>>, Bound<'py, PyArray1<bool>>, Bound<'py, PyArray1<bool>>)> {
+        let (b, n) = (self.tasks.len(), self.n);
+        let acts = read_actions(actions, b, n)?;
+        for (i, a) in acts.iter().enumerate() {
+            swimmers::check_action(i % n, *a).map_err(to_py)?;
+        }
+        if let Some(i) = self.tasks.iter().position(|t| t.is_over()) {
+            return Err(to_py(SwimmerError::EpisodeOver(i)));
+        }
+        let mut out = vec![Outcome::default(); b];
+        py.detach(|| {
+            for_each_system(&mut self.tasks, &acts, n, &mut out, 1, |_, t, a, o| {
+                o[0] = t.step(a)?;
+                Ok(())
+            })
+        })
+        .map_err(to_py)?;
+        let reward: Array1<f64> = out.iter().map(|o| o.reward).collect();
+        let term: Array1<bool> = out.iter().map(|o| o.terminated).collect();
+        let trunc: Array1<bool> = out.iter().map(|o| o.truncated).collect();
+        let coll: Array1<bool> = out.iter().map(|o| o.collided).collect();
+        Ok((reward.into_pyarray(py), term.into_pyarray(py), trunc.into_pyarray(py), coll.into_pyarray(py)))
+    }
+
+    /// (per-swimmer observations float32 (B, N, 4), joint state float32 (B, 3N-1)).
+    fn observe<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray3<f32>>, Bound<'py, PyArray2<f32>>) {
+        let (b, n) = (self.tasks.len(), self.n);
+        let (da, ds) = (n * AGENT_OBS_DIM, state_dim(n));
+        let mut obs = vec![0f32; b * da];
+        let mut state = vec![0f32; b * ds];
+        for ((t, o), s) in self.tasks.iter().zip(obs.chunks_mut(da)).zip(state.chunks_mut(ds)) {
+            t.observe(o, s);
+        }
+        (
+            Array3::from_shape_vec((b, n, AGENT_OBS_DIM), obs).expect("shape").into_pyarray(py),
+            Array2::from_shape_vec((b, ds), state).expect("shape").into_pyarray(py),
+        )
+    }
+
+    /// Centroid displacement of each swimmer over the last step (B, N) float64.
+    fn displacement<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let v: Vec<f64> = self.tasks.iter().flat_map(|t| t.displacement().iter().copied()).collect();
+        Array2::from_shape_vec((self.tasks.len(), self.n), v).expect("shape").into_pyarray(py)
+    }
+
+    /// Centroids (B, N) float64.
+    fn centroids<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let n = self.n;
+        let v: Vec<f64> = self.tasks.iter().flat_map(|t| (0..n).map(move |k| t.chain().centroid(k))).collect();
+        Array2::from_shape_vec((self.tasks.len(), n), v).expect("shape").into_pyarray(py)
+    }
+
+    /// Gaps (B, N-1) float64.
+    fn gaps<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let n = self.n;
+        let v: Vec<f64> = self.tasks.iter().flat_map(|t| (0..n - 1).map(move |k| t.chain().gap(k))).collect();
+        Array2::from_shape_vec((self.tasks.len(), n - 1), v).expect("shape").into_pyarray(py)
+    }
+
+    /// Sphere positions (B, N, 3, 3) float64.
+    fn positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray4<f64>> {
+        let (b, n) = (self.tasks.len(), self.n);
+        let mut out = vec![0.0; b * n * 9];
+        for (t, o) in self.tasks.iter().zip(out.chunks_mut(n * 9)) {
+            write_positions(t.chain(), o);
+        }
+        Array4::from_shape_vec((b, n, 3, 3), out).expect("shape").into_pyarray(py)
+    }
+
+    /// Steps taken in each system's episode (B,) uint64.
+    fn steps<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u64>> {
+        self.tasks.iter().map(|t| t.steps()).collect::<Array1<u64>>().into_pyarray(py)
+    }
+}
+
+/// Direct check of one swimmer's action code list, exposed for the Python views.
+#[pymodule]
+fn _kernel(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Swimmers>()?;
+    m.add_class::<TaskBatch>()?;
+    m.add("AGENT_OBS_DIM", AGENT_OBS_DIM)?;
+    Ok(())
+}

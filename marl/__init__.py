@@ -1,0 +1,1 @@
+"""Cooperative locomotion of three-sphere swimmers: kernel binding, environments, training."""

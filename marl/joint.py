@@ -1,0 +1,46 @@
+"""The centralized view: joint actions of N swimmers as one discrete choice.
+
+Joint action index j in 0 .. 3^N - 2 encodes the per-swimmer codes (a_0, ..., a_{N-1}), each
+0 idle, 1 toggle arm 1, 2 toggle arm 2, as
+
+    j = (a_0 + 3 a_1 + 9 a_2 + ...) - 1,
+
+so "all idle" (code 0) is excluded and j = 0 is (1, 0, ...): swimmer 0 toggles arm 1. For two
+swimmers the 8 joint actions are, in order,
+(1,0) (2,0) (0,1) (1,1) (2,1) (0,2) (1,2) (2,2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def n_joint_actions(n_swimmers: int) -> int:
+    """Number of joint actions, 3^N - 1."""
+    return 3**n_swimmers - 1
+
+
+def decode(joint, n_swimmers: int) -> np.ndarray:
+    """Per-swimmer codes of joint action(s): int array (..., N) int64."""
+    j = np.asarray(joint)
+    if not np.issubdtype(j.dtype, np.integer):
+        raise ValueError(f"joint actions must be integers, got dtype {j.dtype}")
+    n = n_joint_actions(n_swimmers)
+    if j.size and (j.min() < 0 or j.max() >= n):
+        bad = j[(j < 0) | (j >= n)].flat[0]
+        raise ValueError(f"joint action {bad} is out of range: expected 0 <= a < {n}")
+    code = j.astype(np.int64) + 1
+    return np.stack([(code // 3**k) % 3 for k in range(n_swimmers)], axis=-1)
+
+
+def encode(actions) -> np.ndarray:
+    """Joint index of per-swimmer codes (..., N); "all idle" has no index and is an error."""
+    a = np.asarray(actions)
+    if not np.issubdtype(a.dtype, np.integer) or a.ndim == 0:
+        raise ValueError(f"actions must be an integer array (..., N), got {a.dtype} of shape {a.shape}")
+    if a.size and (a.min() < 0 or a.max() > 2):
+        raise ValueError(f"action codes must be 0, 1 or 2, got {a[(a < 0) | (a > 2)].flat[0]}")
+    code = (a.astype(np.int64) * 3 ** np.arange(a.shape[-1])).sum(-1)
+    if np.any(code == 0):
+        raise ValueError("the joint action 'all idle' is excluded from the centralized action set")
+    return code - 1

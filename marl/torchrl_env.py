@@ -1,0 +1,179 @@
+"""The swimmer task as a batched TorchRL environment over the Rust core.
+
+``SwimmerEnv(batch_size=B)`` steps B independent systems in one Rust call per step (GIL
+released, spread over the cores). It is the same task as `marl.env.SwimmerParallelEnv`,
+system for system: system i draws its resets from the core's ChaCha8 stream i of the seed, so
+system 0 replays the PettingZoo env reset with the same seed.
+
+Keys (TorchRL's multi-agent convention, group ``"swimmer"`` of N agents):
+
+| key | shape | |
+|---|---|---|
+| ``("swimmer", "observation")`` | [B, N, 4] float32 | per-swimmer observation (see `marl.env`) |
+| ``("swimmer", "action")`` | [B, N] int64 | per-swimmer action 0/1/2 (``joint_action=False``) |
+| ``"action"`` | [B] int64 | joint action index, `marl.joint` order (``joint_action=True``) |
+| ``("swimmer", "reward")`` | [B, N, 1] float32 | the team reward, for every swimmer |
+| ``"reward"`` | [B, 1] float32 | the team reward |
+| ``"state"`` | [B, 3N - 1] float32 | the joint state |
+| ``"done"``, ``"terminated"``, ``"truncated"`` | [B, 1] bool | also under ``"swimmer"`` as [B, N, 1] |
+| ``"displacement"`` | [B, N] float32 | each centroid's motion over the step |
+
+Resets are the TorchRL way: the env is reset where ``"_reset"`` (or ``("swimmer",
+"_reset")``) is true; ``reset(TensorDict({"gaps": ..., "extended": ...}))`` is not offered,
+use ``SwimmerEnv.reset_to(gaps, extended)`` for explicit starts of every system.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from marl import joint
+from marl.config import SwimmerConfig
+from marl.env import AGENT_OBS_DIM, parse_reset_options
+
+GROUP = "swimmer"
+
+
+class SwimmerEnv(EnvBase):
+    """B systems of N swimmers; keyword arguments are `SwimmerConfig` fields."""
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        batch_size: int = 1,
+        seed: int = 0,
+        joint_action: bool = False,
+        device: str | torch.device = "cpu",
+        **config,
+    ):
+        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
+        super().__init__(device=device, batch_size=torch.Size([batch_size]))
+        self.config = SwimmerConfig.from_kwargs(**config)
+        self.joint_action = bool(joint_action)
+        self.n_swimmers = n = self.config.n_swimmers
+        self._kernel = self.config.task_batch(batch_size, seed)
+        self._pending_seed: int | None = int(seed)
+        B = batch_size
+        dev = self.device
+        self.observation_spec = Composite(
+            {
+                GROUP: Composite(
+                    observation=Bounded(0.0, 1.0, shape=(B, n, AGENT_OBS_DIM), dtype=torch.float32, device=dev),
+                    shape=(B, n),
+                ),
+                "state": Bounded(0.0, 1.0, shape=(B, 3 * n - 1), dtype=torch.float32, device=dev),
+                "displacement": Unbounded(shape=(B, n), dtype=torch.float32, device=dev),
+            },
+            shape=(B,),
+        )
+        if self.joint_action:
+            self.action_spec = Composite(
+                action=Categorical(joint.n_joint_actions(n), shape=(B,), dtype=torch.int64, device=dev), shape=(B,)
+            )
+        else:
+            self.action_spec = Composite(
+                {GROUP: Composite(action=Categorical(3, shape=(B, n), dtype=torch.int64, device=dev), shape=(B, n))},
+                shape=(B,),
+            )
+        self.reward_spec = Composite(
+            {
+                GROUP: Composite(reward=Unbounded(shape=(B, n, 1), dtype=torch.float32, device=dev), shape=(B, n)),
+                "reward": Unbounded(shape=(B, 1), dtype=torch.float32, device=dev),
+            },
+            shape=(B,),
+        )
+        flag = lambda shape: Categorical(2, shape=shape, dtype=torch.bool, device=dev)
+        self.done_spec = Composite(
+            {
+                GROUP: Composite(
+                    done=flag((B, n, 1)), terminated=flag((B, n, 1)), truncated=flag((B, n, 1)), shape=(B, n)
+                ),
+                "done": flag((B, 1)),
+                "terminated": flag((B, 1)),
+                "truncated": flag((B, 1)),
+            },
+            shape=(B,),
+        )
+
+    # -- conversions --------------------------------------------------------------------
+    def _t(self, a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(a).to(self.device)
+
+    def _output(self, terminated: np.ndarray, truncated: np.ndarray, reward=None, displacement=None) -> TensorDict:
+        """The tensordict of a reset (no reward) or a step, from the kernel's current state."""
+        n = self.n_swimmers
+        obs, state = self._kernel.observe()
+        te = self._t(terminated).unsqueeze(-1)
+        tr = self._t(truncated).unsqueeze(-1)
+        done = te | tr
+        per = lambda x: x.unsqueeze(-2).expand(-1, n, 1)
+        group = {"observation": self._t(obs), "done": per(done), "terminated": per(te), "truncated": per(tr)}
+        root = {"state": self._t(state), "done": done, "terminated": te, "truncated": tr}
+        if displacement is None:
+            root["displacement"] = torch.zeros(self.batch_size[0], n, device=self.device)
+        else:
+            root["displacement"] = self._t(displacement.astype(np.float32))
+        if reward is not None:
+            r = self._t(reward.astype(np.float32)).unsqueeze(-1)
+            root["reward"] = r
+            group["reward"] = per(r)
+        root[GROUP] = TensorDict(group, batch_size=(self.batch_size[0], n), device=self.device)
+        return TensorDict(root, batch_size=self.batch_size, device=self.device)
+
+    # -- EnvBase ------------------------------------------------------------------------
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        B = self.batch_size[0]
+        mask = None
+        if tensordict is not None:
+            root = tensordict.get("_reset", None)
+            group = tensordict.get((GROUP, "_reset"), None)
+            if root is not None:
+                mask = root.reshape(B, -1).any(-1)
+            if group is not None:
+                g = group.reshape(B, -1).any(-1)
+                mask = g if mask is None else (mask | g)
+        seed, self._pending_seed = self._pending_seed, None
+        self._kernel.reset(None if mask is None else mask.cpu().numpy().astype(bool), seed)
+        zeros = np.zeros(B, bool)
+        return self._output(zeros, zeros)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.joint_action:
+            a = tensordict.get("action")
+            codes = joint.decode(a.cpu().numpy(), self.n_swimmers)
+        else:
+            a = tensordict.get((GROUP, "action"))
+            if a.dtype.is_floating_point or a.dtype == torch.bool:
+                raise ValueError(f"actions must be an integer tensor, got dtype {a.dtype}")
+            codes = a.cpu().numpy().astype(np.int64, copy=False)
+        reward, terminated, truncated, _ = self._kernel.step(np.ascontiguousarray(codes))
+        return self._output(terminated, truncated, reward, self._kernel.displacement())
+
+    def _set_seed(self, seed: int | None) -> None:
+        # The next reset re-seeds every system (stream = index); later resets continue.
+        if seed is not None:
+            self._pending_seed = int(seed)
+
+    # -- extras -------------------------------------------------------------------------
+    def reset_to(self, gaps=None, extended=None, seed: int | None = None) -> TensorDictBase:
+        """Resets every system to explicit initial conditions (as `marl.env` options) and
+        returns the reset tensordict."""
+        ic = parse_reset_options({"gaps": gaps, "extended": extended}, self.n_swimmers)
+        for i in range(self.batch_size[0]):
+            self._kernel.reset_one(i, seed=seed, **ic)
+        zeros = np.zeros(self.batch_size[0], bool)
+        return self._output(zeros, zeros)
+
+    def gaps(self) -> np.ndarray:
+        """Current gaps (B, N-1) float64."""
+        return self._kernel.gaps()
+
+    def positions(self) -> np.ndarray:
+        """Current sphere positions (B, N, 3, 3) float64."""
+        return self._kernel.positions()
