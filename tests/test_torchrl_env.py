@@ -1,0 +1,106 @@
+"""The batched TorchRL view: specs, multi-agent keys, resets, and step-for-step equality with
+the PettingZoo env and TorchRL's PettingZooWrapper."""
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+from torchrl.envs.utils import check_env_specs
+
+from marl.env import parallel_env
+from marl.torchrl_env import SwimmerEnv
+from test_env import closing_actions
+
+
+@pytest.mark.parametrize("joint_action", [False, True])
+def test_check_env_specs(joint_action):
+    check_env_specs(SwimmerEnv(batch_size=4, joint_action=joint_action), seed=0)
+
+
+def test_keys_and_partial_resets():
+    env = SwimmerEnv(batch_size=3, seed=1)
+    td = env.reset()
+    assert td["swimmer", "observation"].shape == (3, 2, 4)
+    assert td["state"].shape == (3, 5)
+    env.reset_to(gaps=[5.2], extended=[[True, False], [True, True]])
+    td = env.reset_to(gaps=[5.2], extended=[[True, False], [True, True]])
+    td["swimmer", "action"] = torch.tensor([[2, 0], [0, 0], [2, 0]])
+    out = env.step(td)["next"]
+    assert out["terminated"].squeeze(-1).tolist() == [True, False, True]
+    assert out["swimmer", "terminated"].shape == (3, 2, 1) and out["swimmer", "reward"].shape == (3, 2, 1)
+    assert out["reward"][0].item() == -1.0 and out["reward"][1].item() == pytest.approx(-0.3)
+    gaps_before = env.gaps().copy()
+    reset = env.reset(TensorDict({"_reset": out["done"]}, batch_size=[3]))
+    assert not reset["done"].any()
+    assert env.gaps()[1, 0] == gaps_before[1, 0], "only finished systems are reset"
+    assert env.gaps()[0, 0] != gaps_before[0, 0]
+
+
+def test_pettingzoo_wrapper_returns_a_changing_state():
+    wrapped = PettingZooWrapper(parallel_env(), return_state=True, use_mask=False, categorical_actions=True)
+    check_env_specs(wrapped, seed=0)
+    # Both swimmers toggle an arm every step, so the arm states change every step.
+    policy = lambda td: td.set(("swimmer", "action"), torch.tensor([1, 2]))
+    roll = wrapped.rollout(20, policy=policy, break_when_any_done=False)
+    state = roll["next", "state"]
+    assert state.shape == (20, 5)
+    assert (state[1:] != state[:-1]).any(-1).all(), "state changes at every step"
+
+
+def test_three_views_agree_step_for_step():
+    seed, steps = 11, 4000
+    actions = closing_actions(steps, 4)
+
+    pz = parallel_env()
+    obs, _ = pz.reset(seed=seed)
+    wrapped = PettingZooWrapper(parallel_env(), return_state=True, use_mask=False, categorical_actions=True)
+    wtd = wrapped.reset(seed=seed)
+    batched = SwimmerEnv(batch_size=1, seed=seed)
+    btd = batched.reset()
+
+    def same_obs(pz_obs, wtd, btd):
+        o = np.stack([pz_obs["swimmer_0"], pz_obs["swimmer_1"]])
+        np.testing.assert_array_equal(o, wtd["swimmer", "observation"].numpy())
+        np.testing.assert_array_equal(o, btd["swimmer", "observation"][0].numpy())
+        np.testing.assert_array_equal(pz.state(), btd["state"][0].numpy())
+
+    same_obs(obs, wtd, btd)
+    ends = 0
+    for t in range(steps):
+        a = actions[t]
+        obs, rew, term, trunc, _ = pz.step({"swimmer_0": int(a[0]), "swimmer_1": int(a[1])})
+        wtd["swimmer", "action"] = torch.as_tensor(a)
+        wout = wrapped.step(wtd)["next"]
+        btd["swimmer", "action"] = torch.as_tensor(a)[None]
+        bout = batched.step(btd)["next"]
+        same_obs(obs, wout, bout)
+        r = rew["swimmer_0"]
+        assert np.float32(r) == wout["swimmer", "reward"][0].item() == bout["reward"][0].item()
+        done = term["swimmer_0"] or trunc["swimmer_0"]
+        assert done == wout["done"].item() == bout["done"].item()
+        assert term["swimmer_0"] == wout["terminated"].item() == bout["terminated"].item()
+        if done:
+            ends += 1
+            obs, _ = pz.reset()
+            wtd = wrapped.reset()
+            btd = batched.reset(TensorDict({"_reset": bout["done"]}, batch_size=[1]))
+            same_obs(obs, wtd, btd)
+        else:
+            wtd, btd = wout, bout
+    assert ends >= 2, f"the sequence crosses terminations and resets ({ends})"
+
+
+def test_bad_actions_raise_value_error():
+    env = SwimmerEnv(batch_size=2)
+    td = env.reset()
+    td["swimmer", "action"] = torch.tensor([[0, 3], [0, 0]])
+    with pytest.raises(ValueError, match="3"):
+        env.step(td)
+    joint = SwimmerEnv(batch_size=2, joint_action=True)
+    td = joint.reset()
+    td["action"] = torch.tensor([8, 0])
+    with pytest.raises(ValueError, match="8"):
+        joint.step(td)
+    with pytest.raises(ValueError, match="batch_size"):
+        SwimmerEnv(batch_size=0)
