@@ -136,13 +136,11 @@ class SwimmerParallelEnv(ParallelEnv):
         return self._act_space
 
     # The core steps every system of its batch; this view is the batch of one.
-    def _observe(self) -> dict:
-        obs, state = self._kernel.observe()
+    def _observe(self, obs: np.ndarray, state: np.ndarray) -> dict:
         self._obs, self._state = obs[0], state[0]
         return {a: self._obs[k] for k, a in enumerate(self.agents)}
 
-    def _infos(self, collided: bool = False) -> dict:
-        disp = self._kernel.displacement()[0]
+    def _infos(self, disp: np.ndarray, collided: bool = False) -> dict:
         cent = self._kernel.centroids()[0]
         gaps = self._kernel.gaps()[0]
         return {
@@ -161,7 +159,7 @@ class SwimmerParallelEnv(ParallelEnv):
             self._seeded = True
         self._kernel.reset_one(0, seed=seed, **ic)
         self.agents = list(self.possible_agents)
-        return self._observe(), self._infos()
+        return self._observe(*self._kernel.observe()), self._infos(np.zeros(self.config.n_swimmers))
 
     def step(self, actions: dict):
         if not self.agents:
@@ -173,10 +171,10 @@ class SwimmerParallelEnv(ParallelEnv):
         if missing or extra:
             raise ValueError(f"actions must name every live agent once: missing {missing}, unknown {extra}")
         codes = np.array([[check_action_code(a, actions[a]) for a in self.agents]], np.int64)
-        reward, terminated, truncated, collided = self._kernel.step(codes)
-        r, te, tr = float(reward[0]), bool(terminated[0]), bool(truncated[0])
-        obs = self._observe()
-        infos = self._infos(bool(collided[0]))
+        res = self._kernel.step(codes)
+        r, te, tr = float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0])
+        obs = self._observe(res.observation, res.state)
+        infos = self._infos(res.displacement[0], bool(res.collided[0]))
         rewards = {a: r for a in self.agents}
         terms = {a: te for a in self.agents}
         truncs = {a: tr for a in self.agents}

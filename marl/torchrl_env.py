@@ -102,29 +102,31 @@ class SwimmerEnv(EnvBase):
         )
 
     # -- conversions --------------------------------------------------------------------
-    def _t(self, a: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(a).to(self.device)
-
-    def _output(self, terminated: np.ndarray, truncated: np.ndarray, reward=None, displacement=None) -> TensorDict:
-        """The tensordict of a reset (no reward) or a step, from the kernel's current state."""
-        n = self.n_swimmers
-        obs, state = self._kernel.observe()
-        te = self._t(terminated).unsqueeze(-1)
-        tr = self._t(truncated).unsqueeze(-1)
+    def _output(self, terminated, truncated, obs, state, reward=None, displacement=None) -> TensorDict:
+        """The tensordict of a reset (no reward) or a step, from the kernel's arrays."""
+        B, n = self.batch_size[0], self.n_swimmers
+        dev = self.device
+        te = torch.from_numpy(terminated).unsqueeze(-1)
+        tr = torch.from_numpy(truncated).unsqueeze(-1)
         done = te | tr
-        per = lambda x: x.unsqueeze(-2).expand(-1, n, 1)
-        group = {"observation": self._t(obs), "done": per(done), "terminated": per(te), "truncated": per(tr)}
-        root = {"state": self._t(state), "done": done, "terminated": te, "truncated": tr}
+        per = lambda x: x.unsqueeze(-2).expand(B, n, 1)
+        group = {"observation": torch.from_numpy(obs), "done": per(done), "terminated": per(te), "truncated": per(tr)}
+        root = {"state": torch.from_numpy(state), "done": done, "terminated": te, "truncated": tr}
         if displacement is None:
-            root["displacement"] = torch.zeros(self.batch_size[0], n, device=self.device)
+            root["displacement"] = torch.zeros(B, n)
         else:
-            root["displacement"] = self._t(displacement.astype(np.float32))
+            root["displacement"] = torch.from_numpy(displacement.astype(np.float32))
         if reward is not None:
-            r = self._t(reward.astype(np.float32)).unsqueeze(-1)
+            r = torch.from_numpy(reward.astype(np.float32)).unsqueeze(-1)
             root["reward"] = r
             group["reward"] = per(r)
-        root[GROUP] = TensorDict(group, batch_size=(self.batch_size[0], n), device=self.device)
-        return TensorDict(root, batch_size=self.batch_size, device=self.device)
+        root[GROUP] = TensorDict(group, batch_size=(B, n))
+        out = TensorDict(root, batch_size=self.batch_size)
+        return out if dev is None or dev.type == "cpu" else out.to(dev)
+
+    def _reset_output(self) -> TensorDict:
+        zeros = np.zeros(self.batch_size[0], bool)
+        return self._output(zeros, zeros, *self._kernel.observe())
 
     # -- EnvBase ------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -140,8 +142,7 @@ class SwimmerEnv(EnvBase):
                 mask = g if mask is None else (mask | g)
         seed, self._pending_seed = self._pending_seed, None
         self._kernel.reset(None if mask is None else mask.cpu().numpy().astype(bool), seed)
-        zeros = np.zeros(B, bool)
-        return self._output(zeros, zeros)
+        return self._reset_output()
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.joint_action:
@@ -152,8 +153,8 @@ class SwimmerEnv(EnvBase):
             if a.dtype.is_floating_point or a.dtype == torch.bool:
                 raise ValueError(f"actions must be an integer tensor, got dtype {a.dtype}")
             codes = a.cpu().numpy().astype(np.int64, copy=False)
-        reward, terminated, truncated, _ = self._kernel.step(np.ascontiguousarray(codes))
-        return self._output(terminated, truncated, reward, self._kernel.displacement())
+        res = self._kernel.step(np.ascontiguousarray(codes))
+        return self._output(res.terminated, res.truncated, res.observation, res.state, res.reward, res.displacement)
 
     def _set_seed(self, seed: int | None) -> None:
         # The next reset re-seeds every system (stream = index); later resets continue.
@@ -167,8 +168,7 @@ class SwimmerEnv(EnvBase):
         ic = parse_reset_options({"gaps": gaps, "extended": extended}, self.n_swimmers)
         for i in range(self.batch_size[0]):
             self._kernel.reset_one(i, seed=seed, **ic)
-        zeros = np.zeros(self.batch_size[0], bool)
-        return self._output(zeros, zeros)
+        return self._reset_output()
 
     def gaps(self) -> np.ndarray:
         """Current gaps (B, N-1) float64."""

@@ -29,8 +29,12 @@ def test_shapes_and_dtypes():
     obs, state = t.observe()
     assert obs.shape == (3, 4, 4) and obs.dtype == np.float32
     assert state.shape == (3, 11) and state.dtype == np.float32
-    r, te, tr, col = t.step(np.zeros((3, 4), np.int64))
-    assert r.dtype == np.float64 and te.dtype == tr.dtype == col.dtype == np.bool_
+    res = t.step(np.zeros((3, 4), np.int64))
+    assert res.reward.dtype == np.float64 and res.reward.shape == (3,)
+    assert res.terminated.dtype == res.truncated.dtype == res.collided.dtype == np.bool_
+    assert res.observation.shape == (3, 4, 4) and res.observation.dtype == np.float32
+    assert res.state.shape == (3, 11) and res.displacement.shape == (3, 4)
+    np.testing.assert_array_equal(res.observation, t.observe()[0])
     assert t.positions().shape == (3, 4, 3, 3)
 
 
@@ -98,8 +102,7 @@ def test_contact_is_a_value_error_for_raw_swimmers():
 def test_stepping_a_finished_episode_is_an_error():
     t = _kernel.TaskBatch(1, 2, seed=0)
     t.reset_one(0, gaps=[5.2], extended=[[True, False], [True, True]])
-    _, te, _, _ = t.step(np.array([[2, 0]]))
-    assert te[0]
+    assert t.step(np.array([[2, 0]])).terminated[0]
     with pytest.raises(RuntimeError, match="reset"):
         t.step(np.array([[0, 0]]))
     t.reset()
@@ -112,9 +115,9 @@ def test_task_batches_are_deterministic_and_seeds_matter():
         rng = np.random.default_rng(1)
         out = []
         for _ in range(300):
-            r, te, tr, _ = t.step(rng.integers(0, 3, (8, 2)))
-            out.append(r.copy())
-            t.reset(te | tr)
+            res = t.step(rng.integers(0, 3, (8, 2)))
+            out.append(res.reward)
+            t.reset(res.terminated | res.truncated)
         return np.array(out), t.gaps()
 
     a, b, c = run(5), run(5), run(6)

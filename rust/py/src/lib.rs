@@ -283,13 +283,9 @@ impl TaskBatch {
         task.reset(seed, gaps.as_deref(), extended.as_deref()).map_err(to_py)
     }
 
-    /// Steps every system. `actions` int64 (B, N). Returns (reward float64 (B,), terminated
-    /// bool (B,), truncated bool (B,), collided bool (B,)). Nothing moves on error.
-    fn step<'py>(
-        &mut self,
-        py: Python<'py>,
-        actions: &Bound<'py, PyAny>,
-    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<bool>>, Bound<'py, PyArray1<bool>>, Bound<'py, PyArray1<bool>>)> {
+    /// Steps every system. `actions` int64 (B, N). Returns a `StepResult` with the reward,
+    /// flags, the observations after the step and the displacements. Nothing moves on error.
+    fn step<'py>(&mut self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<StepResult> {
         let (b, n) = (self.tasks.len(), self.n);
         let acts = read_actions(actions, b, n)?;
         for (i, a) in acts.iter().enumerate() {
@@ -298,33 +294,36 @@ impl TaskBatch {
         if let Some(i) = self.tasks.iter().position(|t| t.is_over()) {
             return Err(to_py(SwimmerError::EpisodeOver(i)));
         }
-        let mut out = vec![Outcome::default(); b];
+        let ds = state_dim(n);
+        let mut outcomes = vec![Outcome::default(); b];
         py.detach(|| {
-            for_each_system(&mut self.tasks, &acts, n, &mut out, 1, |_, t, a, o| {
+            for_each_system(&mut self.tasks, &acts, n, &mut outcomes, 1, |_, t, a, o| {
                 o[0] = t.step(a)?;
                 Ok(())
             })
         })
         .map_err(to_py)?;
-        let reward: Array1<f64> = out.iter().map(|o| o.reward).collect();
-        let term: Array1<bool> = out.iter().map(|o| o.terminated).collect();
-        let trunc: Array1<bool> = out.iter().map(|o| o.truncated).collect();
-        let coll: Array1<bool> = out.iter().map(|o| o.collided).collect();
-        Ok((reward.into_pyarray(py), term.into_pyarray(py), trunc.into_pyarray(py), coll.into_pyarray(py)))
+        let (obs, state) = self.observe_vecs();
+        let reward: Array1<f64> = outcomes.iter().map(|o| o.reward).collect();
+        let flags = |f: fn(&Outcome) -> bool| outcomes.iter().map(f).collect::<Array1<bool>>().into_pyarray(py).unbind();
+        Ok(StepResult {
+            reward: reward.into_pyarray(py).unbind(),
+            terminated: flags(|o| o.terminated),
+            truncated: flags(|o| o.truncated),
+            collided: flags(|o| o.collided),
+            observation: Array3::from_shape_vec((b, n, AGENT_OBS_DIM), obs).expect("shape").into_pyarray(py).unbind(),
+            state: Array2::from_shape_vec((b, ds), state).expect("shape").into_pyarray(py).unbind(),
+            displacement: self.displacement(py).unbind(),
+        })
     }
 
     /// (per-swimmer observations float32 (B, N, 4), joint state float32 (B, 3N-1)).
     fn observe<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray3<f32>>, Bound<'py, PyArray2<f32>>) {
         let (b, n) = (self.tasks.len(), self.n);
-        let (da, ds) = (n * AGENT_OBS_DIM, state_dim(n));
-        let mut obs = vec![0f32; b * da];
-        let mut state = vec![0f32; b * ds];
-        for ((t, o), s) in self.tasks.iter().zip(obs.chunks_mut(da)).zip(state.chunks_mut(ds)) {
-            t.observe(o, s);
-        }
+        let (obs, state) = self.observe_vecs();
         (
             Array3::from_shape_vec((b, n, AGENT_OBS_DIM), obs).expect("shape").into_pyarray(py),
-            Array2::from_shape_vec((b, ds), state).expect("shape").into_pyarray(py),
+            Array2::from_shape_vec((b, state_dim(n)), state).expect("shape").into_pyarray(py),
         )
     }
 
@@ -364,11 +363,43 @@ impl TaskBatch {
     }
 }
 
-/// Direct check of one swimmer's action code list, exposed for the Python views.
+impl TaskBatch {
+    fn observe_vecs(&self) -> (Vec<f32>, Vec<f32>) {
+        let n = self.n;
+        let (da, ds) = (n * AGENT_OBS_DIM, state_dim(n));
+        let mut obs = vec![0f32; self.tasks.len() * da];
+        let mut state = vec![0f32; self.tasks.len() * ds];
+        for ((t, o), s) in self.tasks.iter().zip(obs.chunks_mut(da)).zip(state.chunks_mut(ds)) {
+            t.observe(o, s);
+        }
+        (obs, state)
+    }
+}
+
+/// What `TaskBatch.step` returns: arrays over the batch.
+#[pyclass(module = "marl._kernel", get_all, frozen)]
+struct StepResult {
+    /// Team reward (B,) float64.
+    reward: Py<PyArray1<f64>>,
+    /// (B,) bool.
+    terminated: Py<PyArray1<bool>>,
+    /// (B,) bool.
+    truncated: Py<PyArray1<bool>>,
+    /// Spheres touched: the step was refused and counted as a collision, (B,) bool.
+    collided: Py<PyArray1<bool>>,
+    /// Per-swimmer observations after the step (B, N, 4) float32.
+    observation: Py<PyArray3<f32>>,
+    /// Joint state after the step (B, 3N-1) float32.
+    state: Py<PyArray2<f32>>,
+    /// Centroid displacements over the step (B, N) float64.
+    displacement: Py<PyArray2<f64>>,
+}
+
 #[pymodule]
 fn _kernel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Swimmers>()?;
     m.add_class::<TaskBatch>()?;
+    m.add_class::<StepResult>()?;
     m.add("AGENT_OBS_DIM", AGENT_OBS_DIM)?;
     Ok(())
 }

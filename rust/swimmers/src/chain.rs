@@ -7,7 +7,7 @@
 
 use crate::error::SwimmerError;
 use crate::params::SwimmerParams;
-use crate::table::StepTable;
+use crate::table::{Lookup, StepTable};
 use std::sync::Arc;
 
 /// Action code: keep both arms as they are.
@@ -244,16 +244,23 @@ impl Chain {
             }
         }
         if moving {
-            let tabulated = self.table.as_ref().and_then(|t| {
+            let tabulated = self.table.as_ref().map_or(Lookup::Outside, |t| {
                 let config = (0..4).map(|i| (self.extended[i] as usize) << i).sum();
                 t.lookup(config, (actions[0] + 3 * actions[1]) as usize, self.gap(0))
             });
+            let min = 2.0 * self.params.radius;
             match tabulated {
-                Some([d0, d1]) => {
+                Lookup::Step([d0, d1]) => {
                     self.rear[0] += d0;
                     self.rear[1] += d1;
                 }
-                None => self.integrate()?,
+                Lookup::Contact => return Err(SwimmerError::Contact { gap: 0, start: self.gap(0), min }),
+                Lookup::Outside => self.integrate().map_err(|e| match e {
+                    SwimmerError::Contact { gap, min, .. } => {
+                        SwimmerError::Contact { gap, start: self.gap(gap), min }
+                    }
+                    other => other,
+                })?,
             }
             for k in 0..n {
                 if actions[k] != IDLE {
@@ -366,7 +373,7 @@ fn rear_velocity(
     for k in 1..n {
         let gap = e.x[3 * k] - e.x[3 * k - 1];
         if !(gap >= min) {
-            return Err(SwimmerError::Contact { gap: k - 1, distance: gap, min });
+            return Err(SwimmerError::Contact { gap: k - 1, start: f64::NAN, min });
         }
     }
     let self_mob = p.self_mobility();

@@ -84,12 +84,12 @@ pub enum SwimmerError {
     },
     /// Spheres of neighbouring swimmers touched during a step: the point-force model has no
     /// meaning past contact, so the step is refused and the chain left as it was.
-    #[error("spheres touched during the step: gap {gap} reached {distance}, below 2 R = {min}")]
+    #[error("spheres touched during the step: gap {gap}, {start} at the start of the step, fell below 2 R = {min}")]
     Contact {
         /// Index of the gap that closed.
         gap: usize,
-        /// The gap at the evaluation that found it.
-        distance: f64,
+        /// That gap at the start of the step.
+        start: f64,
         /// Two radii.
         min: f64,
     },

@@ -19,5 +19,5 @@ mod task;
 pub use chain::{check_action, Chain, Evaluation, IDLE, TOGGLE_ARM_1, TOGGLE_ARM_2};
 pub use error::SwimmerError;
 pub use params::{Mobility, SwimmerParams};
-pub use table::StepTable;
+pub use table::{Lookup, StepTable};
 pub use task::{state_dim, Outcome, Task, TaskParams, AGENT_OBS_DIM};

@@ -8,8 +8,9 @@
 //! `substeps`; the interpolation error is far below that integration error (see
 //! `tests/table.rs`, which compares the table with a finer direct integration).
 //!
-//! Below `d_min` of a combination (where a step would bring two spheres into contact, plus a
-//! margin) the chain integrates directly, so contact is still detected exactly.
+//! Each combination whose step can bring two spheres into contact also stores the contact
+//! threshold of the start gap (found by bisection with the same integrator): below it the
+//! step is a contact without any integration; within 1e-6 above it the chain integrates.
 
 use std::sync::{Arc, Mutex, OnceLock};
 
@@ -22,18 +23,34 @@ use crate::params::SwimmerParams;
 const PIECE_WIDTH: f64 = 0.02;
 /// Nodes (and coefficients) per piece.
 const NODES: usize = 12;
-/// Safety margin in gap added above the contact threshold of a combination.
-const CONTACT_MARGIN: f64 = 0.25;
+/// Start gaps within this distance above a contact threshold are integrated directly: the
+/// bisection that finds the threshold stops at 1e-9, well inside it.
+const CONTACT_MARGIN: f64 = 1e-6;
 /// Smallest start gap considered at all (spheres touch at 2 R).
 const MIN_GAP_RADII: f64 = 2.0;
 
 /// One moving combination: Chebyshev coefficients of the two rear-sphere displacements.
 #[derive(Debug)]
 struct Series {
+    /// Start gaps below this end in contact (`-inf` if none does).
+    d_contact: f64,
     /// Smallest start gap served by the table.
     d_min: f64,
+    /// Upper end in `u` of the last piece, `1 / d_min`; the others are `PIECE_WIDTH` wide.
+    u_max: f64,
     /// `pieces x NODES x 2` coefficients.
     coef: Vec<[f64; 2]>,
+}
+
+/// What the table knows of one step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Lookup {
+    /// Rear-sphere displacements `[swimmer 0, swimmer 1]`.
+    Step([f64; 2]),
+    /// The step brings two spheres into contact.
+    Contact,
+    /// The start gap lies just above the contact threshold: integrate directly.
+    Outside,
 }
 
 /// The step map of a pair for one set of physical parameters.
@@ -73,18 +90,23 @@ impl StepTable {
         table
     }
 
-    /// Rear-sphere displacements `[swimmer 0, swimmer 1]` of one step, or `None` where the
-    /// start gap is below the table's range for this combination.
+    /// One step of combination (`config`, `joint`) from start gap `gap`.
     #[inline]
-    pub fn lookup(&self, config: usize, joint: usize, gap: f64) -> Option<[f64; 2]> {
+    pub fn lookup(&self, config: usize, joint: usize, gap: f64) -> Lookup {
         let s = &self.series[Self::index(config, joint)];
+        if gap < s.d_contact {
+            return Lookup::Contact;
+        }
         if !(gap >= s.d_min) {
-            return None;
+            return Lookup::Outside;
         }
         let u = 1.0 / gap;
-        let piece = ((u / PIECE_WIDTH) as usize).min(s.coef.len() / NODES - 1);
-        let t = 2.0 * (u / PIECE_WIDTH - piece as f64) - 1.0;
-        Some(clenshaw(&s.coef[piece * NODES..(piece + 1) * NODES], t))
+        let last = s.coef.len() / NODES - 1;
+        let piece = ((u / PIECE_WIDTH) as usize).min(last);
+        let lo = piece as f64 * PIECE_WIDTH;
+        let hi = if piece == last { s.u_max } else { lo + PIECE_WIDTH };
+        let t = (2.0 * (u - lo) / (hi - lo) - 1.0).clamp(-1.0, 1.0);
+        Lookup::Step(clenshaw(&s.coef[piece * NODES..(piece + 1) * NODES], t))
     }
 }
 
@@ -121,10 +143,10 @@ fn direct(params: &SwimmerParams, config: usize, joint: usize, gap: f64) -> Opti
 fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Series {
     // Contact happens for start gaps below a threshold; find it by bisection.
     let floor = MIN_GAP_RADII * params.radius;
-    let mut d_min = floor;
+    let (mut d_contact, mut d_min) = (f64::NEG_INFINITY, floor);
     if direct(params, config, joint, floor).is_none() {
         let (mut lo, mut hi) = (floor, floor + 4.0 * params.arm_extended);
-        while hi - lo > 1e-6 {
+        while hi - lo > 1e-9 * params.radius {
             let mid = 0.5 * (lo + hi);
             if direct(params, config, joint, mid).is_some() {
                 hi = mid;
@@ -132,17 +154,24 @@ fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Series {
                 lo = mid;
             }
         }
+        d_contact = lo;
         d_min = hi + CONTACT_MARGIN * params.radius;
     }
-    // Whole pieces only, so that no node lies below d_min.
-    let pieces = ((1.0 / d_min) / PIECE_WIDTH).floor() as usize;
-    let d_min = if pieces == 0 { f64::INFINITY } else { 1.0 / (pieces as f64 * PIECE_WIDTH) };
+    // Pieces PIECE_WIDTH wide from u = 0; the last one ends at 1 / d_min and is merged with
+    // its neighbour when it would be narrower than a quarter piece.
+    let u_max = 1.0 / d_min;
+    let mut pieces = (u_max / PIECE_WIDTH).ceil().max(1.0) as usize;
+    if pieces > 1 && u_max - (pieces - 1) as f64 * PIECE_WIDTH < 0.25 * PIECE_WIDTH {
+        pieces -= 1;
+    }
     let mut coef = vec![[0.0; 2]; pieces * NODES];
     for piece in 0..pieces {
+        let lo = piece as f64 * PIECE_WIDTH;
+        let hi = if piece + 1 == pieces { u_max } else { lo + PIECE_WIDTH };
         let values: Vec<[f64; 2]> = (0..NODES)
             .map(|k| {
                 let theta = std::f64::consts::PI * (k as f64 + 0.5) / NODES as f64;
-                let u = PIECE_WIDTH * (piece as f64 + 0.5 * (1.0 + theta.cos()));
+                let u = lo + (hi - lo) * 0.5 * (1.0 + theta.cos());
                 direct(params, config, joint, 1.0 / u).unwrap_or_else(|| {
                     panic!("contact inside the tabulated range: config {config}, joint {joint}, gap {}", 1.0 / u)
                 })
@@ -159,5 +188,5 @@ fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Series {
             coef[piece * NODES + j] = [c[0] * scale, c[1] * scale];
         }
     }
-    Series { d_min, coef }
+    Series { d_contact, d_min, u_max, coef }
 }

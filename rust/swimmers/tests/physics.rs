@@ -172,7 +172,7 @@ fn tabulated_step_map_matches_fine_integration() {
         let arms = [[config & 1 != 0, config & 2 != 0], [config & 4 != 0, config & 8 != 0]];
         for joint in 1..9i64 {
             let a = [joint % 3, joint / 3];
-            for gap in [5.05, 5.71, 6.33, 7.9, 11.4, 23.7, 68.2, 450.0] {
+            for gap in [2.3, 3.1, 4.4, 5.05, 5.4, 5.71, 6.02, 6.33, 6.9, 7.25, 7.9, 11.4, 23.7, 68.2, 450.0] {
                 let mut t = Chain::new(SwimmerParams::default(), &[gap], &arms).unwrap();
                 let mut f = Chain::new(fine, &[gap], &arms).unwrap();
                 let (mut dt, mut df) = ([0.0; 2], [0.0; 2]);
