@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from marl import _kernel  # noqa: E402
 from marl.io import atomic_write_bytes, atomic_write_text  # noqa: E402
-from marl.strokes import ng_action, ng_arms  # noqa: E402
+from marl.strokes import ng_action, ng_arms, single_swimmer_travel  # noqa: E402
 
 
 def run_pair(lag: int, gap0: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
@@ -39,16 +39,6 @@ def run_pair(lag: int, gap0: float, steps: int) -> tuple[np.ndarray, np.ndarray]
         travelled[t] = sw.centroids()[0].mean() - start
         gaps[t + 1] = sw.gaps()[0, 0]
     return travelled, gaps
-
-
-def run_single(steps: int) -> np.ndarray:
-    sw = _kernel.Swimmers(np.zeros((1, 0)), np.array([[ng_arms(0)]]))
-    start = sw.centroids()[0, 0]
-    travelled = np.empty(steps)
-    for t in range(steps):
-        sw.step(np.array([[ng_action(t)]], np.int64))
-        travelled[t] = sw.centroids()[0, 0] - start
-    return travelled
 
 
 def start_gap_for_min(lag: int, gap_min: float, steps: int, tol: float = 1e-9) -> float:
@@ -75,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.gap_min > 2.0:
         ap.error(f"--gap-min must exceed 2 (sphere contact), got {args.gap_min}")
 
-    single = run_single(args.steps)
+    single = single_swimmer_travel(args.steps)
     v_single = single[-1] / args.steps
     rows = [(-1, v_single, 1.0, float("nan"), float("nan"))]
     curves = {"single swimmer": single}

@@ -27,6 +27,26 @@ def ng_arms(lag: int) -> list[bool]:
     return arms
 
 
+def single_swimmer_travel(steps: int, **params) -> np.ndarray:
+    """Centroid travel of a lone swimmer on the N-G stroke after each of `steps` steps;
+    `params` are `marl._kernel.Swimmers` keywords (arm lengths, mobility, ...)."""
+    from marl import _kernel
+
+    sw = _kernel.Swimmers(np.zeros((1, 0)), np.array([[ng_arms(0)]]), **params)
+    start = sw.centroids()[0, 0]
+    travelled = np.empty(steps)
+    for t in range(steps):
+        sw.step(np.array([[ng_action(t)]], np.int64))
+        travelled[t] = sw.centroids()[0, 0] - start
+    return travelled
+
+
+def single_swimmer_speed(**params) -> float:
+    """Mean centroid displacement per step of a lone swimmer on the N-G stroke (exact over
+    whole cycles: the stroke is periodic)."""
+    return float(single_swimmer_travel(4, **params)[-1] / 4)
+
+
 def lag_between(back_arms: np.ndarray, front_arms: np.ndarray) -> int | None:
     """The k in 0..3 with front(t) = back(t - k), from arm-state sequences (T, 2) of both
     swimmers (the actions alone cannot tell k from k + 2: the stroke 1, 2, 1, 2 repeats every

@@ -59,6 +59,7 @@ class SwimmerEnv(EnvBase):
         self.n_swimmers = n = self.config.n_swimmers
         self._kernel = self.config.task_batch(batch_size, seed)
         self._pending_seed: int | None = int(seed)
+        self._pending_restore: dict | None = None
         B = batch_size
         dev = self.device
         self.observation_spec = Composite(
@@ -141,7 +142,12 @@ class SwimmerEnv(EnvBase):
                 g = group.reshape(B, -1).any(-1)
                 mask = g if mask is None else (mask | g)
         seed, self._pending_seed = self._pending_seed, None
-        self._kernel.reset(None if mask is None else mask.cpu().numpy().astype(bool), seed)
+        if self._pending_restore is not None and mask is None:
+            # A full reset right after `restore_on_next_reset` continues a saved run.
+            self._kernel.set_state(self._pending_restore)
+            self._pending_restore = None
+        else:
+            self._kernel.reset(None if mask is None else mask.cpu().numpy().astype(bool), seed)
         return self._reset_output()
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -169,6 +175,17 @@ class SwimmerEnv(EnvBase):
         for i in range(self.batch_size[0]):
             self._kernel.reset_one(i, seed=seed, **ic)
         return self._reset_output()
+
+    def kernel_state(self) -> dict:
+        """Everything that decides the systems' future (positions, arms, step counts and the
+        generators), as numpy arrays: what a checkpoint saves."""
+        return self._kernel.get_state()
+
+    def restore_on_next_reset(self, state: dict) -> None:
+        """Makes the next full reset restore `state` (from `kernel_state`) instead of drawing
+        new episodes, so that a collector built on this env continues a saved run exactly."""
+        self._pending_restore = dict(state)
+        self._pending_seed = None
 
     def gaps(self) -> np.ndarray:
         """Current gaps (B, N-1) float64."""

@@ -8,7 +8,7 @@ use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyReadonlyArray
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use swimmers::batch::for_each_system;
-use swimmers::{state_dim, Chain, Mobility, Outcome, SwimmerError, SwimmerParams, Task, TaskParams, AGENT_OBS_DIM};
+use swimmers::{state_dim, Chain, Mobility, Outcome, SwimmerError, SwimmerParams, Task, TaskParams, TaskSnapshot, AGENT_OBS_DIM};
 
 fn to_py(e: SwimmerError) -> PyErr {
     match e {
@@ -355,6 +355,69 @@ impl TaskBatch {
             write_positions(t.chain(), o);
         }
         Array4::from_shape_vec((b, n, 3, 3), out).expect("shape").into_pyarray(py)
+    }
+
+    /// Everything that decides the future of every system, as a dict of numpy arrays (for
+    /// checkpoints): rear (B, N), extended (B, N, 2), displacement (B, N), steps (B,),
+    /// over (B,), rng_seed (B, 32) uint8, rng_stream (B,), rng_word_pos (B, 2) uint64 (low,
+    /// high).
+    fn get_state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+        let (b, n) = (self.tasks.len(), self.n);
+        let snaps: Vec<TaskSnapshot> = self.tasks.iter().map(|t| t.snapshot()).collect();
+        let d = pyo3::types::PyDict::new(py);
+        let flat = |f: &dyn Fn(&TaskSnapshot) -> Vec<f64>| snaps.iter().flat_map(f).collect::<Vec<f64>>();
+        d.set_item("rear", Array2::from_shape_vec((b, n), flat(&|s| s.rear.clone())).expect("shape").into_pyarray(py))?;
+        d.set_item("displacement", Array2::from_shape_vec((b, n), flat(&|s| s.displacement.clone())).expect("shape").into_pyarray(py))?;
+        let ext: Vec<bool> = snaps.iter().flat_map(|s| s.extended.iter().flatten().copied()).collect();
+        d.set_item("extended", Array3::from_shape_vec((b, n, 2), ext).expect("shape").into_pyarray(py))?;
+        d.set_item("steps", snaps.iter().map(|s| s.steps).collect::<Array1<u64>>().into_pyarray(py))?;
+        d.set_item("over", snaps.iter().map(|s| s.over).collect::<Array1<bool>>().into_pyarray(py))?;
+        let seed: Vec<u8> = snaps.iter().flat_map(|s| s.rng_seed).collect();
+        d.set_item("rng_seed", Array2::from_shape_vec((b, 32), seed).expect("shape").into_pyarray(py))?;
+        d.set_item("rng_stream", snaps.iter().map(|s| s.rng_stream).collect::<Array1<u64>>().into_pyarray(py))?;
+        let pos: Vec<u64> = snaps.iter().flat_map(|s| [s.rng_word_pos as u64, (s.rng_word_pos >> 64) as u64]).collect();
+        d.set_item("rng_word_pos", Array2::from_shape_vec((b, 2), pos).expect("shape").into_pyarray(py))?;
+        Ok(d)
+    }
+
+    /// Restores what `get_state` returned (same batch size and swimmer count).
+    fn set_state(&mut self, state: &Bound<'_, pyo3::types::PyDict>) -> PyResult<()> {
+        let (b, n) = (self.tasks.len(), self.n);
+        let get = |k: &str| -> PyResult<Bound<'_, PyAny>> {
+            state.get_item(k)?.ok_or_else(|| PyValueError::new_err(format!("state is missing {k:?}")))
+        };
+        let rear: PyReadonlyArray2<f64> = get("rear")?.extract()?;
+        let disp: PyReadonlyArray2<f64> = get("displacement")?.extract()?;
+        let ext: numpy::PyReadonlyArray3<bool> = get("extended")?.extract()?;
+        let steps: numpy::PyReadonlyArray1<u64> = get("steps")?.extract()?;
+        let over: numpy::PyReadonlyArray1<bool> = get("over")?.extract()?;
+        let seed: PyReadonlyArray2<u8> = get("rng_seed")?.extract()?;
+        let stream: numpy::PyReadonlyArray1<u64> = get("rng_stream")?.extract()?;
+        let pos: PyReadonlyArray2<u64> = get("rng_word_pos")?.extract()?;
+        if rear.shape() != [b, n] || ext.shape() != [b, n, 2] || seed.shape() != [b, 32] || pos.shape() != [b, 2] {
+            return Err(PyValueError::new_err(format!(
+                "state is for a batch of shape {:?}, expected ({b}, {n})",
+                rear.shape()
+            )));
+        }
+        let (rear, disp, ext, steps, over, seed, stream, pos) =
+            (rear.as_array(), disp.as_array(), ext.as_array(), steps.as_array(), over.as_array(), seed.as_array(), stream.as_array(), pos.as_array());
+        for (i, t) in self.tasks.iter_mut().enumerate() {
+            let mut rng_seed = [0u8; 32];
+            rng_seed.iter_mut().zip(seed.row(i)).for_each(|(d, s)| *d = *s);
+            let snap = TaskSnapshot {
+                rear: rear.row(i).to_vec(),
+                extended: (0..n).map(|k| [ext[[i, k, 0]], ext[[i, k, 1]]]).collect(),
+                displacement: disp.row(i).to_vec(),
+                steps: steps[i],
+                over: over[i],
+                rng_seed,
+                rng_stream: stream[i],
+                rng_word_pos: pos[[i, 0]] as u128 | ((pos[[i, 1]] as u128) << 64),
+            };
+            t.restore(&snap).map_err(to_py)?;
+        }
+        Ok(())
     }
 
     /// Steps taken in each system's episode (B,) uint64.

@@ -159,6 +159,27 @@ impl Chain {
         Ok(())
     }
 
+    /// x of the rear sphere of each swimmer (the chain's configuration with the arm states).
+    pub fn rear_positions(&self) -> &[f64] {
+        &self.rear
+    }
+
+    /// Restores a configuration saved with [`Chain::rear_positions`] and [`Chain::arms`].
+    pub fn set_positions(&mut self, rear: &[f64], extended: &[[bool; 2]]) -> Result<(), SwimmerError> {
+        let n = self.n_swimmers();
+        if rear.len() != n {
+            return Err(SwimmerError::Length { what: "rear positions", got: rear.len(), expected: n });
+        }
+        let mut gaps = vec![0.0; n - 1];
+        for k in 0..n - 1 {
+            let [l1, l2] = extended[k];
+            gaps[k] = rear[k + 1] - rear[k] - self.params.arm_length(l1) - self.params.arm_length(l2);
+        }
+        self.set_state(&gaps, extended)?;
+        self.rear.copy_from_slice(rear);
+        Ok(())
+    }
+
     /// The parameters this chain was built with.
     pub fn params(&self) -> &SwimmerParams {
         &self.params

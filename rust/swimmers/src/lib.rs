@@ -20,4 +20,4 @@ pub use chain::{check_action, Chain, Evaluation, IDLE, TOGGLE_ARM_1, TOGGLE_ARM_
 pub use error::SwimmerError;
 pub use params::{Mobility, SwimmerParams};
 pub use table::{Lookup, StepTable};
-pub use task::{state_dim, Outcome, Task, TaskParams, AGENT_OBS_DIM};
+pub use task::{state_dim, Outcome, Task, TaskParams, TaskSnapshot, AGENT_OBS_DIM};

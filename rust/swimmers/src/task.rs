@@ -137,6 +137,27 @@ pub struct Outcome {
     pub collided: bool,
 }
 
+/// Everything that makes a task's future: restoring it replays the same steps and resets.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TaskSnapshot {
+    /// Rear-sphere x of each swimmer.
+    pub rear: Vec<f64>,
+    /// Arm states.
+    pub extended: Vec<[bool; 2]>,
+    /// Centroid displacements of the last step.
+    pub displacement: Vec<f64>,
+    /// Steps in the episode.
+    pub steps: u64,
+    /// Whether the episode is over.
+    pub over: bool,
+    /// ChaCha8 seed, stream and position in the stream.
+    pub rng_seed: [u8; 32],
+    /// Stream of the generator.
+    pub rng_stream: u64,
+    /// Word position of the generator.
+    pub rng_word_pos: u128,
+}
+
 /// One episode's worth of state: the chain, the step count and the seeded generator.
 #[derive(Clone, Debug)]
 pub struct Task {
@@ -301,6 +322,37 @@ impl Task {
         for k in 0..n - 1 {
             state[2 * n + k] = self.params.normalize_gap(self.chain.gap(k)) as f32;
         }
+    }
+
+    /// The state that decides every later step and reset.
+    pub fn snapshot(&self) -> TaskSnapshot {
+        let n = self.chain.n_swimmers();
+        TaskSnapshot {
+            rear: self.chain.rear_positions().to_vec(),
+            extended: (0..n).map(|k| self.chain.arms(k)).collect(),
+            displacement: self.displacement.clone(),
+            steps: self.steps,
+            over: self.over,
+            rng_seed: self.rng.get_seed(),
+            rng_stream: self.rng.get_stream(),
+            rng_word_pos: self.rng.get_word_pos(),
+        }
+    }
+
+    /// Restores a [`Task::snapshot`] of a task with the same number of swimmers.
+    pub fn restore(&mut self, s: &TaskSnapshot) -> Result<(), SwimmerError> {
+        let n = self.chain.n_swimmers();
+        if s.displacement.len() != n || s.extended.len() != n {
+            return Err(SwimmerError::Length { what: "snapshot", got: s.extended.len(), expected: n });
+        }
+        self.chain.set_positions(&s.rear, &s.extended)?;
+        self.displacement.copy_from_slice(&s.displacement);
+        self.steps = s.steps;
+        self.over = s.over;
+        self.rng = ChaCha8Rng::from_seed(s.rng_seed);
+        self.rng.set_stream(s.rng_stream);
+        self.rng.set_word_pos(s.rng_word_pos);
+        Ok(())
     }
 
     /// The chain being stepped.

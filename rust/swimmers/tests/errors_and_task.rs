@@ -152,3 +152,27 @@ fn batch_equals_a_loop_over_single_systems() {
         }
     }
 }
+
+#[test]
+fn a_restored_snapshot_replays_steps_and_resets() {
+    let mut a = task();
+    for s in 0..37 {
+        if a.is_over() {
+            a.reset(None, None, None).unwrap();
+        }
+        a.step(&[(s % 3) as i64, ((s / 3) % 3) as i64]).unwrap();
+    }
+    let snap = a.snapshot();
+    let mut b = Task::new(SwimmerParams::default(), TaskParams::default(), 2, 777, 3).unwrap();
+    b.restore(&snap).unwrap();
+    assert_eq!(b.snapshot(), snap);
+    for s in 0..3000usize {
+        if a.is_over() {
+            a.reset(None, None, None).unwrap();
+            b.reset(None, None, None).unwrap();
+        }
+        let act = [(s * 7 % 3) as i64, (s * 5 / 3 % 3) as i64];
+        assert_eq!(a.step(&act).unwrap(), b.step(&act).unwrap());
+        assert_eq!(a.chain().rear_positions(), b.chain().rear_positions());
+    }
+}

@@ -1,0 +1,170 @@
+"""Evaluation of a policy as in the paper: a replay from all arms extended at d = 20.
+
+    python -m marl.evaluate RUN_DIR [--deterministic] [--steps N] [--checkpoint best.pt]
+
+prints JSON with the pair's mean displacement per step, its ratio to a lone N-G swimmer, the
+gap range over the last quarter, the detected stages (approach until the gap pattern repeats
+for 5 gait cycles, then synchronization, with the step of the switch) and the lag between the
+swimmers' strokes (SPEC.md's convention: the front lags the back by k when
+a_front(t) = a_back(t - k)). Decentralized policies act per swimmer from their own
+observations. The reward is always the paper's (Eq. 4).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from marl.config import SwimmerConfig
+from marl.strokes import lag_between, single_swimmer_speed
+from marl.torchrl_env import GROUP, SwimmerEnv
+
+PAPER_GAP = 20.0
+
+
+def paper_start(n_swimmers: int) -> dict:
+    """The paper's evaluation start: every arm extended, every gap 20."""
+    return {"gaps": [PAPER_GAP] * (n_swimmers - 1), "extended": [[True, True]] * n_swimmers}
+
+
+def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: bool, batch: int = 1, seed: int = 0) -> dict:
+    """Runs `batch` episodes of at most `steps` steps from the paper's start. Returns arrays
+    over time: reward (T, B), displacement (T, B, N), gaps (T+1, B, N-1), arms (T+1, B, N, 2),
+    alive (T, B) (False after an episode's end), and ended (B,): the episode ended (terminated
+    or truncated) within the budget."""
+    env = SwimmerEnv(batch_size=batch, seed=seed, joint_action=(mode == "centralized"), **_env_kwargs(config))
+    n = config.n_swimmers
+    start = paper_start(n)
+    td = env.reset_to(**start)
+    rewards, disps, alive = [], [], []
+    gaps, arms = [env.gaps().copy()], [_arms(td, n)]
+    live = np.ones(batch, bool)
+    ended = np.zeros(batch, bool)
+    kind = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    with torch.no_grad(), set_exploration_type(kind):
+        for _ in range(steps):
+            td = actor(td)
+            out = env.step(td)["next"]
+            rewards.append(np.where(live, out["reward"][:, 0].numpy(), 0.0))
+            disps.append(out["displacement"].numpy() * live[:, None])
+            alive.append(live.copy())
+            gaps.append(env.gaps().copy())
+            arms.append(_arms(out, n))
+            done = out["done"][:, 0].numpy()
+            ended |= done & live
+            live &= ~done
+            if not live.any():
+                break
+            if done.any():
+                # Finished systems start over so the others can go on; `alive` masks them.
+                for i in np.flatnonzero(done):
+                    env._kernel.reset_one(int(i), **start)
+                out = env._reset_output()
+            td = out
+    return {
+        "reward": np.array(rewards),
+        "displacement": np.array(disps),
+        "gaps": np.array(gaps),
+        "arms": np.array(arms),
+        "alive": np.array(alive),
+        "ended": ended,
+    }
+
+
+def _env_kwargs(config: SwimmerConfig) -> dict:
+    import dataclasses
+
+    return dataclasses.asdict(config)
+
+
+def _arms(td, n: int) -> np.ndarray:
+    return td["state"][:, : 2 * n].numpy().reshape(-1, n, 2) > 0.5
+
+
+def detect_stages(arms: np.ndarray, gaps: np.ndarray, cycles: int = 5, max_period: int = 16, tol: float = 1e-3) -> dict:
+    """Approach until the pattern of arm states and gaps repeats with some period P for
+    `cycles` periods in a row, then synchronization. `arms` (T, N, 2), `gaps` (T, N-1)."""
+    T = len(gaps)
+    best = None
+    for p in range(1, max_period + 1):
+        if T < (cycles + 1) * p:
+            break
+        same = np.all(arms[p:] == arms[:-p], axis=(1, 2)) & np.all(np.abs(gaps[p:] - gaps[:-p]) < tol, axis=1)
+        run = cycles * p
+        if len(same) < run:
+            continue
+        window = np.convolve(same.astype(int), np.ones(run, int), "valid")
+        hits = np.flatnonzero(window == run)
+        if hits.size and (best is None or hits[0] < best[0]):
+            best = (int(hits[0]), p)
+    if best is None:
+        return {"switch_step": None, "gait_period": None, "stages": [{"name": "approach", "start": 0, "end": T - 1}]}
+    t, p = best
+    stages = ([{"name": "approach", "start": 0, "end": t}] if t > 0 else []) + [
+        {"name": "synchronization", "start": t, "end": T - 1}
+    ]
+    return {"switch_step": t, "gait_period": p, "stages": stages}
+
+
+def summarize(trace: dict, config: SwimmerConfig) -> dict:
+    """The evaluation numbers of the first episode of a `rollout` trace."""
+    alive = trace["alive"][:, 0]
+    steps = int(alive.sum())
+    n = config.n_swimmers
+    disp = trace["displacement"][:steps, 0]
+    gaps = trace["gaps"][: steps + 1, 0]
+    arms = trace["arms"][: steps + 1, 0]
+    kernel = {k: getattr(config, k) for k in ("radius", "arm_extended", "arm_contracted", "viscosity", "mobility", "substeps")}
+    v_single = single_swimmer_speed(**kernel)
+    mean = float(disp.mean(axis=1).sum() / max(steps, 1))
+    q = slice(3 * (steps + 1) // 4, steps + 1)
+    out = {
+        "steps": steps,
+        "ended_early": bool(trace["ended"][0]),
+        "return": float(trace["reward"][:steps, 0].sum()),
+        "mean_displacement_per_step": mean,
+        "single_displacement_per_step": v_single,
+        "ratio_to_single": mean / v_single,
+        "gap_min": float(gaps[q].min()) if n > 1 else None,
+        "gap_max": float(gaps[q].max()) if n > 1 else None,
+    }
+    out.update(detect_stages(arms, gaps))
+    if n > 1:
+        lags = [lag_between(arms[q, k], arms[q, k + 1]) for k in range(n - 1)]
+        out["lag"] = lags[0] if n == 2 else lags
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from marl.train import load_policy  # the training module knows how runs are stored
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--deterministic", action="store_true", help="take the most likely action (default: sample)")
+    ap.add_argument("--steps", type=int, default=16384, help="steps of the replay (default: one episode, 16384)")
+    ap.add_argument("--checkpoint", default="best.pt", help="checkpoint file in RUN_DIR (default best.pt)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the stochastic replay")
+    args = ap.parse_args(argv)
+    if args.steps < 8:
+        ap.error(f"--steps must be >= 8, got {args.steps}")
+    path = args.run_dir / args.checkpoint
+    if not path.is_file():
+        ap.error(f"no checkpoint at {path}")
+    torch.manual_seed(args.seed)
+    actor, mode, config = load_policy(path)
+    trace = rollout(actor, mode, config, args.steps, args.deterministic, seed=args.seed)
+    result = {"run": str(args.run_dir), "checkpoint": args.checkpoint, "mode": mode, "deterministic": args.deterministic}
+    result.update(summarize(trace, config))
+    json.dump(result, sys.stdout, indent=2)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,136 @@
+"""Actor and critic networks of the three training modes, built from TorchRL modules.
+
+- ``centralized`` (the paper): one actor MLP on the joint ``"state"`` with 3^N - 1 logits
+  (the joint actions of `marl.joint`), one critic MLP on ``"state"``.
+- ``ctde``: per-swimmer actors (`MultiAgentMLP`, decentralized, own parameters) on
+  ``("swimmer", "observation")`` with 3 logits each; a centralized critic on ``"state"``
+  whose value every swimmer shares.
+- ``ippo``: per-swimmer actors as in ctde and per-swimmer critics on their own observation.
+
+Hidden layers are the paper's 128, 128, 64 with tanh unless the config says otherwise.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import MLP, MultiAgentMLP, ProbabilisticActor, ValueOperator
+
+from marl import joint
+from marl.env import AGENT_OBS_DIM
+from marl.torchrl_env import GROUP
+
+MODES = ("centralized", "ctde", "ippo")
+
+
+class GapFeatures(nn.Module):
+    """Appends radial-basis features of the gaps to an observation.
+
+    The raw gap is scaled over [d_lower, d_upper], so the band of about 6 to 9 where the
+    cooperative gait lives spans a twentieth of the input. Gaussians of width `width` (in
+    radii) centred every `width` radii from d_lower let the networks resolve it.
+    """
+
+    def __init__(self, gap_columns: list[int], d_lower: float, d_upper: float, centres: int = 12, width: float = 1.0):
+        super().__init__()
+        self.register_buffer("cols", torch.tensor(gap_columns, dtype=torch.long))
+        self.register_buffer("centres", d_lower + width * (0.5 + torch.arange(centres, dtype=torch.float32)))
+        self.d_lower, self.span, self.width = d_lower, d_upper - d_lower, width
+        self.n_out = len(gap_columns) * centres
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        d = self.d_lower + self.span * x[..., self.cols]
+        rbf = torch.exp(-0.5 * ((d.unsqueeze(-1) - self.centres) / self.width) ** 2)
+        return torch.cat([x, rbf.flatten(-2)], dim=-1)
+
+
+class _SharedValue(nn.Module):
+    """A value of the joint state handed to every swimmer: (..., S) -> (..., N, 1)."""
+
+    def __init__(self, net: nn.Module, n_agents: int):
+        super().__init__()
+        self.net, self.n_agents = net, n_agents
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        v = self.net(state)
+        return v.unsqueeze(-2).expand(*v.shape[:-1], self.n_agents, 1)
+
+
+def _encoder(kind: str, gap_columns: list[int], d_lower: float, d_upper: float) -> tuple[nn.Module, int]:
+    if kind == "raw":
+        return nn.Identity(), 0
+    if kind == "rbf":
+        f = GapFeatures(gap_columns, d_lower, d_upper)
+        return f, f.n_out
+    raise ValueError(f"obs_encoding must be 'raw' or 'rbf', got {kind!r}")
+
+
+def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str, d_lower: float, d_upper: float):
+    """Returns (actor, critic): a `ProbabilisticActor` and a value `TensorDictModule`."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    n = n_swimmers
+    state_dim = 3 * n - 1
+    cells = list(hidden)
+    state_gaps = list(range(2 * n, 3 * n - 1))
+    obs_gaps = [2, 3]
+    # The agent observations of the actors (and ippo critics).
+    agent_enc, agent_extra = _encoder(obs_encoding, obs_gaps, d_lower, d_upper)
+    state_enc, state_extra = _encoder(obs_encoding, state_gaps, d_lower, d_upper)
+    if mode == "centralized":
+        net = nn.Sequential(
+            state_enc,
+            MLP(in_features=state_dim + state_extra, out_features=joint.n_joint_actions(n), num_cells=cells, activation_class=nn.Tanh),
+        )
+        actor_module = TensorDictModule(net, in_keys=["state"], out_keys=["logits"])
+        actor = ProbabilisticActor(
+            actor_module,
+            in_keys=["logits"],
+            out_keys=["action"],
+            distribution_class=torch.distributions.Categorical,
+            return_log_prob=True,
+        )
+    else:
+        net = nn.Sequential(
+            agent_enc,
+            MultiAgentMLP(
+                n_agent_inputs=AGENT_OBS_DIM + agent_extra,
+                n_agent_outputs=3,
+                n_agents=n,
+                centralized=False,
+                share_params=False,
+                num_cells=cells,
+                activation_class=nn.Tanh,
+            ),
+        )
+        actor_module = TensorDictModule(net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "logits")])
+        actor = ProbabilisticActor(
+            actor_module,
+            in_keys={"logits": (GROUP, "logits")},
+            out_keys=[(GROUP, "action")],
+            distribution_class=torch.distributions.Categorical,
+            return_log_prob=True,
+            log_prob_key=(GROUP, "action_log_prob"),
+        )
+    if mode == "centralized":
+        net = nn.Sequential(state_enc, MLP(in_features=state_dim + state_extra, out_features=1, num_cells=cells, activation_class=nn.Tanh))
+        critic = ValueOperator(net, in_keys=["state"])
+    elif mode == "ctde":
+        net = nn.Sequential(state_enc, MLP(in_features=state_dim + state_extra, out_features=1, num_cells=cells, activation_class=nn.Tanh))
+        critic = TensorDictModule(_SharedValue(net, n), in_keys=["state"], out_keys=[(GROUP, "state_value")])
+    else:
+        net = nn.Sequential(
+            agent_enc,
+            MultiAgentMLP(
+                n_agent_inputs=AGENT_OBS_DIM + agent_extra,
+                n_agent_outputs=1,
+                n_agents=n,
+                centralized=False,
+                share_params=False,
+                num_cells=cells,
+                activation_class=nn.Tanh,
+            ),
+        )
+        critic = TensorDictModule(net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")])
+    return actor, critic

@@ -1,0 +1,500 @@
+"""PPO for the swimmer task: the paper's centralized agent, CTDE (MAPPO) and IPPO.
+
+    python -m marl.train --mode centralized            # the paper's agent (joint actions)
+    python -m marl.train --mode ctde                   # per-swimmer actors, critic on the joint state
+    python -m marl.train --mode ippo                   # per-swimmer actors and critics
+    python -m marl.train --preset paper ...            # exactly Table 1 of the paper
+    python -m marl.train --resume RUN_DIR [--total-steps N]
+
+Every `TrainConfig` field is a flag (``--learning-rate 3e-4``, ``--hidden 128,128,64``, ...).
+A run folder (``--out``, default ``runs/<mode>-<timestamp>``) holds config.json, metrics.csv,
+eval.csv, TensorBoard events under tb/, last.pt (everything needed to resume) and best.pt (the
+best evaluated policy), each written atomically. The loop is TorchRL's: a `Collector` over
+the batched Rust env, GAE under no_grad, epochs x minibatches of `ClipPPOLoss` (centralized)
+or `MAPPOLoss` / `IPPOLoss`, a clipped Adam step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import io
+import json
+import math
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torchrl.collectors import Collector
+from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
+
+from marl import models
+from marl.config import SwimmerConfig
+from marl.evaluate import rollout, summarize
+from marl.io import atomic_write_bytes, atomic_write_text
+from marl.torchrl_env import GROUP, SwimmerEnv
+
+
+@dataclass
+class TrainConfig:
+    """Everything a run depends on. Defaults are this project's preset ("default"); the
+    paper's Table 1 is ``--preset paper``."""
+
+    mode: str = "centralized"
+    """centralized (joint actions, the paper), ctde (MAPPO) or ippo."""
+    preset: str = "default"
+    """default or paper: the base values that explicit flags then override."""
+    total_steps: int = 10_000_000
+    """Environment steps (frames) of the run."""
+    seed: int = 0
+    """Seeds torch and the environments."""
+    device: str = "cpu"
+    """cpu or cuda (the networks; the physics runs on the CPU)."""
+    n_swimmers: int = 2
+    """Swimmers per system."""
+    learning_rate: float = 1e-4
+    """Adam step size (Table 1)."""
+    steps_per_update: int = 16384
+    """Environment steps collected per PPO update (Table 1)."""
+    minibatch_size: int = 256
+    """Samples per gradient step (Table 1)."""
+    epochs: int = 10
+    """Passes over each batch (Table 1)."""
+    gamma: float = 0.9997
+    """Discount (Table 1)."""
+    clip_coef: float = 0.2
+    """PPO ratio clip (Table 1)."""
+    hidden: tuple = (128, 128, 64)
+    """Hidden layers of the actor and of the critic (Table 1)."""
+    gae_lambda: float = 0.95
+    """GAE lambda (not in Table 1; Stable-Baselines3's default)."""
+    ent_coef: float = 0.0
+    """Entropy bonus weight (not in Table 1; SB3's default)."""
+    vf_coef: float = 0.5
+    """Critic loss weight (SB3's default)."""
+    max_grad_norm: float = 0.5
+    """Gradient norm clip (SB3's default)."""
+    n_envs: int = 64
+    """Systems stepped in parallel; steps_per_update / n_envs steps each per update."""
+    obs_encoding: str = "raw"
+    """raw (the env's observation) or rbf (plus radial-basis features of the gaps)."""
+    reset_gap_low: float = 6.0
+    """Random resets draw gaps from [reset_gap_low, reset_gap_high)."""
+    reset_gap_high: float = 30.0
+    """Upper end of the reset gaps."""
+    eval_every: int = 200_000
+    """Environment steps between evaluations (the paper: 2e5)."""
+    eval_steps: int = 4096
+    """Steps of each evaluation replay from the paper's start."""
+    eval_episodes: int = 8
+    """Stochastic evaluation replays (run as one batch)."""
+
+
+PRESETS = {
+    # Table 1 of the paper as far as it goes; one environment as in a plain PPO script.
+    "paper": {"n_envs": 1, "obs_encoding": "raw", "ent_coef": 0.0},
+    "default": {},
+}
+
+# Settings that describe how much to run rather than what is learned: a resumed run may change them.
+RESUMABLE = {"total_steps", "device"}
+
+
+def _fields():
+    return {f.name: f for f in dataclasses.fields(TrainConfig)}
+
+
+def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path | None, Path | None]:
+    ap = argparse.ArgumentParser(prog="python -m marl.train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=None, help="run folder (default runs/<mode>-<timestamp>)")
+    ap.add_argument("--resume", type=Path, default=None, help="continue the run in this folder")
+    for name, f in _fields().items():
+        flag = "--" + name.replace("_", "-")
+        doc = (f.metadata or {}).get("doc", "")
+        ap.add_argument(flag, dest=name, default=None, help=f"{_docs().get(name, doc)} (default {f.default!r})")
+    args = ap.parse_args(argv)
+    given = {k: v for k, v in vars(args).items() if k in _fields() and v is not None}
+    try:
+        if args.resume is not None:
+            saved = json.loads((args.resume / "config.json").read_text())
+            cfg = TrainConfig(**{k: (tuple(v) if k == "hidden" else v) for k, v in saved.items()})
+            bad = sorted(set(given) - RESUMABLE)
+            if bad:
+                raise ValueError(f"a resumed run keeps its settings; only {sorted(RESUMABLE)} may change, got {bad}")
+            cfg = dataclasses.replace(cfg, **{k: _convert(k, v) for k, v in given.items()})
+        else:
+            preset = given.get("preset", "default")
+            if preset not in PRESETS:
+                raise ValueError(f"--preset must be one of {sorted(PRESETS)}, got {preset!r}")
+            base = {k: v for k, v in PRESETS[preset].items()}
+            base.update({k: _convert(k, v) for k, v in given.items()})
+            cfg = TrainConfig(**base)
+        validate(cfg)
+    except FileNotFoundError as e:
+        ap.error(f"--resume {args.resume}: {e.strerror}: {e.filename}")
+    except ValueError as e:
+        ap.error(str(e))
+    return cfg, args.out, args.resume
+
+
+def _docs() -> dict:
+    """Field docstrings (the string literal under each field) for --help."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(TrainConfig))
+    body = tree.body[0].body
+    docs = {}
+    for a, b in zip(body, body[1:]):
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
+            docs[a.target.id] = b.value.value
+    return docs
+
+
+def _convert(name: str, value):
+    f = _fields()[name]
+    kind = type(f.default)
+    if not isinstance(value, str):
+        return value
+    try:
+        if name == "hidden":
+            return tuple(int(v) for v in value.split(","))
+        if kind is int:
+            v = float(value)
+            if not v.is_integer():
+                raise ValueError
+            return int(v)
+        if kind is float:
+            return float(value)
+    except ValueError:
+        raise ValueError(f"--{name.replace('_', '-')} expects {'integers like 128,128,64' if name == 'hidden' else kind.__name__}, got {value!r}") from None
+    return value
+
+
+def validate(cfg: TrainConfig) -> None:
+    """Raises ValueError naming the first bad setting."""
+    if cfg.mode not in models.MODES:
+        raise ValueError(f"--mode must be one of {list(models.MODES)}, got {cfg.mode!r}")
+    for name in ("total_steps", "steps_per_update", "minibatch_size", "epochs", "n_envs", "n_swimmers", "eval_every", "eval_steps", "eval_episodes"):
+        v = getattr(cfg, name)
+        if not isinstance(v, int) or v < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {v!r}")
+    if cfg.n_swimmers < 2:
+        raise ValueError(f"--n-swimmers must be >= 2 for a cooperative task, got {cfg.n_swimmers}")
+    if cfg.steps_per_update % cfg.n_envs:
+        raise ValueError(f"--steps-per-update ({cfg.steps_per_update}) must be a multiple of --n-envs ({cfg.n_envs})")
+    if cfg.minibatch_size > cfg.steps_per_update:
+        raise ValueError(f"--minibatch-size ({cfg.minibatch_size}) exceeds --steps-per-update ({cfg.steps_per_update})")
+    for name, lo, hi in (("learning_rate", 0, math.inf), ("gamma", 0, 1), ("gae_lambda", 0, 1), ("clip_coef", 0, math.inf), ("max_grad_norm", 0, math.inf)):
+        v = getattr(cfg, name)
+        if not (lo < v <= hi) or not math.isfinite(v):
+            raise ValueError(f"--{name.replace('_', '-')} must lie in ({lo}, {hi}], got {v!r}")
+    for name in ("ent_coef", "vf_coef"):
+        v = getattr(cfg, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be a finite number >= 0, got {v!r}")
+    if not cfg.hidden or any(h < 1 for h in cfg.hidden):
+        raise ValueError(f"--hidden must list positive layer sizes, got {cfg.hidden!r}")
+    if cfg.obs_encoding not in ("raw", "rbf"):
+        raise ValueError(f"--obs-encoding must be 'raw' or 'rbf', got {cfg.obs_encoding!r}")
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"--device {cfg.device}: no CUDA device is available here")
+    if not (cfg.device == "cpu" or cfg.device.startswith("cuda")):
+        raise ValueError(f"--device must be cpu or cuda[:N], got {cfg.device!r}")
+    swimmer_config(cfg)  # the env settings are checked by the core
+
+
+def swimmer_config(cfg: TrainConfig) -> SwimmerConfig:
+    """The environment of a run: the paper's task, with the run's reset range."""
+    sc = SwimmerConfig(n_swimmers=cfg.n_swimmers, reset_gap_low=cfg.reset_gap_low, reset_gap_high=cfg.reset_gap_high)
+    sc.task_batch(1, 0)  # raises ValueError on inconsistent settings
+    return sc
+
+
+def build_loss(cfg: TrainConfig, actor, critic):
+    # functional=False: the networks are used as they are (no parameter swapping), which
+    # halves the cost of a minibatch of these small networks.
+    common = dict(
+        clip_epsilon=cfg.clip_coef,
+        entropy_coeff=cfg.ent_coef,
+        critic_coeff=cfg.vf_coef,
+        loss_critic_type="l2",
+        normalize_advantage=True,
+        functional=False,
+    )
+    if cfg.mode == "centralized":
+        loss = ClipPPOLoss(actor, critic, **common)
+        loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
+    else:
+        cls = MAPPOLoss if cfg.mode == "ctde" else IPPOLoss
+        loss = cls(actor, critic, **common)
+        loss.set_keys(
+            action=(GROUP, "action"),
+            sample_log_prob=(GROUP, "action_log_prob"),
+            value=(GROUP, "state_value"),
+            reward=(GROUP, "reward"),
+            done=(GROUP, "done"),
+            terminated=(GROUP, "terminated"),
+        )
+        loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
+    return loss
+
+
+class EpisodeTracker:
+    """Returns of finished training episodes; the moving average of the last 100 is the
+    paper's learning curve (Fig. S1)."""
+
+    def __init__(self, n_envs: int):
+        self.running = torch.zeros(n_envs, dtype=torch.float64)
+        self.last = deque(maxlen=100)
+        self.count = 0
+        self.collisions = 0
+
+    def update(self, data, mode: str) -> None:
+        reward = data["next", "reward"][..., 0].double()  # [B, T]
+        done = data["next", "done"][..., 0]
+        terminated = data["next", "terminated"][..., 0]
+        for t in range(reward.shape[1]):
+            self.running += reward[:, t]
+            ended = done[:, t]
+            if ended.any():
+                for i in torch.nonzero(ended).flatten().tolist():
+                    self.last.append(float(self.running[i]))
+                    self.count += 1
+                self.collisions += int((terminated[:, t] & (reward[:, t] <= -1.0 + 1e-9)).sum())
+                self.running[ended] = 0.0
+
+    def state_dict(self) -> dict:
+        return {"running": self.running.clone(), "last": list(self.last), "count": self.count, "collisions": self.collisions}
+
+    def load_state_dict(self, s: dict) -> None:
+        self.running = s["running"].clone()
+        self.last = deque(s["last"], maxlen=100)
+        self.count, self.collisions = s["count"], s["collisions"]
+
+    def moving_average(self) -> float:
+        return float(np.mean(self.last)) if self.last else float("nan")
+
+
+def evaluate_policy(actor, cfg: TrainConfig, sc: SwimmerConfig, index: int) -> dict:
+    """Deterministic and stochastic replays from the paper's start, on their own RNG so that
+    evaluating does not change the training run."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed * 100_003 + index)
+        det = summarize(rollout(actor, cfg.mode, sc, cfg.eval_steps, True), sc)
+        sto = rollout(actor, cfg.mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
+    returns = sto["reward"].sum(0)
+    ratios = sto["displacement"].mean(-1).sum(0) / np.maximum(sto["alive"].sum(0), 1) / det["single_displacement_per_step"]
+    return {
+        "det_return": det["return"],
+        "det_ratio_to_single": det["ratio_to_single"],
+        "det_gap_min": det["gap_min"],
+        "det_gap_max": det["gap_max"],
+        "det_lag": det.get("lag"),
+        "det_switch_step": det["switch_step"],
+        "det_steps": det["steps"],
+        "stoch_return_mean": float(returns.mean()),
+        "stoch_ratio_mean": float(ratios.mean()),
+    }
+
+
+def _save(path: Path, obj) -> None:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    if not rows:
+        return
+    keys = list(rows[0])
+    for r in rows[1:]:
+        keys += [k for k in r if k not in keys]
+    out = io.StringIO()
+    w = csv.DictWriter(out, fieldnames=keys)
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(path, out.getvalue())
+
+
+def load_policy(path: Path):
+    """(actor, mode, SwimmerConfig) from a best.pt or last.pt of a run."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    cfg = TrainConfig(**{k: (tuple(v) if k == "hidden" else v) for k, v in ck["config"].items()})
+    sc = swimmer_config(cfg)
+    actor, _ = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper)
+    actor.load_state_dict(ck["actor"])
+    actor.eval()
+    return actor, cfg.mode, sc
+
+
+def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> dict:
+    """Runs (or continues) one training run in `run_dir`; returns the last metrics row."""
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm import tqdm
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    device = torch.device(cfg.device)
+    sc = swimmer_config(cfg)
+    torch.manual_seed(cfg.seed)
+    env_kwargs = {k: v for k, v in dataclasses.asdict(sc).items()}
+    env = SwimmerEnv(batch_size=cfg.n_envs, seed=cfg.seed, joint_action=(cfg.mode == "centralized"), **env_kwargs)
+    actor, critic = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper)
+    actor, critic = actor.to(device), critic.to(device)
+    loss = build_loss(cfg, actor, critic).to(device)
+    params = list(loss.parameters())
+    # The loss reads these from a minibatch once advantages are in (no "next" entries).
+    ks = loss.tensor_keys
+    minibatch_keys = [k for k in loss.in_keys if not (isinstance(k, tuple) and k[0] == "next")]
+    minibatch_keys += [ks.advantage, ks.value_target, ks.value]
+    optim = torch.optim.Adam(params, lr=cfg.learning_rate, foreach=True)
+    tracker = EpisodeTracker(cfg.n_envs)
+    metrics, evals = [], []
+    frames, updates, best, elapsed = 0, 0, -math.inf, 0.0
+    ck = None
+    if resume:
+        ck = torch.load(run_dir / "last.pt", map_location=device, weights_only=False)
+        actor.load_state_dict(ck["actor"])
+        critic.load_state_dict(ck["critic"])
+        optim.load_state_dict(ck["optim"])
+        tracker.load_state_dict(ck["tracker"])
+        frames, updates, best, elapsed = ck["frames"], ck["updates"], ck["best"], ck["elapsed"]
+        metrics, evals = ck["metrics"], ck["evals"]
+        env.restore_on_next_reset(ck["env"])
+    else:
+        atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+    remaining = cfg.total_steps - frames
+    if remaining <= 0:
+        return metrics[-1] if metrics else {}
+    collector = Collector(
+        env, actor, frames_per_batch=cfg.steps_per_update, total_frames=-1, device=device, auto_register_policy_transforms=False
+    )
+    if ck is not None:
+        torch.set_rng_state(ck["torch_rng"])
+    writer = SummaryWriter(str(run_dir / "tb"), purge_step=frames if resume else None)
+    bar = tqdm(total=cfg.total_steps, initial=frames, unit="step", disable=not progress, dynamic_ncols=True)
+    n_updates = math.ceil(cfg.total_steps / cfg.steps_per_update)
+    last_row: dict = metrics[-1] if metrics else {}
+    try:
+        t_batch = time.perf_counter()
+        for data in collector:
+            t_collect = time.perf_counter() - t_batch
+            t0 = time.perf_counter()
+            tracker.update(data, cfg.mode)
+            with torch.no_grad():
+                loss.value_estimator(data)
+            # Only what the loss reads travels into the minibatches.
+            flat = data.reshape(-1).select(*minibatch_keys, strict=False)
+            stats = []
+            for _ in range(cfg.epochs):
+                perm = torch.randperm(flat.shape[0], device=device)
+                for start in range(0, flat.shape[0] - cfg.minibatch_size + 1, cfg.minibatch_size):
+                    mb = flat[perm[start : start + cfg.minibatch_size]]
+                    out = loss(mb)
+                    total = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", torch.zeros((), device=device))
+                    optim.zero_grad()
+                    total.backward()
+                    torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, foreach=True)
+                    optim.step()
+                    stats.append(out.detach())
+            frames += flat.shape[0]
+            updates += 1
+            t_train = time.perf_counter() - t0
+            elapsed += t_collect + t_train
+            s = torch.stack(stats)
+            mean = lambda k: float(s[k].float().mean()) if k in s.keys() else float("nan")
+            row = {
+                "frames": frames,
+                "updates": updates,
+                "time_s": round(elapsed, 3),
+                "perf/env_steps_per_s": flat.shape[0] / (t_collect + t_train),
+                "perf/collect_steps_per_s": flat.shape[0] / max(t_collect, 1e-9),
+                "charts/episodic_reward_ma100": tracker.moving_average(),
+                "charts/episodes": tracker.count,
+                "charts/collisions": tracker.collisions,
+                "losses/policy": mean("loss_objective"),
+                "losses/value": mean("loss_critic"),
+                "losses/entropy": mean("entropy"),
+                "losses/approx_kl": mean("kl_approx"),
+                "losses/clip_fraction": mean("clip_fraction"),
+                "losses/explained_variance": mean("explained_variance"),
+            }
+            prev_evals = (frames - flat.shape[0]) // cfg.eval_every
+            if frames // cfg.eval_every > prev_evals or frames >= cfg.total_steps:
+                ev = evaluate_policy(actor, cfg, sc, len(evals))
+                ev = {"frames": frames, **ev}
+                evals.append(ev)
+                score = ev["det_return"]
+                if score > best:
+                    best = score
+                    _save(run_dir / "best.pt", {"config": dataclasses.asdict(cfg), "actor": actor.state_dict(), "frames": frames, "eval": ev})
+                for k, v in ev.items():
+                    if k != "frames" and isinstance(v, (int, float)) and v is not None:
+                        writer.add_scalar(f"eval/{k}", v, frames)
+                bar.set_postfix(ratio=f"{ev['det_ratio_to_single']:.3f}", lag=ev["det_lag"], refresh=False)
+                _write_csv(run_dir / "eval.csv", evals)
+            for k, v in row.items():
+                if "/" in k:
+                    writer.add_scalar(k, v, frames)
+            metrics.append(row)
+            last_row = row
+            _write_csv(run_dir / "metrics.csv", metrics)
+            _save(
+                run_dir / "last.pt",
+                {
+                    "config": dataclasses.asdict(cfg),
+                    "actor": actor.state_dict(),
+                    "critic": critic.state_dict(),
+                    "optim": optim.state_dict(),
+                    "tracker": tracker.state_dict(),
+                    "env": env.kernel_state(),
+                    "torch_rng": torch.get_rng_state(),
+                    "frames": frames,
+                    "updates": updates,
+                    "best": best,
+                    "elapsed": elapsed,
+                    "metrics": metrics,
+                    "evals": evals,
+                },
+            )
+            writer.flush()
+            bar.update(flat.shape[0])
+            bar.set_description(f"{cfg.mode} {updates}/{n_updates} {row['perf/env_steps_per_s']:.0f} steps/s")
+            if frames >= cfg.total_steps:
+                break
+            t_batch = time.perf_counter()
+    except KeyboardInterrupt:
+        print(f"\ninterrupted at {frames} steps; continue with: python -m marl.train --resume {run_dir}", file=sys.stderr)
+    finally:
+        bar.close()
+        writer.close()
+        collector.shutdown()
+    return last_row
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg, out, resume = parse_args(argv)
+    if resume is not None:
+        run_dir = resume
+        if not (run_dir / "last.pt").is_file():
+            print(f"error: {run_dir} has no last.pt to resume from", file=sys.stderr)
+            return 2
+    else:
+        run_dir = out or Path("runs") / f"{cfg.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
+        if (run_dir / "last.pt").exists():
+            print(f"error: {run_dir} already holds a run; use --resume {run_dir} or another --out", file=sys.stderr)
+            return 2
+    print(f"run folder: {run_dir}", file=sys.stderr)
+    row = train(cfg, run_dir, resume=resume is not None)
+    print(json.dumps({"run_dir": str(run_dir), **row}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
