@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torchrl.collectors import Collector
+from torchrl.envs import RewardScaling, TransformedEnv
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
@@ -82,8 +83,15 @@ class TrainConfig:
     """Gradient norm clip (SB3's default)."""
     n_envs: int = 64
     """Systems stepped in parallel; steps_per_update / n_envs steps each per update."""
-    obs_encoding: str = "raw"
+    obs_encoding: str = "rbf"
     """raw (the env's observation) or rbf (plus radial-basis features of the gaps)."""
+    reward_scale: float = 0.05
+    """Training rewards are multiplied by this (TorchRL's RewardScaling); returns of ~300 in
+    the paper's units otherwise swamp the critic. Evaluation always uses the paper's reward."""
+    train_episode_steps: int = 1024
+    """Training episodes are truncated (bootstrapped, not terminated) after this many steps
+    so that the random resets keep visiting every gap; the task and its evaluation keep the
+    paper's 16,384. A truncation that bootstraps leaves the optimal policy unchanged."""
     reset_gap_low: float = 6.0
     """Random resets draw gaps from [reset_gap_low, reset_gap_high)."""
     reset_gap_high: float = 30.0
@@ -98,7 +106,7 @@ class TrainConfig:
 
 PRESETS = {
     # Table 1 of the paper as far as it goes; one environment as in a plain PPO script.
-    "paper": {"n_envs": 1, "obs_encoding": "raw", "ent_coef": 0.0},
+    "paper": {"n_envs": 1, "obs_encoding": "raw", "reward_scale": 1.0, "train_episode_steps": 16384},
     "default": {},
 }
 
@@ -181,7 +189,7 @@ def validate(cfg: TrainConfig) -> None:
     """Raises ValueError naming the first bad setting."""
     if cfg.mode not in models.MODES:
         raise ValueError(f"--mode must be one of {list(models.MODES)}, got {cfg.mode!r}")
-    for name in ("total_steps", "steps_per_update", "minibatch_size", "epochs", "n_envs", "n_swimmers", "eval_every", "eval_steps", "eval_episodes"):
+    for name in ("total_steps", "steps_per_update", "minibatch_size", "epochs", "n_envs", "n_swimmers", "eval_every", "eval_steps", "eval_episodes", "train_episode_steps"):
         v = getattr(cfg, name)
         if not isinstance(v, int) or v < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {v!r}")
@@ -195,6 +203,8 @@ def validate(cfg: TrainConfig) -> None:
         v = getattr(cfg, name)
         if not (lo < v <= hi) or not math.isfinite(v):
             raise ValueError(f"--{name.replace('_', '-')} must lie in ({lo}, {hi}], got {v!r}")
+    if not (math.isfinite(cfg.reward_scale) and cfg.reward_scale > 0):
+        raise ValueError(f"--reward-scale must be a positive number, got {cfg.reward_scale!r}")
     for name in ("ent_coef", "vf_coef"):
         v = getattr(cfg, name)
         if not (math.isfinite(v) and v >= 0):
@@ -247,17 +257,19 @@ def build_loss(cfg: TrainConfig, actor, critic):
 
 
 class EpisodeTracker:
-    """Returns of finished training episodes; the moving average of the last 100 is the
-    paper's learning curve (Fig. S1)."""
+    """Returns (in the paper's units) of finished training episodes; the moving average of
+    the last 100 is the paper's learning curve (Fig. S1). Also counts terminations (episodes
+    ended at a gap bound or in contact)."""
 
-    def __init__(self, n_envs: int):
+    def __init__(self, n_envs: int, reward_scale: float):
+        self.scale = reward_scale
         self.running = torch.zeros(n_envs, dtype=torch.float64)
         self.last = deque(maxlen=100)
         self.count = 0
-        self.collisions = 0
+        self.terminations = 0
 
     def update(self, data, mode: str) -> None:
-        reward = data["next", "reward"][..., 0].double()  # [B, T]
+        reward = data["next", "reward"][..., 0].double() / self.scale  # [B, T], the paper's units
         done = data["next", "done"][..., 0]
         terminated = data["next", "terminated"][..., 0]
         for t in range(reward.shape[1]):
@@ -267,16 +279,16 @@ class EpisodeTracker:
                 for i in torch.nonzero(ended).flatten().tolist():
                     self.last.append(float(self.running[i]))
                     self.count += 1
-                self.collisions += int((terminated[:, t] & (reward[:, t] <= -1.0 + 1e-9)).sum())
+                self.terminations += int(terminated[:, t].sum())
                 self.running[ended] = 0.0
 
     def state_dict(self) -> dict:
-        return {"running": self.running.clone(), "last": list(self.last), "count": self.count, "collisions": self.collisions}
+        return {"running": self.running.clone(), "last": list(self.last), "count": self.count, "terminations": self.terminations}
 
     def load_state_dict(self, s: dict) -> None:
         self.running = s["running"].clone()
         self.last = deque(s["last"], maxlen=100)
-        self.count, self.collisions = s["count"], s["collisions"]
+        self.count, self.terminations = s["count"], s["terminations"]
 
     def moving_average(self) -> float:
         return float(np.mean(self.last)) if self.last else float("nan")
@@ -343,8 +355,11 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     device = torch.device(cfg.device)
     sc = swimmer_config(cfg)
     torch.manual_seed(cfg.seed)
-    env_kwargs = {k: v for k, v in dataclasses.asdict(sc).items()}
-    env = SwimmerEnv(batch_size=cfg.n_envs, seed=cfg.seed, joint_action=(cfg.mode == "centralized"), **env_kwargs)
+    env_kwargs = {**dataclasses.asdict(sc), "max_steps": cfg.train_episode_steps}
+    base_env = SwimmerEnv(batch_size=cfg.n_envs, seed=cfg.seed, joint_action=(cfg.mode == "centralized"), **env_kwargs)
+    env = base_env
+    if cfg.reward_scale != 1.0:
+        env = TransformedEnv(base_env, RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
     actor, critic = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper)
     actor, critic = actor.to(device), critic.to(device)
     loss = build_loss(cfg, actor, critic).to(device)
@@ -354,7 +369,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     minibatch_keys = [k for k in loss.in_keys if not (isinstance(k, tuple) and k[0] == "next")]
     minibatch_keys += [ks.advantage, ks.value_target, ks.value]
     optim = torch.optim.Adam(params, lr=cfg.learning_rate, foreach=True)
-    tracker = EpisodeTracker(cfg.n_envs)
+    tracker = EpisodeTracker(cfg.n_envs, cfg.reward_scale)
     metrics, evals = [], []
     frames, updates, best, elapsed = 0, 0, -math.inf, 0.0
     ck = None
@@ -366,7 +381,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         tracker.load_state_dict(ck["tracker"])
         frames, updates, best, elapsed = ck["frames"], ck["updates"], ck["best"], ck["elapsed"]
         metrics, evals = ck["metrics"], ck["evals"]
-        env.restore_on_next_reset(ck["env"])
+        base_env.restore_on_next_reset(ck["env"])
     else:
         atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
     remaining = cfg.total_steps - frames
@@ -417,7 +432,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                 "perf/collect_steps_per_s": flat.shape[0] / max(t_collect, 1e-9),
                 "charts/episodic_reward_ma100": tracker.moving_average(),
                 "charts/episodes": tracker.count,
-                "charts/collisions": tracker.collisions,
+                "charts/terminations": tracker.terminations,
                 "losses/policy": mean("loss_objective"),
                 "losses/value": mean("loss_critic"),
                 "losses/entropy": mean("entropy"),
@@ -453,7 +468,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                     "critic": critic.state_dict(),
                     "optim": optim.state_dict(),
                     "tracker": tracker.state_dict(),
-                    "env": env.kernel_state(),
+                    "env": base_env.kernel_state(),
                     "torch_rng": torch.get_rng_state(),
                     "frames": frames,
                     "updates": updates,
