@@ -83,8 +83,8 @@ def replay(sc: SwimmerConfig, policy, grid, steps: int) -> dict:
     from marl.env import JointActionEnv
 
     env = JointActionEnv(**{k: getattr(sc, k) for k in sc.__dataclass_fields__})
-    state, _ = env.reset(seed=0, options=paper_start(2))
-    gaps, arms, disp = [env.parallel._kernel.gaps()[0, 0]], [state[:4].reshape(2, 2) > 0.5], []
+    state, info = env.reset(seed=0, options=paper_start(2))
+    gaps, arms, disp = [info["swimmer_0"]["gaps"][0]], [state[:4].reshape(2, 2) > 0.5], []
     for _ in range(steps):
         c = int(config_of(arms[-1]))
         i = int(np.clip(round((gaps[-1] - grid[0]) / (grid[1] - grid[0])), 0, len(grid) - 1))

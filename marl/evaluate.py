@@ -63,9 +63,7 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
                 break
             if done.any():
                 # Finished systems start over so the others can go on; `alive` masks them.
-                for i in np.flatnonzero(done):
-                    env._kernel.reset_one(int(i), **start)
-                out = env._reset_output()
+                out = env.reset_to(**start, indices=np.flatnonzero(done))
             td = out
     return {
         "reward": np.array(rewards),

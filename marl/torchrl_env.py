@@ -168,12 +168,13 @@ class SwimmerEnv(EnvBase):
             self._pending_seed = int(seed)
 
     # -- extras -------------------------------------------------------------------------
-    def reset_to(self, gaps=None, extended=None, seed: int | None = None) -> TensorDictBase:
-        """Resets every system to explicit initial conditions (as `marl.env` options) and
-        returns the reset tensordict."""
+    def reset_to(self, gaps=None, extended=None, seed: int | None = None, indices=None) -> TensorDictBase:
+        """Resets the systems `indices` (default all) to explicit initial conditions (as
+        `marl.env` reset options; what is not given is drawn) and returns the tensordict of
+        every system, as after a reset (done flags false)."""
         ic = parse_reset_options({"gaps": gaps, "extended": extended}, self.n_swimmers)
-        for i in range(self.batch_size[0]):
-            self._kernel.reset_one(i, seed=seed, **ic)
+        for i in range(self.batch_size[0]) if indices is None else indices:
+            self._kernel.reset_one(int(i), seed=seed, **ic)
         return self._reset_output()
 
     def kernel_state(self) -> dict:

@@ -39,6 +39,7 @@ from marl import models
 from marl.config import SwimmerConfig
 from marl.evaluate import rollout, summarize
 from marl.io import atomic_write_bytes, atomic_write_text
+from marl.shaping import PotentialShaping
 from marl.torchrl_env import GROUP, SwimmerEnv
 
 
@@ -88,6 +89,9 @@ class TrainConfig:
     reward_scale: float = 0.05
     """Training rewards are multiplied by this (TorchRL's RewardScaling); returns of ~300 in
     the paper's units otherwise swamp the critic. Evaluation always uses the paper's reward."""
+    shaping_coef: float = 0.0
+    """Potential-based shaping toward small gaps (`marl.shaping`), in the paper's reward units
+    per unit of scaled gap; 0 turns it off. Leaves the optimal policy unchanged."""
     train_episode_steps: int = 1024
     """Training episodes are truncated (bootstrapped, not terminated) after this many steps
     so that the random resets keep visiting every gap; the task and its evaluation keep the
@@ -203,6 +207,8 @@ def validate(cfg: TrainConfig) -> None:
         v = getattr(cfg, name)
         if not (lo < v <= hi) or not math.isfinite(v):
             raise ValueError(f"--{name.replace('_', '-')} must lie in ({lo}, {hi}], got {v!r}")
+    if not (math.isfinite(cfg.shaping_coef) and cfg.shaping_coef >= 0):
+        raise ValueError(f"--shaping-coef must be a finite number >= 0, got {cfg.shaping_coef!r}")
     if not (math.isfinite(cfg.reward_scale) and cfg.reward_scale > 0):
         raise ValueError(f"--reward-scale must be a positive number, got {cfg.reward_scale!r}")
     for name in ("ent_coef", "vf_coef"):
@@ -270,6 +276,9 @@ class EpisodeTracker:
 
     def update(self, data, mode: str) -> None:
         reward = data["next", "reward"][..., 0].double() / self.scale  # [B, T], the paper's units
+        shaping = data.get(("next", "shaping"), None)
+        if shaping is not None:
+            reward = reward - shaping[..., 0].double()
         done = data["next", "done"][..., 0]
         terminated = data["next", "terminated"][..., 0]
         for t in range(reward.shape[1]):
@@ -358,8 +367,10 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     env_kwargs = {**dataclasses.asdict(sc), "max_steps": cfg.train_episode_steps}
     base_env = SwimmerEnv(batch_size=cfg.n_envs, seed=cfg.seed, joint_action=(cfg.mode == "centralized"), **env_kwargs)
     env = base_env
+    if cfg.shaping_coef:
+        env = TransformedEnv(env, PotentialShaping(cfg.shaping_coef, cfg.gamma, cfg.n_swimmers))
     if cfg.reward_scale != 1.0:
-        env = TransformedEnv(base_env, RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
+        env = TransformedEnv(env, RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
     actor, critic = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper)
     actor, critic = actor.to(device), critic.to(device)
     loss = build_loss(cfg, actor, critic).to(device)

@@ -137,9 +137,9 @@ impl Swimmers {
     }
 
     /// Steps every system once. `actions`: int64 (B, N) codes 0 idle, 1 toggle arm 1,
-    /// 2 toggle arm 2. Returns the centroid displacements (B, N) float64. On error no
-    /// system has moved... except when the error is a contact found while stepping, which
-    /// leaves the chain that touched unchanged but the others stepped.
+    /// 2 toggle arm 2. Returns the centroid displacements (B, N) float64. Bad actions move
+    /// nothing; a contact (ValueError) leaves the chain that touched as it was, while the
+    /// other systems of the batch have stepped.
     fn step<'py>(&mut self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let (b, n) = (self.chains.len(), self.n);
         let acts = read_actions(actions, b, n)?;

@@ -1,0 +1,50 @@
+"""Gait analysis: the lag convention and the stage detection, on prescribed strokes."""
+
+import numpy as np
+import pytest
+
+from marl import _kernel
+from marl.evaluate import detect_stages
+from marl.strokes import lag_between, ng_action, ng_arms, single_swimmer_speed
+
+
+def run(actions_of, steps, gap=12.0, arms=None):
+    sw = _kernel.Swimmers(np.array([[gap]]), np.array([arms or [ng_arms(0), ng_arms(0)]]))
+    gaps, states = [sw.gaps()[0, 0]], [sw.arms()[0]]
+    for t in range(steps):
+        sw.step(np.array([actions_of(t)], np.int64))
+        gaps.append(sw.gaps()[0, 0])
+        states.append(sw.arms()[0])
+    return np.array(gaps), np.array(states)
+
+
+@pytest.mark.parametrize("lag", [0, 1, 2, 3])
+def test_lag_of_prescribed_strokes_is_recovered(lag):
+    gaps, arms = run(lambda t: [ng_action(t), ng_action(t, lag)], 40, arms=[ng_arms(0), ng_arms(lag)])
+    assert lag_between(arms[:, 0], arms[:, 1]) == lag
+    stages = detect_stages(arms, gaps[:, None])
+    assert stages["switch_step"] == 0 and stages["gait_period"] == 4
+
+
+def test_non_stroke_motion_has_no_lag():
+    gaps, arms = run(lambda t: [ng_action(t), 1], 20)  # the front swimmer flaps one arm
+    assert lag_between(arms[:, 0], arms[:, 1]) is None
+
+
+def test_approach_then_synchronization_is_detected_at_the_switch():
+    # The back swimmer swims alone for 120 steps, then both stroke with the front one step ahead.
+    switch = 120
+    act = lambda t: [ng_action(t), 0] if t < switch else [ng_action(t), ng_action(t, 3)]
+    # At the switch the front swimmer must hold the arms of phase 1: start it there.
+    gaps, arms = run(act, 400, gap=14.0, arms=[ng_arms(0), ng_arms(3 - switch)])
+    assert gaps[switch] < gaps[0] - 4, "the back swimmer caught up"
+    stages = detect_stages(arms, gaps[:, None])
+    assert stages["gait_period"] == 4
+    assert switch - 4 <= stages["switch_step"] <= switch
+    assert [s["name"] for s in stages["stages"]] == ["approach", "synchronization"]
+
+
+def test_single_swimmer_speed_matches_the_stroke():
+    v = single_swimmer_speed()
+    assert 0.04 < v < 0.05
+    assert single_swimmer_speed(arm_contracted=8.0) < v, "a smaller stroke swims slower"
