@@ -36,8 +36,8 @@ def paper_start(n_swimmers: int) -> dict:
 def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: bool, batch: int = 1, seed: int = 0) -> dict:
     """Runs `batch` episodes of at most `steps` steps from the paper's start. Returns arrays
     over time: reward (T, B), displacement (T, B, N), gaps (T+1, B, N-1), arms (T+1, B, N, 2),
-    alive (T, B) (False after an episode's end), and ended (B,): the episode ended (terminated
-    or truncated) within the budget."""
+    alive (T, B) (False after an episode's end), ended (B,): the episode ended (terminated or
+    truncated) within the budget, and terminated (B,): it ended at a bound or in contact."""
     env = SwimmerEnv(batch_size=batch, seed=seed, joint_action=(mode == "centralized"), **_env_kwargs(config))
     n = config.n_swimmers
     start = paper_start(n)
@@ -46,6 +46,7 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
     gaps, arms = [env.gaps().copy()], [_arms(td, n)]
     live = np.ones(batch, bool)
     ended = np.zeros(batch, bool)
+    terminated = np.zeros(batch, bool)
     kind = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with torch.no_grad(), set_exploration_type(kind):
         for _ in range(steps):
@@ -58,6 +59,7 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
             arms.append(_arms(out, n))
             done = out["done"][:, 0].numpy()
             ended |= done & live
+            terminated |= out["terminated"][:, 0].numpy() & live
             live &= ~done
             if not live.any():
                 break
@@ -72,6 +74,7 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
         "arms": np.array(arms),
         "alive": np.array(alive),
         "ended": ended,
+        "terminated": terminated,
     }
 
 
@@ -124,7 +127,7 @@ def summarize(trace: dict, config: SwimmerConfig) -> dict:
     q = slice(3 * (steps + 1) // 4, steps + 1)
     out = {
         "steps": steps,
-        "ended_early": bool(trace["ended"][0]),
+        "terminated": bool(trace["terminated"][0]),
         "return": float(trace["reward"][:steps, 0].sum()),
         "mean_displacement_per_step": mean,
         "single_displacement_per_step": v_single,
