@@ -66,6 +66,25 @@ def _encoder(kind: str, gap_columns: list[int], d_lower: float, d_upper: float) 
     raise ValueError(f"obs_encoding must be 'raw' or 'rbf', got {kind!r}")
 
 
+def _per_swimmer(encoder: nn.Module, extra: int, n_out: int, n: int, cells: list[int]) -> nn.Module:
+    """An encoder and a decentralized MultiAgentMLP with one set of parameters per swimmer."""
+    mlp = MultiAgentMLP(
+        n_agent_inputs=AGENT_OBS_DIM + extra,
+        n_agent_outputs=n_out,
+        n_agents=n,
+        centralized=False,
+        share_params=False,
+        num_cells=cells,
+        activation_class=nn.Tanh,
+    )
+    return nn.Sequential(encoder, mlp)
+
+
+def _joint(encoder: nn.Module, n_in: int, n_out: int, cells: list[int]) -> nn.Module:
+    """An encoder and an MLP on the joint state."""
+    return nn.Sequential(encoder, MLP(in_features=n_in, out_features=n_out, num_cells=cells, activation_class=nn.Tanh))
+
+
 def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str, d_lower: float, d_upper: float):
     """Returns (actor, critic): a `ProbabilisticActor` and a value `TensorDictModule`."""
     if mode not in MODES:
@@ -79,10 +98,7 @@ def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str
     agent_enc, agent_extra = _encoder(obs_encoding, obs_gaps, d_lower, d_upper)
     state_enc, state_extra = _encoder(obs_encoding, state_gaps, d_lower, d_upper)
     if mode == "centralized":
-        net = nn.Sequential(
-            state_enc,
-            MLP(in_features=state_dim + state_extra, out_features=joint.n_joint_actions(n), num_cells=cells, activation_class=nn.Tanh),
-        )
+        net = _joint(state_enc, state_dim + state_extra, joint.n_joint_actions(n), cells)
         actor_module = TensorDictModule(net, in_keys=["state"], out_keys=["logits"])
         actor = ProbabilisticActor(
             actor_module,
@@ -92,18 +108,7 @@ def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str
             return_log_prob=True,
         )
     else:
-        net = nn.Sequential(
-            agent_enc,
-            MultiAgentMLP(
-                n_agent_inputs=AGENT_OBS_DIM + agent_extra,
-                n_agent_outputs=3,
-                n_agents=n,
-                centralized=False,
-                share_params=False,
-                num_cells=cells,
-                activation_class=nn.Tanh,
-            ),
-        )
+        net = _per_swimmer(agent_enc, agent_extra, 3, n, cells)
         actor_module = TensorDictModule(net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "logits")])
         actor = ProbabilisticActor(
             actor_module,
@@ -114,23 +119,11 @@ def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str
             log_prob_key=(GROUP, "action_log_prob"),
         )
     if mode == "centralized":
-        net = nn.Sequential(state_enc, MLP(in_features=state_dim + state_extra, out_features=1, num_cells=cells, activation_class=nn.Tanh))
-        critic = ValueOperator(net, in_keys=["state"])
+        critic = ValueOperator(_joint(state_enc, state_dim + state_extra, 1, cells), in_keys=["state"])
     elif mode == "ctde":
-        net = nn.Sequential(state_enc, MLP(in_features=state_dim + state_extra, out_features=1, num_cells=cells, activation_class=nn.Tanh))
-        critic = TensorDictModule(_SharedValue(net, n), in_keys=["state"], out_keys=[(GROUP, "state_value")])
+        net = _SharedValue(_joint(state_enc, state_dim + state_extra, 1, cells), n)
+        critic = TensorDictModule(net, in_keys=["state"], out_keys=[(GROUP, "state_value")])
     else:
-        net = nn.Sequential(
-            agent_enc,
-            MultiAgentMLP(
-                n_agent_inputs=AGENT_OBS_DIM + agent_extra,
-                n_agent_outputs=1,
-                n_agents=n,
-                centralized=False,
-                share_params=False,
-                num_cells=cells,
-                activation_class=nn.Tanh,
-            ),
-        )
+        net = _per_swimmer(agent_enc, agent_extra, 1, n, cells)
         critic = TensorDictModule(net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")])
     return actor, critic

@@ -69,13 +69,41 @@ fn read_gaps(gaps: ArrayView2<'_, f64>, batch: usize, n: usize) -> PyResult<Vec<
     Ok(gaps.iter().copied().collect())
 }
 
-/// Sphere positions of a chain as (n, 3, 3): swimmer, sphere (rear to front), xyz.
-fn write_positions(chain: &Chain, out: &mut [f64]) {
-    for k in 0..chain.n_swimmers() {
-        for (s, x) in chain.sphere_x(k).into_iter().enumerate() {
-            out[(3 * k + s) * 3..(3 * k + s) * 3 + 3].copy_from_slice(&[x, 0.0, 0.0]);
+/// Reads and checks the action codes of a batch (nothing moves on a bad one).
+fn checked_actions(actions: &Bound<'_, PyAny>, batch: usize, n: usize) -> PyResult<Vec<i64>> {
+    let acts = read_actions(actions, batch, n)?;
+    for (i, a) in acts.iter().enumerate() {
+        swimmers::check_action(i % n, *a).map_err(to_py)?;
+    }
+    Ok(acts)
+}
+
+/// Sphere positions (B, N, 3, 3): system, swimmer, sphere (rear to front), xyz.
+fn positions_of<'py, 'a>(py: Python<'py>, chains: impl ExactSizeIterator<Item = &'a Chain>, n: usize) -> Bound<'py, PyArray4<f64>> {
+    let b = chains.len();
+    let mut out = Vec::with_capacity(b * n * 9);
+    for c in chains {
+        for k in 0..n {
+            for x in c.sphere_x(k) {
+                out.extend_from_slice(&[x, 0.0, 0.0]);
+            }
         }
     }
+    Array4::from_shape_vec((b, n, 3, 3), out).expect("shape").into_pyarray(py)
+}
+
+/// Gaps (B, N-1).
+fn gaps_of<'py, 'a>(py: Python<'py>, chains: impl ExactSizeIterator<Item = &'a Chain>, n: usize) -> Bound<'py, PyArray2<f64>> {
+    let b = chains.len();
+    let v: Vec<f64> = chains.flat_map(|c| (0..n - 1).map(move |k| c.gap(k))).collect();
+    Array2::from_shape_vec((b, n - 1), v).expect("shape").into_pyarray(py)
+}
+
+/// Centroids (B, N).
+fn centroids_of<'py, 'a>(py: Python<'py>, chains: impl ExactSizeIterator<Item = &'a Chain>, n: usize) -> Bound<'py, PyArray2<f64>> {
+    let b = chains.len();
+    let v: Vec<f64> = chains.flat_map(|c| (0..n).map(move |k| c.centroid(k))).collect();
+    Array2::from_shape_vec((b, n), v).expect("shape").into_pyarray(py)
 }
 
 /// A batch of `batch` independent chains of `n_swimmers` swimmers, stepped together.
@@ -142,10 +170,7 @@ impl Swimmers {
     /// other systems of the batch have stepped.
     fn step<'py>(&mut self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let (b, n) = (self.chains.len(), self.n);
-        let acts = read_actions(actions, b, n)?;
-        for (i, a) in acts.iter().enumerate() {
-            swimmers::check_action(i % n, *a).map_err(to_py)?;
-        }
+        let acts = checked_actions(actions, b, n)?;
         let mut out = vec![0.0; b * n];
         py.detach(|| for_each_system(&mut self.chains, &acts, n, &mut out, n, |_, c, a, o| c.step(a, o)))
             .map_err(to_py)?;
@@ -154,26 +179,17 @@ impl Swimmers {
 
     /// Sphere positions (B, N, 3, 3) float64: system, swimmer, sphere (rear to front), xyz.
     fn positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray4<f64>> {
-        let (b, n) = (self.chains.len(), self.n);
-        let mut out = vec![0.0; b * n * 9];
-        for (c, o) in self.chains.iter().zip(out.chunks_mut(n * 9)) {
-            write_positions(c, o);
-        }
-        Array4::from_shape_vec((b, n, 3, 3), out).expect("shape").into_pyarray(py)
+        positions_of(py, self.chains.iter(), self.n)
     }
 
     /// Gaps (B, N-1) float64.
     fn gaps<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        let n = self.n;
-        let v: Vec<f64> = self.chains.iter().flat_map(|c| (0..n - 1).map(move |k| c.gap(k))).collect();
-        Array2::from_shape_vec((self.chains.len(), n - 1), v).expect("shape").into_pyarray(py)
+        gaps_of(py, self.chains.iter(), self.n)
     }
 
     /// Centroids (B, N) float64.
     fn centroids<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        let n = self.n;
-        let v: Vec<f64> = self.chains.iter().flat_map(|c| (0..n).map(move |k| c.centroid(k))).collect();
-        Array2::from_shape_vec((self.chains.len(), n), v).expect("shape").into_pyarray(py)
+        centroids_of(py, self.chains.iter(), self.n)
     }
 
     /// Arm states (B, N, 2) bool, True = extended.
@@ -287,10 +303,7 @@ impl TaskBatch {
     /// flags, the observations after the step and the displacements. Nothing moves on error.
     fn step<'py>(&mut self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<StepResult> {
         let (b, n) = (self.tasks.len(), self.n);
-        let acts = read_actions(actions, b, n)?;
-        for (i, a) in acts.iter().enumerate() {
-            swimmers::check_action(i % n, *a).map_err(to_py)?;
-        }
+        let acts = checked_actions(actions, b, n)?;
         if let Some(i) = self.tasks.iter().position(|t| t.is_over()) {
             return Err(to_py(SwimmerError::EpisodeOver(i)));
         }
@@ -335,26 +348,17 @@ impl TaskBatch {
 
     /// Centroids (B, N) float64.
     fn centroids<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        let n = self.n;
-        let v: Vec<f64> = self.tasks.iter().flat_map(|t| (0..n).map(move |k| t.chain().centroid(k))).collect();
-        Array2::from_shape_vec((self.tasks.len(), n), v).expect("shape").into_pyarray(py)
+        centroids_of(py, self.tasks.iter().map(Task::chain), self.n)
     }
 
     /// Gaps (B, N-1) float64.
     fn gaps<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        let n = self.n;
-        let v: Vec<f64> = self.tasks.iter().flat_map(|t| (0..n - 1).map(move |k| t.chain().gap(k))).collect();
-        Array2::from_shape_vec((self.tasks.len(), n - 1), v).expect("shape").into_pyarray(py)
+        gaps_of(py, self.tasks.iter().map(Task::chain), self.n)
     }
 
     /// Sphere positions (B, N, 3, 3) float64.
     fn positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray4<f64>> {
-        let (b, n) = (self.tasks.len(), self.n);
-        let mut out = vec![0.0; b * n * 9];
-        for (t, o) in self.tasks.iter().zip(out.chunks_mut(n * 9)) {
-            write_positions(t.chain(), o);
-        }
-        Array4::from_shape_vec((b, n, 3, 3), out).expect("shape").into_pyarray(py)
+        positions_of(py, self.tasks.iter().map(Task::chain), self.n)
     }
 
     /// Everything that decides the future of every system, as a dict of numpy arrays (for
@@ -458,6 +462,7 @@ struct StepResult {
     displacement: Py<PyArray2<f64>>,
 }
 
+/// The `marl._kernel` module: `Swimmers`, `TaskBatch`, `StepResult`, `AGENT_OBS_DIM`.
 #[pymodule]
 fn _kernel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Swimmers>()?;
