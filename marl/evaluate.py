@@ -23,7 +23,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from marl.config import SwimmerConfig
 from marl.strokes import lag_between, single_swimmer_speed
-from marl.torchrl_env import GROUP, SwimmerEnv
+from marl.torchrl_env import SwimmerEnv
 
 PAPER_GAP = 20.0
 

@@ -1,6 +1,5 @@
 """The PettingZoo view: PettingZoo's own checkers, seeding, spaces, rendering and errors."""
 
-import gymnasium
 import numpy as np
 import pytest
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
@@ -63,7 +62,6 @@ def test_seeded_runs_agree_over_thousands_of_steps_and_resets():
 def test_observations_rewards_and_flags_have_the_promised_types():
     e = parallel_env()
     obs, infos = e.reset(seed=1)
-    rng = np.random.default_rng(1)
     for _ in range(3000):
         if not e.agents:
             obs, infos = e.reset()
