@@ -13,6 +13,7 @@ observations. The reward is always the paper's (Eq. 4).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -38,7 +39,7 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
     over time: reward (T, B), displacement (T, B, N), gaps (T+1, B, N-1), arms (T+1, B, N, 2),
     alive (T, B) (False after an episode's end), ended (B,): the episode ended (terminated or
     truncated) within the budget, and terminated (B,): it ended at a bound or in contact."""
-    env = SwimmerEnv(batch_size=batch, seed=seed, joint_action=(mode == "centralized"), **_env_kwargs(config))
+    env = SwimmerEnv(batch_size=batch, seed=seed, joint_action=(mode == "centralized"), **dataclasses.asdict(config))
     n = config.n_swimmers
     start = paper_start(n)
     td = env.reset_to(**start)
@@ -76,12 +77,6 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
         "ended": ended,
         "terminated": terminated,
     }
-
-
-def _env_kwargs(config: SwimmerConfig) -> dict:
-    import dataclasses
-
-    return dataclasses.asdict(config)
 
 
 def _arms(td, n: int) -> np.ndarray:

@@ -126,10 +126,10 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path | None, Path |
     ap = argparse.ArgumentParser(prog="python -m marl.train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=None, help="run folder (default runs/<mode>-<timestamp>)")
     ap.add_argument("--resume", type=Path, default=None, help="continue the run in this folder")
+    docs = _docs()
     for name, f in _fields().items():
         flag = "--" + name.replace("_", "-")
-        doc = (f.metadata or {}).get("doc", "")
-        ap.add_argument(flag, dest=name, default=None, help=f"{_docs().get(name, doc)} (default {f.default!r})")
+        ap.add_argument(flag, dest=name, default=None, help=f"{docs.get(name, '')} (default {f.default!r})")
     args = ap.parse_args(argv)
     given = {k: v for k, v in vars(args).items() if k in _fields() and v is not None}
     try:

@@ -219,11 +219,6 @@ impl Chain {
         self.rear[k + 1] - self.sphere_x(k)[2]
     }
 
-    /// Shifts every sphere by `dx` (the dynamics are translation invariant).
-    pub fn translate(&mut self, dx: f64) {
-        self.rear.iter_mut().for_each(|x| *x += dx);
-    }
-
     /// Advances one learning step. `actions[k]` is swimmer `k`'s code (0 idle, 1 toggle arm 1,
     /// 2 toggle arm 2); every toggled arm moves at constant rate over the unit step. Writes the
     /// centroid displacement of each swimmer into `displacement` (length N). On error nothing
