@@ -61,7 +61,10 @@ class TrainConfig:
     n_swimmers: int = 2
     """Swimmers per system."""
     learning_rate: float = 1e-4
-    """Adam step size (Table 1)."""
+    """Adam step size (Table 1); the start value under --lr-schedule linear."""
+    lr_schedule: str = "linear"
+    """constant (Table 1) or linear: the step size falls linearly from learning_rate to 0 at
+    total_steps (set at each update; a resumed run with a new total_steps follows the new line)."""
     steps_per_update: int = 16384
     """Environment steps collected per PPO update (Table 1)."""
     minibatch_size: int = 256
@@ -106,16 +109,20 @@ class TrainConfig:
     """Steps of each evaluation replay from the paper's start."""
     eval_episodes: int = 8
     """Stochastic evaluation replays (run as one batch)."""
+    compile: bool = True
+    """Compile each gradient step (loss, backward, clipping, Adam) with torch.compile: about
+    a third faster on a CPU, after a warm-up of some seconds. Changes nothing that is learned
+    beyond float rounding."""
 
 
 PRESETS = {
     # Table 1 of the paper as far as it goes; one environment as in a plain PPO script.
-    "paper": {"n_envs": 1, "obs_encoding": "raw", "reward_scale": 1.0, "train_episode_steps": 16384},
+    "paper": {"lr_schedule": "constant", "n_envs": 1, "obs_encoding": "raw", "reward_scale": 1.0, "train_episode_steps": 16384},
     "default": {},
 }
 
 # Settings that describe how much to run rather than what is learned: a resumed run may change them.
-RESUMABLE = {"total_steps", "device"}
+RESUMABLE = {"total_steps", "device", "compile"}
 
 
 def _fields():
@@ -175,6 +182,13 @@ def _convert(name: str, value):
     if not isinstance(value, str):
         return value
     try:
+        if kind is bool:
+            low = value.strip().lower()
+            if low in ("1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
         if name == "hidden":
             return tuple(int(v) for v in value.split(","))
         if kind is int:
@@ -185,7 +199,8 @@ def _convert(name: str, value):
         if kind is float:
             return float(value)
     except ValueError:
-        raise ValueError(f"--{name.replace('_', '-')} expects {'integers like 128,128,64' if name == 'hidden' else kind.__name__}, got {value!r}") from None
+        expected = {"hidden": "integers like 128,128,64", "compile": "true or false"}.get(name, kind.__name__)
+        raise ValueError(f"--{name.replace('_', '-')} expects {expected}, got {value!r}") from None
     return value
 
 
@@ -217,6 +232,10 @@ def validate(cfg: TrainConfig) -> None:
             raise ValueError(f"--{name.replace('_', '-')} must be a finite number >= 0, got {v!r}")
     if not cfg.hidden or any(h < 1 for h in cfg.hidden):
         raise ValueError(f"--hidden must list positive layer sizes, got {cfg.hidden!r}")
+    if cfg.lr_schedule not in ("constant", "linear"):
+        raise ValueError(f"--lr-schedule must be 'constant' or 'linear', got {cfg.lr_schedule!r}")
+    if not isinstance(cfg.compile, bool):
+        raise ValueError(f"--compile must be true or false, got {cfg.compile!r}")
     if cfg.obs_encoding not in ("raw", "rbf"):
         raise ValueError(f"--obs-encoding must be 'raw' or 'rbf', got {cfg.obs_encoding!r}")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
@@ -260,6 +279,34 @@ def build_loss(cfg: TrainConfig, actor, critic):
         )
         loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
     return loss
+
+
+def learning_rate(cfg: TrainConfig, frames: int) -> float:
+    """Adam's step size for the update that starts after `frames` environment steps."""
+    if cfg.lr_schedule == "constant":
+        return cfg.learning_rate
+    return cfg.learning_rate * max(0.0, 1.0 - frames / cfg.total_steps)
+
+
+def make_gradient_step(loss, optim: torch.optim.Optimizer, max_grad_norm: float, compile: bool):
+    """One PPO gradient step on a minibatch: the loss's terms summed, backward, global
+    gradient-norm clipping, Adam. Returns the loss's outputs (detached). With `compile` the
+    step goes through torch.compile (loss forward and backward, the clipping and Adam fused
+    into a few kernels)."""
+    params = [p for g in optim.param_groups for p in g["params"]]
+
+    def gradient_step(mb):
+        out = loss(mb)
+        total = out["loss_objective"] + out["loss_critic"]
+        if "loss_entropy" in out.keys():
+            total = total + out["loss_entropy"]
+        optim.zero_grad()
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(params, max_grad_norm, foreach=True)
+        optim.step()
+        return out.detach()
+
+    return torch.compile(gradient_step) if compile else gradient_step
 
 
 class EpisodeTracker:
@@ -379,7 +426,9 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     ks = loss.tensor_keys
     minibatch_keys = [k for k in loss.in_keys if not (isinstance(k, tuple) and k[0] == "next")]
     minibatch_keys += [ks.advantage, ks.value_target, ks.value]
-    optim = torch.optim.Adam(params, lr=cfg.learning_rate, foreach=True)
+    # Fused Adam takes its step size as a tensor, so the schedule does not recompile the step.
+    optim = torch.optim.Adam(params, lr=torch.tensor(cfg.learning_rate), fused=True)
+    gradient_step = make_gradient_step(loss, optim, cfg.max_grad_norm, cfg.compile)
     tracker = EpisodeTracker(cfg.n_envs, cfg.reward_scale)
     metrics, evals = [], []
     frames, updates, best, elapsed = 0, 0, -math.inf, 0.0
@@ -413,6 +462,9 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             t_collect = time.perf_counter() - t_batch
             t0 = time.perf_counter()
             tracker.update(data, cfg.mode)
+            lr = learning_rate(cfg, frames)
+            for group in optim.param_groups:
+                group["lr"].fill_(lr)
             with torch.no_grad():
                 loss.value_estimator(data)
             # Only what the loss reads travels into the minibatches.
@@ -421,14 +473,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             for _ in range(cfg.epochs):
                 perm = torch.randperm(flat.shape[0], device=device)
                 for start in range(0, flat.shape[0] - cfg.minibatch_size + 1, cfg.minibatch_size):
-                    mb = flat[perm[start : start + cfg.minibatch_size]]
-                    out = loss(mb)
-                    total = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", torch.zeros((), device=device))
-                    optim.zero_grad()
-                    total.backward()
-                    torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, foreach=True)
-                    optim.step()
-                    stats.append(out.detach())
+                    stats.append(gradient_step(flat[perm[start : start + cfg.minibatch_size]]))
             frames += flat.shape[0]
             updates += 1
             t_train = time.perf_counter() - t0
@@ -442,6 +487,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                 "perf/env_steps_per_s": flat.shape[0] / (t_collect + t_train),
                 "perf/collect_steps_per_s": flat.shape[0] / max(t_collect, 1e-9),
                 "charts/episodic_reward_ma100": tracker.moving_average(),
+                "charts/learning_rate": lr,
                 "charts/episodes": tracker.count,
                 "charts/terminations": tracker.terminations,
                 "losses/policy": mean("loss_objective"),

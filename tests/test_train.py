@@ -10,7 +10,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--steps-per-update", "1024", "--n-envs", "16", "--minibatch-size", "256", "--epochs", "2",
-        "--eval-every", "2048", "--eval-steps", "64", "--eval-episodes", "2"]
+        "--eval-every", "2048", "--eval-steps", "64", "--eval-episodes", "2", "--compile", "false"]
 
 
 def cli(*args, check=True):
@@ -43,8 +43,9 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, mode):
 
 def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path):
     straight, split = tmp_path / "straight", tmp_path / "split"
-    cli("marl.train", "--total-steps", "4096", "--seed", "3", "--out", str(straight), *TINY)
-    cli("marl.train", "--total-steps", "2048", "--seed", "3", "--out", str(split), *TINY)
+    const = ["--lr-schedule", "constant"]  # a changed --total-steps would move the linear one
+    cli("marl.train", "--total-steps", "4096", "--seed", "3", "--out", str(straight), *TINY, *const)
+    cli("marl.train", "--total-steps", "2048", "--seed", "3", "--out", str(split), *TINY, *const)
     half = torch.load(split / "last.pt", weights_only=False)
     cli("marl.train", "--resume", str(split), "--total-steps", "4096")
     a = torch.load(straight / "last.pt", weights_only=False)
@@ -55,6 +56,70 @@ def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path):
         for k in a[part]:
             assert torch.equal(a[part][k], b[part][k]), f"{part}.{k}"
     assert [e["det_return"] for e in a["evals"]] == [e["det_return"] for e in b["evals"]]
+
+
+def test_an_interrupted_run_resumes_exactly(tmp_path):
+    """Ctrl-C (SIGINT) in the middle of a run with the linear schedule, then --resume: the
+    same parameters and learning rates as a run that was never stopped."""
+    import signal
+    import time
+
+    straight, cut = tmp_path / "straight", tmp_path / "cut"
+    args = ["--total-steps", "8192", "--seed", "4", *TINY]
+    cli("marl.train", *args, "--out", str(straight))
+    p = subprocess.Popen([sys.executable, "-m", "marl.train", *args, "--out", str(cut)], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (cut / "last.pt").exists() and time.time() < deadline and p.poll() is None:
+        time.sleep(0.02)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    half = torch.load(cut / "last.pt", weights_only=False)
+    assert half["frames"] < 8192, "the run was not interrupted"
+    assert "--resume" in err
+    cli("marl.train", "--resume", str(cut))
+    a = torch.load(straight / "last.pt", weights_only=False)
+    b = torch.load(cut / "last.pt", weights_only=False)
+    assert b["frames"] == 8192
+    assert [m["charts/learning_rate"] for m in a["metrics"]] == [m["charts/learning_rate"] for m in b["metrics"]]
+    assert a["metrics"][0]["charts/learning_rate"] > a["metrics"][-1]["charts/learning_rate"] > 0
+    for part in ("actor", "critic"):
+        for k in a[part]:
+            assert torch.equal(a[part][k], b[part][k]), f"{part}.{k}"
+
+
+def test_compiled_gradient_steps_match_eager_ones():
+    """torch.compile of the gradient step (the default) computes the same losses and the
+    same parameter updates as eager PyTorch, up to float rounding."""
+    import copy
+
+    from marl import models, train
+    from marl.torchrl_env import SwimmerEnv
+    from torchrl.collectors import Collector
+
+    torch.manual_seed(0)
+    cfg = train.TrainConfig()
+    actor, critic = models.build("centralized", 2, cfg.hidden, cfg.obs_encoding, 5.0, 70.0)
+    env = SwimmerEnv(batch_size=16, seed=1, joint_action=True)
+    data = next(iter(Collector(env, actor, frames_per_batch=1024, total_frames=-1, auto_register_policy_transforms=False)))
+    runs = []
+    for compiled in (False, True):
+        loss = train.build_loss(cfg, copy.deepcopy(actor), copy.deepcopy(critic))
+        with torch.no_grad():
+            loss.value_estimator(batch := data.clone())
+        optim = torch.optim.Adam(loss.parameters(), lr=torch.tensor(cfg.learning_rate), fused=True)
+        step = train.make_gradient_step(loss, optim, cfg.max_grad_norm, compiled)
+        flat = batch.reshape(-1)
+        outs = [step(flat[i * 256 : (i + 1) * 256]) for i in range(4)]
+        runs.append((outs, [p.detach().clone() for p in loss.parameters()]))
+    (eager, p_eager), (comp, p_comp) = runs
+    for a, b in zip(eager, comp):
+        assert float(b["loss_critic"]) == pytest.approx(float(a["loss_critic"]), rel=1e-4)
+        assert float(b["loss_objective"]) == pytest.approx(float(a["loss_objective"]), abs=1e-5)
+        assert float(b["entropy"]) == pytest.approx(float(a["entropy"]), rel=1e-5)
+    moved = max(float((p - q).abs().max()) for p, q in zip(p_eager, [p.detach() for p in actor.parameters()] + [p.detach() for p in critic.parameters()]))
+    differ = max(float((p - q).abs().max()) for p, q in zip(p_eager, p_comp))
+    assert moved > 1e-4 and differ < 0.05 * moved, (moved, differ)
 
 
 @pytest.mark.parametrize(
@@ -69,6 +134,8 @@ def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path):
         (["--preset", "fast"], "fast"),
         (["--device", "cuda:7"] if not torch.cuda.is_available() else ["--device", "tpu"], "device"),
         (["--reset-gap-low", "3"], "reset gap range"),
+        (["--compile", "maybe"], "maybe"),
+        (["--lr-schedule", "cosine"], "cosine"),
     ],
 )
 def test_bad_arguments_are_refused_clearly(tmp_path, args, needle):
