@@ -106,12 +106,16 @@ class SwimmerEnv(EnvBase):
     def _output(self, terminated, truncated, obs, state, reward=None, displacement=None) -> TensorDict:
         """The tensordict of a reset (no reward) or a step, from the kernel's arrays."""
         B, n = self.batch_size[0], self.n_swimmers
-        dev = self.device
         te = torch.from_numpy(terminated).unsqueeze(-1)
         tr = torch.from_numpy(truncated).unsqueeze(-1)
         done = te | tr
-        per = lambda x: x.unsqueeze(-2).expand(B, n, 1)
-        group = {"observation": torch.from_numpy(obs), "done": per(done), "terminated": per(te), "truncated": per(tr)}
+        per = (B, n, 1)  # the team's flags and reward, seen by every swimmer
+        group = {
+            "observation": torch.from_numpy(obs),
+            "done": done.unsqueeze(-2).expand(per),
+            "terminated": te.unsqueeze(-2).expand(per),
+            "truncated": tr.unsqueeze(-2).expand(per),
+        }
         root = {"state": torch.from_numpy(state), "done": done, "terminated": te, "truncated": tr}
         if displacement is None:
             root["displacement"] = torch.zeros(B, n)
@@ -120,10 +124,23 @@ class SwimmerEnv(EnvBase):
         if reward is not None:
             r = torch.from_numpy(reward.astype(np.float32)).unsqueeze(-1)
             root["reward"] = r
-            group["reward"] = per(r)
-        root[GROUP] = TensorDict(group, batch_size=(B, n))
-        out = TensorDict(root, batch_size=self.batch_size)
-        return out if dev is None or dev.type == "cpu" else out.to(dev)
+            group["reward"] = r.unsqueeze(-2).expand(per)
+        dev = self.device
+        if dev is not None and dev.type != "cpu":
+            group = {k: v.to(dev) for k, v in group.items()}
+            root = {k: v.to(dev) for k, v in root.items()}
+        # Every entry above has its spec's shape, dtype and device: the unchecked constructor
+        # is safe. The tensordicts carry the env's device (without one they would be moved to
+        # it at every step).
+        root[GROUP] = TensorDict._new_unsafe(group, batch_size=torch.Size((B, n)), device=dev)
+        return TensorDict._new_unsafe(root, batch_size=self.batch_size, device=dev)
+
+    @classmethod
+    def _complete_done(cls, done_spec, data):
+        # `_step` and `_reset` emit every done key of the spec in its final shape, so TorchRL's
+        # pass that fills in missing ones has nothing to do. Skipping it, as TorchRL's own
+        # TransformedEnv does, saves about a fifth of a step at B = 1024.
+        return data
 
     def _reset_output(self) -> TensorDict:
         zeros = np.zeros(self.batch_size[0], bool)

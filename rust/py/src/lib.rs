@@ -7,7 +7,7 @@ use numpy::ndarray::{Array1, Array2, Array3, Array4, ArrayView2};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use swimmers::batch::for_each_system;
+use swimmers::batch::{for_each_system, grain};
 use swimmers::{state_dim, Chain, Mobility, Outcome, SwimmerError, SwimmerParams, Task, TaskParams, TaskSnapshot, AGENT_OBS_DIM};
 
 fn to_py(e: SwimmerError) -> PyErr {
@@ -172,7 +172,8 @@ impl Swimmers {
         let (b, n) = (self.chains.len(), self.n);
         let acts = checked_actions(actions, b, n)?;
         let mut out = vec![0.0; b * n];
-        py.detach(|| for_each_system(&mut self.chains, &acts, n, &mut out, n, |_, c, a, o| c.step(a, o)))
+        let g = grain(self.chains[0].is_tabulated());
+        py.detach(|| for_each_system(&mut self.chains, &acts, n, &mut out, n, g, |_, c, a, o| c.step(a, o)))
             .map_err(to_py)?;
         Ok(Array2::from_shape_vec((b, n), out).expect("shape").into_pyarray(py))
     }
@@ -277,7 +278,8 @@ impl TaskBatch {
         };
         let mut unused = vec![0u8; b];
         py.detach(|| {
-            for_each_system(&mut self.tasks, &mask, 1, &mut unused, 1, |_, t, m, _| {
+            // A reset draws and places the spheres: cheap, like a tabulated step.
+            for_each_system(&mut self.tasks, &mask, 1, &mut unused, 1, grain(true), |_, t, m, _| {
                 if m[0] {
                     t.reset(seed, None, None)?;
                 }
@@ -309,8 +311,9 @@ impl TaskBatch {
         }
         let ds = state_dim(n);
         let mut outcomes = vec![Outcome::default(); b];
+        let g = grain(self.tasks[0].chain().is_tabulated());
         py.detach(|| {
-            for_each_system(&mut self.tasks, &acts, n, &mut outcomes, 1, |_, t, a, o| {
+            for_each_system(&mut self.tasks, &acts, n, &mut outcomes, 1, g, |_, t, a, o| {
                 o[0] = t.step(a)?;
                 Ok(())
             })

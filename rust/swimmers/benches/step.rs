@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use swimmers::batch::for_each_system;
+use swimmers::batch::{for_each_system, grain};
 use swimmers::{Chain, SwimmerParams, Task, TaskParams};
 
 const REPEATS: usize = 7;
@@ -52,7 +52,7 @@ fn batched(b: usize, steps: usize) -> f64 {
     let t0 = Instant::now();
     for s in 0..steps {
         let a = &acts[2 * b * s..2 * b * (s + 1)];
-        for_each_system(&mut tasks, a, 2, &mut out, 1, |_, task, act, o| {
+        for_each_system(&mut tasks, a, 2, &mut out, 1, grain(true), |_, task, act, o| {
             if task.is_over() {
                 task.reset(None, None, None)?;
             }
@@ -84,11 +84,12 @@ fn main() {
         median(rates)
     );
 
-    let b = 4096;
-    let rates: Vec<f64> = (0..REPEATS).map(|_| batched(b, 100)).collect();
-    println!(
-        "batch of {b} pair tasks, {} threads: {:>12.0} system-steps/s (median of {REPEATS})",
-        rayon::current_num_threads(),
-        median(rates)
-    );
+    for b in [1024, 4096] {
+        let rates: Vec<f64> = (0..REPEATS).map(|_| batched(b, 100)).collect();
+        println!(
+            "batch of {b} pair tasks, {} threads: {:>12.0} system-steps/s (median of {REPEATS})",
+            rayon::current_num_threads(),
+            median(rates)
+        );
+    }
 }

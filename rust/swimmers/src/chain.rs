@@ -185,6 +185,11 @@ impl Chain {
         &self.params
     }
 
+    /// Whether steps go through the pair's step table (`params.tabulate` and N = 2).
+    pub fn is_tabulated(&self) -> bool {
+        self.table.is_some()
+    }
+
     /// Number of swimmers N.
     pub fn n_swimmers(&self) -> usize {
         self.rear.len()

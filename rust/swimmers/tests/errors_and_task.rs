@@ -133,9 +133,10 @@ fn batch_equals_a_loop_over_single_systems() {
     let mut batch: Vec<Task> = (0..b as u64).map(make).collect();
     let mut single: Vec<Task> = (0..b as u64).map(make).collect();
     let mut out = vec![Outcome::default(); b];
+    // A grain of 8 cuts the 100 systems into parallel jobs.
     for s in 0..50usize {
         let acts: Vec<i64> = (0..2 * b).map(|i| ((i * 7 + s * 3) % 3) as i64).collect();
-        for_each_system(&mut batch, &acts, 2, &mut out, 1, |_, t, a, o| {
+        for_each_system(&mut batch, &acts, 2, &mut out, 1, 8, |_, t, a, o| {
             if t.is_over() {
                 t.reset(None, None, None)?;
             }

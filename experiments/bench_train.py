@@ -1,0 +1,90 @@
+"""End-to-end training throughput at the Table 1 update schedule (16,384 steps per update,
+minibatch 256, 10 epochs: 640 gradient steps per update), with and without torch.compile,
+and what the two networks alone cost per gradient step (the floor under any PPO loss).
+
+    python experiments/bench_train.py [--updates 8] [--mode centralized]
+
+Each setting trains in a fresh process (`python -m marl.train`, evaluation off) and reports
+the median over its updates after the first (which holds the compilation) of the env steps
+per second that the run itself logs (collection and update, the whole loop).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from torch import nn
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(mode: str, updates: int, compile_: bool, extra: list[str]) -> tuple[float, float]:
+    """(median env steps/s, median collection steps/s) of a short run."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        cmd = [sys.executable, "-m", "marl.train", "--mode", mode, "--total-steps", str(16384 * updates),
+               "--eval-every", str(10**9), "--compile", str(compile_).lower(), "--out", str(out), *extra]
+        subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
+        rows = list(csv.DictReader((out / "metrics.csv").open()))[1:]
+    med = lambda k: statistics.median(float(r[k]) for r in rows)
+    return med("perf/env_steps_per_s"), med("perf/collect_steps_per_s")
+
+
+def networks_alone(compile_: bool, steps: int = 640) -> float:
+    """Milliseconds per gradient step of the two 128-128-64 tanh MLPs on a minibatch of 256
+    (forward, a stand-in loss, backward, clipping, Adam): no distribution, no TensorDict."""
+
+    def mlp(n_in, n_out):
+        return nn.Sequential(nn.Linear(n_in, 128), nn.Tanh(), nn.Linear(128, 128), nn.Tanh(),
+                             nn.Linear(128, 64), nn.Tanh(), nn.Linear(64, n_out))
+
+    actor, critic = mlp(29, 8), mlp(29, 1)
+    params = list(actor.parameters()) + list(critic.parameters())
+    optim = torch.optim.Adam(params, lr=torch.tensor(1e-4), fused=True)
+    x, a, target = torch.randn(16384, 29), torch.randint(0, 8, (16384,)), torch.randn(16384)
+
+    def step(idx):
+        logp = torch.log_softmax(actor(x[idx]), -1).gather(-1, a[idx, None])
+        loss = -logp.mean() + ((critic(x[idx])[:, 0] - target[idx]) ** 2).mean()
+        optim.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 0.5, foreach=True)
+        optim.step()
+
+    if compile_:
+        step = torch.compile(step)
+    for _ in range(3):
+        step(torch.randperm(16384)[:256])
+    t0 = time.perf_counter()
+    for i in range(steps):
+        step(torch.randperm(16384)[:256])
+    return (time.perf_counter() - t0) / steps * 1e3
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--updates", type=int, default=8)
+    ap.add_argument("--mode", default="centralized")
+    args = ap.parse_args()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.mode}, {args.updates} updates per run")
+    for c in (False, True):
+        total, collect = run(args.mode, args.updates, c, [])
+        per_mb = (16384 / total - 16384 / collect) / 640 * 1e3
+        print(f"compile={c!s:5}: {total:7.0f} env steps/s end to end, collection alone {collect:7.0f} steps/s, "
+              f"~{per_mb:.2f} ms per gradient step")
+    for c in (False, True):
+        ms = networks_alone(c)
+        print(f"the two networks alone, compile={c!s:5}: {ms:.2f} ms per gradient step "
+              f"(640 of them cap an update at {16384 / (640 * ms / 1e3):.0f} steps/s before any collection)")
+
+
+if __name__ == "__main__":
+    main()
