@@ -11,7 +11,8 @@ A run folder (``--out``, default ``runs/<mode>-<timestamp>``) holds config.json,
 eval.csv, TensorBoard events under tb/, last.pt (everything needed to resume) and best.pt (the
 best evaluated policy), each written atomically. The loop is TorchRL's: a `Collector` over
 the batched Rust env, GAE under no_grad, epochs x minibatches of `ClipPPOLoss` (centralized)
-or `MAPPOLoss` / `IPPOLoss`, a clipped Adam step.
+or `MAPPOLoss` / `IPPOLoss`, a clipped (fused) Adam step; each gradient step is compiled with
+torch.compile unless ``--compile false``.
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ class TrainConfig:
     """Swimmers per system."""
     learning_rate: float = 1e-4
     """Adam step size (Table 1); the start value under --lr-schedule linear."""
-    lr_schedule: str = "linear"
+    lr_schedule: str = "constant"
     """constant (Table 1) or linear: the step size falls linearly from learning_rate to 0 at
     total_steps (set at each update; a resumed run with a new total_steps follows the new line)."""
     steps_per_update: int = 16384

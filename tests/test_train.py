@@ -65,7 +65,7 @@ def test_an_interrupted_run_resumes_exactly(tmp_path):
     import time
 
     straight, cut = tmp_path / "straight", tmp_path / "cut"
-    args = ["--total-steps", "8192", "--seed", "4", *TINY]
+    args = ["--total-steps", "8192", "--seed", "4", *TINY, "--lr-schedule", "linear"]
     cli("marl.train", *args, "--out", str(straight))
     p = subprocess.Popen([sys.executable, "-m", "marl.train", *args, "--out", str(cut)], cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
