@@ -23,6 +23,7 @@ import dataclasses
 import io
 import json
 import math
+import signal
 import sys
 import time
 from collections import deque
@@ -551,6 +552,10 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     return last_row
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     cfg, out, resume = parse_args(argv)
     if resume is not None:
@@ -564,6 +569,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {run_dir} already holds a run; use --resume {run_dir} or another --out", file=sys.stderr)
             return 2
     print(f"run folder: {run_dir}", file=sys.stderr)
+    # SIGTERM (a scheduler's preemption, `kill`) stops a run like Ctrl-C: after the last
+    # complete update, resumable. (Background jobs of a script ignore SIGINT, so this is
+    # also the way to stop those.)
+    signal.signal(signal.SIGTERM, _interrupt)
     row = train(cfg, run_dir, resume=resume is not None)
     print(json.dumps({"run_dir": str(run_dir), **row}))
     return 0

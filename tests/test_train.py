@@ -58,9 +58,10 @@ def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path):
     assert [e["det_return"] for e in a["evals"]] == [e["det_return"] for e in b["evals"]]
 
 
-def test_an_interrupted_run_resumes_exactly(tmp_path):
-    """Ctrl-C (SIGINT) in the middle of a run with the linear schedule, then --resume: the
-    same parameters and learning rates as a run that was never stopped."""
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_an_interrupted_run_resumes_exactly(tmp_path, sig):
+    """Ctrl-C (SIGINT) or SIGTERM in the middle of a run with the linear schedule, then
+    --resume: the same parameters and learning rates as a run that was never stopped."""
     import signal
     import time
 
@@ -72,7 +73,7 @@ def test_an_interrupted_run_resumes_exactly(tmp_path):
     deadline = time.time() + 120
     while not (cut / "last.pt").exists() and time.time() < deadline and p.poll() is None:
         time.sleep(0.02)
-    p.send_signal(signal.SIGINT)
+    p.send_signal(getattr(signal, sig))
     _, err = p.communicate(timeout=120)
     half = torch.load(cut / "last.pt", weights_only=False)
     assert half["frames"] < 8192, "the run was not interrupted"
