@@ -26,12 +26,12 @@ from torch import nn
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run(mode: str, updates: int, compile_: bool, extra: list[str]) -> tuple[float, float]:
+def run(mode: str, updates: int, compile_: bool) -> tuple[float, float]:
     """(median env steps/s, median collection steps/s) of a short run."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         cmd = [sys.executable, "-m", "marl.train", "--mode", mode, "--total-steps", str(16384 * updates),
-               "--eval-every", str(10**9), "--compile", str(compile_).lower(), "--out", str(out), *extra]
+               "--eval-every", str(10**9), "--compile", str(compile_).lower(), "--out", str(out)]
         subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
         rows = list(csv.DictReader((out / "metrics.csv").open()))[1:]
     med = lambda k: statistics.median(float(r[k]) for r in rows)
@@ -64,7 +64,7 @@ def networks_alone(compile_: bool, steps: int = 640) -> float:
     for _ in range(3):
         step(torch.randperm(16384)[:256])
     t0 = time.perf_counter()
-    for i in range(steps):
+    for _ in range(steps):
         step(torch.randperm(16384)[:256])
     return (time.perf_counter() - t0) / steps * 1e3
 
@@ -76,7 +76,7 @@ def main() -> None:
     args = ap.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.mode}, {args.updates} updates per run")
     for c in (False, True):
-        total, collect = run(args.mode, args.updates, c, [])
+        total, collect = run(args.mode, args.updates, c)
         per_mb = (16384 / total - 16384 / collect) / 640 * 1e3
         print(f"compile={c!s:5}: {total:7.0f} env steps/s end to end, collection alone {collect:7.0f} steps/s, "
               f"~{per_mb:.2f} ms per gradient step")

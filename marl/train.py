@@ -201,7 +201,7 @@ def _convert(name: str, value):
         if kind is float:
             return float(value)
     except ValueError:
-        expected = {"hidden": "integers like 128,128,64", "compile": "true or false"}.get(name, kind.__name__)
+        expected = "integers like 128,128,64" if name == "hidden" else "true or false" if kind is bool else kind.__name__
         raise ValueError(f"--{name.replace('_', '-')} expects {expected}, got {value!r}") from None
     return value
 
@@ -288,6 +288,12 @@ def learning_rate(cfg: TrainConfig, frames: int) -> float:
     if cfg.lr_schedule == "constant":
         return cfg.learning_rate
     return cfg.learning_rate * max(0.0, 1.0 - frames / cfg.total_steps)
+
+
+def make_optimizer(params, learning_rate: float) -> torch.optim.Adam:
+    """Fused Adam with its step size held in a tensor: the schedule changes it in place, so a
+    compiled gradient step is not recompiled."""
+    return torch.optim.Adam(params, lr=torch.tensor(learning_rate), fused=True)
 
 
 def make_gradient_step(loss, optim: torch.optim.Optimizer, max_grad_norm: float, compile: bool):
@@ -428,8 +434,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     ks = loss.tensor_keys
     minibatch_keys = [k for k in loss.in_keys if not (isinstance(k, tuple) and k[0] == "next")]
     minibatch_keys += [ks.advantage, ks.value_target, ks.value]
-    # Fused Adam takes its step size as a tensor, so the schedule does not recompile the step.
-    optim = torch.optim.Adam(params, lr=torch.tensor(cfg.learning_rate), fused=True)
+    optim = make_optimizer(params, cfg.learning_rate)
     gradient_step = make_gradient_step(loss, optim, cfg.max_grad_norm, cfg.compile)
     tracker = EpisodeTracker(cfg.n_envs, cfg.reward_scale)
     metrics, evals = [], []

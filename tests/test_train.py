@@ -108,7 +108,7 @@ def test_compiled_gradient_steps_match_eager_ones():
         loss = train.build_loss(cfg, copy.deepcopy(actor), copy.deepcopy(critic))
         with torch.no_grad():
             loss.value_estimator(batch := data.clone())
-        optim = torch.optim.Adam(loss.parameters(), lr=torch.tensor(cfg.learning_rate), fused=True)
+        optim = train.make_optimizer(loss.parameters(), cfg.learning_rate)
         step = train.make_gradient_step(loss, optim, cfg.max_grad_norm, compiled)
         flat = batch.reshape(-1)
         outs = [step(flat[i * 256 : (i + 1) * 256]) for i in range(4)]
