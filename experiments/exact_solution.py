@@ -3,7 +3,8 @@ kernel (16 arm configurations x a gap grid, 8 joint actions, deterministic dynam
 
     python experiments/exact_solution.py --out DIR [--spacing 0.05] [--steps 16384]
 
-Writes DIR/exact_values.npz (gap grid, V and the greedy joint action per configuration) and
+Writes DIR/exact_values.npz (gap grid, V, the greedy joint action per configuration and the
+discount) and
 prints, as JSON, the greedy policy's replay from the paper's start through the real env:
 the ratio to a lone swimmer, the gap range, the stages and the lag. This is what a learned
 agent can at best reach under the paper's reward; it is never used to train one.
@@ -118,12 +119,14 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if not 0 < args.spacing <= 1:
         ap.error(f"--spacing must lie in (0, 1], got {args.spacing}")
+    if not 0 < args.gamma < 1:
+        ap.error(f"--gamma must lie in (0, 1), got {args.gamma}")
     sc = SwimmerConfig()
     grid = np.arange(sc.d_lower + args.spacing, sc.d_upper, args.spacing)
     maps = step_map(sc, grid)
     V, policy, iters = value_iteration(*maps, grid, args.gamma)
     buf = io.BytesIO()
-    np.savez(buf, grid=grid, V=V, policy=policy)
+    np.savez(buf, grid=grid, V=V, policy=policy, gamma=args.gamma)
     atomic_write_bytes(args.out / "exact_values.npz", buf.getvalue())
     result = {"grid_points": len(grid), "spacing": args.spacing, "iterations": iters}
     i20 = int(np.argmin(np.abs(grid - 20.0)))

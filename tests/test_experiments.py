@@ -1,10 +1,12 @@
 """The experiment scripts, run as a user runs them, on small budgets."""
 
 import csv
+import json
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,3 +35,43 @@ def test_phase_mismatch_writes_table_and_figure(tmp_path):
 def test_phase_mismatch_rejects_bad_arguments(tmp_path):
     bad = run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--steps", "41", check=False)
     assert bad.returncode != 0 and "41" in bad.stderr
+
+
+def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path):
+    """The one-step lookahead of compare_exact.py reproduces the exact solution's own fixed
+    point (max_a Q*(s, a) = V*(s) on the grid), and the CLI judges a trained run with it."""
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import compare_exact
+    from marl.config import SwimmerConfig
+
+    gamma = 0.9  # a short horizon: value iteration converges in a few hundred sweeps
+    run("experiments/exact_solution.py", "--out", str(tmp_path / "exact"), "--spacing", "0.5", "--gamma", str(gamma), "--steps", "64")
+    npz = tmp_path / "exact" / "exact_values.npz"
+    ex = np.load(npz)
+    grid, V = ex["grid"], ex["V"]
+    assert float(ex["gamma"]) == gamma
+    idx = np.arange(0, len(grid), 7)
+    configs = np.repeat(np.arange(16), len(idx))
+    gaps = np.tile(grid[idx], 16)
+    Q = compare_exact.lookahead(SwimmerConfig(), V, grid, gamma, configs, gaps)
+    assert Q.shape == (len(configs), 8)
+    np.testing.assert_allclose(Q.max(axis=1), V[configs, np.tile(idx, 16)], rtol=0, atol=1e-7)
+
+    out = tmp_path / "run"
+    tiny = ["--steps-per-update", "1024", "--n-envs", "16", "--epochs", "1", "--eval-every", "2048",
+            "--eval-steps", "64", "--eval-episodes", "2", "--compile", "false"]
+    subprocess.run([sys.executable, "-m", "marl.train", "--total-steps", "1024", "--gamma", str(gamma), "--out", str(out), *tiny],
+                   cwd=ROOT, capture_output=True, check=True)
+    res = json.loads(run("experiments/compare_exact.py", str(out), "--exact", str(npz), "--steps", "200").stdout)
+    assert 0 < res["steps"] <= 200
+    stages = [s for s in (res["approach"], res["synchronization"]) if s]
+    assert sum(s["steps"] for s in stages) == res["steps"]
+    for s in stages:
+        assert 0 <= s["greedy_fraction"] <= 1 and s["mean_regret_per_step"] >= 0
+    assert res["return_over_V_star"] < 1.02  # nothing beats the optimum (up to the grid's interpolation)
+    assert {"start", "relative_error_vs_own_return", "relative_error_vs_V_star"} <= set(res["critic"])
+    assert [p["gap"] for p in res["profile_all_extended"]] == list(compare_exact.PROFILE_GAPS)
+
+    np.savez(tmp_path / "other.npz", grid=grid, V=V, policy=ex["policy"], gamma=0.5)
+    bad = run("experiments/compare_exact.py", str(out), "--exact", str(tmp_path / "other.npz"), check=False)
+    assert bad.returncode != 0 and "0.5" in bad.stderr and "0.9" in bad.stderr
