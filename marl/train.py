@@ -80,7 +80,11 @@ class TrainConfig:
     hidden: tuple = (128, 128, 64)
     """Hidden layers of the actor and of the critic (Table 1)."""
     gae_lambda: float = 0.95
-    """GAE lambda (not in Table 1; Stable-Baselines3's default)."""
+    """GAE lambda of the advantages (not in Table 1; Stable-Baselines3's default)."""
+    value_lambda: float = 0.95
+    """Lambda of the critic's targets (TD(lambda) returns, TorchRL's GAE value target); when it
+    differs from gae_lambda a second GAE pass computes them. A larger one propagates the value
+    of the far future to the critic faster."""
     ent_coef: float = 0.0
     """Entropy bonus weight (not in Table 1; SB3's default)."""
     vf_coef: float = 0.5
@@ -144,6 +148,7 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path | None, Path |
     try:
         if args.resume is not None:
             saved = json.loads((args.resume / "config.json").read_text())
+            saved.setdefault("value_lambda", saved.get("gae_lambda", TrainConfig.gae_lambda))  # runs from before the field
             cfg = TrainConfig(**{k: (tuple(v) if k == "hidden" else v) for k, v in saved.items()})
             bad = sorted(set(given) - RESUMABLE)
             if bad:
@@ -220,7 +225,7 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"--steps-per-update ({cfg.steps_per_update}) must be a multiple of --n-envs ({cfg.n_envs})")
     if cfg.minibatch_size > cfg.steps_per_update:
         raise ValueError(f"--minibatch-size ({cfg.minibatch_size}) exceeds --steps-per-update ({cfg.steps_per_update})")
-    for name, lo, hi in (("learning_rate", 0, math.inf), ("gamma", 0, 1), ("gae_lambda", 0, 1), ("clip_coef", 0, math.inf), ("max_grad_norm", 0, math.inf)):
+    for name, lo, hi in (("learning_rate", 0, math.inf), ("gamma", 0, 1), ("gae_lambda", 0, 1), ("value_lambda", 0, 1), ("clip_coef", 0, math.inf), ("max_grad_norm", 0, math.inf)):
         v = getattr(cfg, name)
         if not (lo < v <= hi) or not math.isfinite(v):
             raise ValueError(f"--{name.replace('_', '-')} must lie in ({lo}, {hi}], got {v!r}")
@@ -267,7 +272,6 @@ def build_loss(cfg: TrainConfig, actor, critic):
     )
     if cfg.mode == "centralized":
         loss = ClipPPOLoss(actor, critic, **common)
-        loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
     else:
         cls = MAPPOLoss if cfg.mode == "ctde" else IPPOLoss
         loss = cls(actor, critic, **common)
@@ -279,8 +283,31 @@ def build_loss(cfg: TrainConfig, actor, critic):
             done=(GROUP, "done"),
             terminated=(GROUP, "terminated"),
         )
-        loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
     return loss
+
+
+def make_estimator(loss, cfg: TrainConfig):
+    """The loss's GAE (advantages with gae_lambda) and, when value_lambda differs, a second
+    TorchRL GAE on the same keys whose value targets replace the first's. Returns a function
+    that writes advantages and value targets into a batch (call it under no_grad)."""
+    if cfg.value_lambda != cfg.gae_lambda:
+        loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.value_lambda)
+        targets = loss.value_estimator
+    else:
+        targets = None
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
+    advantages = loss.value_estimator
+    key = loss.tensor_keys.advantage
+
+    def estimate(data):
+        advantages(data)
+        if targets is not None:
+            adv = data.get(key).clone()
+            targets(data)  # writes its own advantages too: put the first ones back
+            data.set(key, adv)
+        return data
+
+    return estimate
 
 
 def learning_rate(cfg: TrainConfig, frames: int) -> float:
@@ -429,6 +456,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     actor, critic = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper)
     actor, critic = actor.to(device), critic.to(device)
     loss = build_loss(cfg, actor, critic).to(device)
+    estimate = make_estimator(loss, cfg)
     params = list(loss.parameters())
     # The loss reads these from a minibatch once advantages are in (no "next" entries).
     ks = loss.tensor_keys
@@ -473,7 +501,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             for group in optim.param_groups:
                 group["lr"].fill_(lr)
             with torch.no_grad():
-                loss.value_estimator(data)
+                estimate(data)
             # Only what the loss reads travels into the minibatches.
             flat = data.reshape(-1).select(*minibatch_keys, strict=False)
             stats = []

@@ -107,7 +107,7 @@ def test_compiled_gradient_steps_match_eager_ones():
     for compiled in (False, True):
         loss = train.build_loss(cfg, copy.deepcopy(actor), copy.deepcopy(critic))
         with torch.no_grad():
-            loss.value_estimator(batch := data.clone())
+            train.make_estimator(loss, cfg)(batch := data.clone())
         optim = train.make_optimizer(loss.parameters(), cfg.learning_rate)
         step = train.make_gradient_step(loss, optim, cfg.max_grad_norm, compiled)
         flat = batch.reshape(-1)
@@ -121,6 +121,31 @@ def test_compiled_gradient_steps_match_eager_ones():
     moved = max(float((p - q).abs().max()) for p, q in zip(p_eager, [p.detach() for p in actor.parameters()] + [p.detach() for p in critic.parameters()]))
     differ = max(float((p - q).abs().max()) for p, q in zip(p_eager, p_comp))
     assert moved > 1e-4 and differ < 0.05 * moved, (moved, differ)
+
+
+def test_value_targets_and_advantages_can_use_their_own_lambdas():
+    """With --value-lambda the critic's targets are TorchRL's GAE value targets at that lambda
+    while the advantages stay those at --gae-lambda."""
+    import dataclasses
+
+    from marl import models, train
+    from marl.torchrl_env import SwimmerEnv
+    from torchrl.collectors import Collector
+    from torchrl.objectives.value import GAE
+
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(train.TrainConfig(), gae_lambda=0.9, value_lambda=0.99)
+    actor, critic = models.build("centralized", 2, cfg.hidden, cfg.obs_encoding, 5.0, 70.0)
+    env = SwimmerEnv(batch_size=8, seed=2, joint_action=True)
+    data = next(iter(Collector(env, actor, frames_per_batch=512, total_frames=-1, auto_register_policy_transforms=False)))
+    loss = train.build_loss(cfg, actor, critic)
+    with torch.no_grad():
+        both = train.make_estimator(loss, cfg)(data.clone())
+        ref = {lam: GAE(gamma=cfg.gamma, lmbda=lam, value_network=critic)(data.clone()) for lam in (0.9, 0.99)}
+    torch.testing.assert_close(both["advantage"], ref[0.9]["advantage"])
+    torch.testing.assert_close(both["value_target"], ref[0.99]["value_target"])
+    assert not torch.allclose(ref[0.9]["value_target"], ref[0.99]["value_target"])
+    assert not torch.allclose(ref[0.9]["advantage"], ref[0.99]["advantage"])
 
 
 @pytest.mark.parametrize(
@@ -137,6 +162,7 @@ def test_compiled_gradient_steps_match_eager_ones():
         (["--reset-gap-low", "3"], "reset gap range"),
         (["--compile", "maybe"], "maybe"),
         (["--lr-schedule", "cosine"], "cosine"),
+        (["--value-lambda", "0"], "value-lambda"),
     ],
 )
 def test_bad_arguments_are_refused_clearly(tmp_path, args, needle):
