@@ -54,17 +54,18 @@ class TrainConfig:
     """centralized (joint actions, the paper), ctde (MAPPO) or ippo."""
     preset: str = "default"
     """default or paper: the base values that explicit flags then override."""
-    total_steps: int = 10_000_000
-    """Environment steps (frames) of the run."""
+    total_steps: int = 6_000_000
+    """Environment steps (frames) of the run (the paper ran about 1e7 and kept its best
+    snapshot, at 5.4e6)."""
     seed: int = 0
     """Seeds torch and the environments."""
     device: str = "cpu"
     """cpu or cuda (the networks; the physics runs on the CPU)."""
     n_swimmers: int = 2
     """Swimmers per system."""
-    learning_rate: float = 1e-4
-    """Adam step size (Table 1); the start value under --lr-schedule linear."""
-    lr_schedule: str = "constant"
+    learning_rate: float = 3e-4
+    """Adam step size (Table 1: 1e-4); the start value under --lr-schedule linear."""
+    lr_schedule: str = "linear"
     """constant (Table 1) or linear: the step size falls linearly from learning_rate to 0 at
     total_steps (set at each update; a resumed run with a new total_steps follows the new line)."""
     steps_per_update: int = 16384
@@ -81,7 +82,7 @@ class TrainConfig:
     """Hidden layers of the actor and of the critic (Table 1)."""
     gae_lambda: float = 0.95
     """GAE lambda of the advantages (not in Table 1; Stable-Baselines3's default)."""
-    value_lambda: float = 0.95
+    value_lambda: float = 0.99
     """Lambda of the critic's targets (TD(lambda) returns, TorchRL's GAE value target); when it
     differs from gae_lambda a second GAE pass computes them. A larger one propagates the value
     of the far future to the critic faster."""
@@ -123,7 +124,7 @@ class TrainConfig:
 
 PRESETS = {
     # Table 1 of the paper as far as it goes; one environment as in a plain PPO script.
-    "paper": {"lr_schedule": "constant", "n_envs": 1, "obs_encoding": "raw", "reward_scale": 1.0, "train_episode_steps": 16384},
+    "paper": {"learning_rate": 1e-4, "lr_schedule": "constant", "total_steps": 10_000_000, "value_lambda": 0.95, "n_envs": 1, "obs_encoding": "raw", "reward_scale": 1.0, "train_episode_steps": 16384},
     "default": {},
 }
 

@@ -123,6 +123,20 @@ def test_compiled_gradient_steps_match_eager_ones():
     assert moved > 1e-4 and differ < 0.05 * moved, (moved, differ)
 
 
+def test_the_paper_preset_is_table_1():
+    """--preset paper resolves to Table 1 of ../shared/SPEC.md (and one plain environment)."""
+    from marl import train
+
+    cfg, _, _ = train.parse_args(["--preset", "paper"])
+    table1 = dict(learning_rate=1e-4, lr_schedule="constant", steps_per_update=16384, minibatch_size=256, epochs=10,
+                  gamma=0.9997, clip_coef=0.2, hidden=(128, 128, 64), ent_coef=0.0, shaping_coef=0.0)
+    assert {k: getattr(cfg, k) for k in table1} == table1
+    assert (cfg.n_envs, cfg.obs_encoding, cfg.reward_scale, cfg.train_episode_steps) == (1, "raw", 1.0, 16384)
+    assert cfg.value_lambda == cfg.gae_lambda  # one GAE, as a plain PPO
+    explicit, _, _ = train.parse_args(["--preset", "paper", "--learning-rate", "2e-4"])
+    assert explicit.learning_rate == 2e-4 and explicit.lr_schedule == "constant"
+
+
 def test_value_targets_and_advantages_can_use_their_own_lambdas():
     """With --value-lambda the critic's targets are TorchRL's GAE value targets at that lambda
     while the advantages stay those at --gae-lambda."""
