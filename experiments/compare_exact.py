@@ -37,7 +37,7 @@ from exact_solution import arms_of, config_of  # noqa: E402
 from marl import joint, models  # noqa: E402
 from marl.evaluate import detect_stages, paper_start  # noqa: E402
 from marl.torchrl_env import SwimmerEnv  # noqa: E402
-from marl.train import TrainConfig, swimmer_config  # noqa: E402
+from marl.train import config_from_dict, swimmer_config  # noqa: E402
 
 PROFILE_GAPS = (6.5, 7.0, 7.5, 8.0, 9.0, 10.0, 11.0, 12.0, 14.0, 17.0, 20.0, 25.0)
 
@@ -69,7 +69,7 @@ def lookahead(sc, V, grid, gamma, configs: np.ndarray, gaps: np.ndarray) -> np.n
 
 def load(path: Path):
     ck = torch.load(path, map_location="cpu", weights_only=False)
-    cfg = TrainConfig(**{k: (tuple(v) if k == "hidden" else v) for k, v in ck["config"].items()})
+    cfg = config_from_dict(ck["config"])
     if cfg.mode != "centralized" or cfg.n_swimmers != 2:
         raise ValueError(f"this diagnostic is for centralized runs of two swimmers, got mode {cfg.mode!r}, n_swimmers {cfg.n_swimmers}")
     sc = swimmer_config(cfg)
@@ -172,8 +172,7 @@ def main(argv=None) -> int:
         # V(d) from every arm extended (config 15): the critic against V*.
         env = SwimmerEnv(batch_size=len(PROFILE_GAPS), seed=0, joint_action=True, **dataclasses.asdict(sc))
         for i, d in enumerate(PROFILE_GAPS):
-            env.reset_to(gaps=[d], extended=[[True, True], [True, True]], indices=[i])
-        td = env.reset_to(gaps=[PROFILE_GAPS[0]], extended=[[True, True], [True, True]], indices=[0])
+            td = env.reset_to(gaps=[d], extended=[[True, True], [True, True]], indices=[i])  # every system's state
         with torch.no_grad():
             vp = critic.module(td["state"]).squeeze(-1).numpy().astype(float) / cfg.reward_scale
         vs = interp_v(V, grid, np.full(len(PROFILE_GAPS), 15), np.array(PROFILE_GAPS))

@@ -4,8 +4,7 @@ kernel (16 arm configurations x a gap grid, 8 joint actions, deterministic dynam
     python experiments/exact_solution.py --out DIR [--spacing 0.05] [--steps 16384]
 
 Writes DIR/exact_values.npz (gap grid, V, the greedy joint action per configuration and the
-discount) and
-prints, as JSON, the greedy policy's replay from the paper's start through the real env:
+discount) and prints, as JSON, the greedy policy's replay from the paper's start through the real env:
 the ratio to a lone swimmer, the gap range, the stages and the lag. This is what a learned
 agent can at best reach under the paper's reward; it is never used to train one.
 """

@@ -132,6 +132,13 @@ PRESETS = {
 RESUMABLE = {"total_steps", "device", "compile"}
 
 
+def config_from_dict(saved: dict) -> TrainConfig:
+    """The TrainConfig of a saved run (config.json or a checkpoint's "config")."""
+    saved = dict(saved)
+    saved.setdefault("value_lambda", saved.get("gae_lambda", TrainConfig.gae_lambda))  # runs from before the field
+    return TrainConfig(**{k: (tuple(v) if k == "hidden" else v) for k, v in saved.items()})
+
+
 def _fields():
     return {f.name: f for f in dataclasses.fields(TrainConfig)}
 
@@ -148,9 +155,7 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path | None, Path |
     given = {k: v for k, v in vars(args).items() if k in _fields() and v is not None}
     try:
         if args.resume is not None:
-            saved = json.loads((args.resume / "config.json").read_text())
-            saved.setdefault("value_lambda", saved.get("gae_lambda", TrainConfig.gae_lambda))  # runs from before the field
-            cfg = TrainConfig(**{k: (tuple(v) if k == "hidden" else v) for k, v in saved.items()})
+            cfg = config_from_dict(json.loads((args.resume / "config.json").read_text()))
             bad = sorted(set(given) - RESUMABLE)
             if bad:
                 raise ValueError(f"a resumed run keeps its settings; only {sorted(RESUMABLE)} may change, got {bad}")
@@ -430,7 +435,7 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
 def load_policy(path: Path):
     """(actor, mode, SwimmerConfig) from a best.pt or last.pt of a run."""
     ck = torch.load(path, map_location="cpu", weights_only=False)
-    cfg = TrainConfig(**{k: (tuple(v) if k == "hidden" else v) for k, v in ck["config"].items()})
+    cfg = config_from_dict(ck["config"])
     sc = swimmer_config(cfg)
     actor, _ = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper)
     actor.load_state_dict(ck["actor"])
