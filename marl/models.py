@@ -32,6 +32,12 @@ class GapFeatures(nn.Module):
     radii) centred every `width` radii from d_lower let the networks resolve it.
     """
 
+    CUTOFF = 9.0
+    """Features further than this many widths from their centre are exactly 0 (a Gaussian
+    there is below 3e-18). Left alone they decay into float32's subnormal range beyond 13.2
+    widths, and every matrix product that touches a subnormal runs many times slower on x86
+    (the first layer's weight gradient took 20x longer than the rest of its layer)."""
+
     def __init__(self, gap_columns: list[int], d_lower: float, d_upper: float, centres: int = 12, width: float = 1.0):
         super().__init__()
         self.register_buffer("cols", torch.tensor(gap_columns, dtype=torch.long))
@@ -41,7 +47,8 @@ class GapFeatures(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         d = self.d_lower + self.span * x[..., self.cols]
-        rbf = torch.exp(-0.5 * ((d.unsqueeze(-1) - self.centres) / self.width) ** 2)
+        z = (d.unsqueeze(-1) - self.centres) / self.width
+        rbf = torch.where(z.abs() < self.CUTOFF, torch.exp(-0.5 * z * z), 0.0)
         return torch.cat([x, rbf.flatten(-2)], dim=-1)
 
 

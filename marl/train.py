@@ -270,6 +270,10 @@ def build_loss(cfg: TrainConfig, actor, critic):
     # halves the cost of a minibatch of these small networks.
     common = dict(
         clip_epsilon=cfg.clip_coef,
+        # Without a bonus the loss leaves the entropy out: compiled, TorchRL would otherwise
+        # also draw a Monte Carlo estimate of it at every step. The update logs the policy's
+        # entropy on its batch instead (`policy_entropy`).
+        entropy_bonus=cfg.ent_coef > 0,
         entropy_coeff=cfg.ent_coef,
         critic_coeff=cfg.vf_coef,
         loss_critic_type="l2",
@@ -332,22 +336,41 @@ def make_optimizer(params, learning_rate: float) -> torch.optim.Adam:
 def make_gradient_step(loss, optim: torch.optim.Optimizer, max_grad_norm: float, compile: bool):
     """One PPO gradient step on a minibatch: the loss's terms summed, backward, global
     gradient-norm clipping, Adam. Returns the loss's outputs (detached). With `compile` the
-    step goes through torch.compile (loss forward and backward, the clipping and Adam fused
-    into a few kernels)."""
+    loss (forward, and through AOTAutograd its backward) and the clipping go through
+    torch.compile; Adam is the fused one either way. The optimizer and ``backward()`` stay
+    outside the compiled functions, which Dynamo would otherwise split into a few more graphs
+    per step, each with its own guards to check."""
     params = [p for g in optim.param_groups for p in g["params"]]
 
-    def gradient_step(mb):
+    def losses(mb):
         out = loss(mb)
         total = out["loss_objective"] + out["loss_critic"]
         if "loss_entropy" in out.keys():
             total = total + out["loss_entropy"]
-        optim.zero_grad()
-        total.backward()
-        torch.nn.utils.clip_grad_norm_(params, max_grad_norm, foreach=True)
-        optim.step()
-        return out.detach()
+        return total, out.detach()
 
-    return torch.compile(gradient_step) if compile else gradient_step
+    def clip():
+        torch.nn.utils.clip_grad_norm_(params, max_grad_norm, foreach=True)
+
+    if compile:
+        losses, clip = torch.compile(losses), torch.compile(clip)
+
+    def gradient_step(mb):
+        optim.zero_grad(set_to_none=True)
+        total, out = losses(mb)
+        total.backward()
+        clip()
+        optim.step()
+        return out
+
+    return gradient_step
+
+
+@torch.no_grad()
+def policy_entropy(actor, data) -> float:
+    """Mean entropy (nats) of the policy's action distribution over a batch (per swimmer in
+    the decentralized modes)."""
+    return float(actor.get_dist(data).entropy().mean())
 
 
 class EpisodeTracker:
@@ -512,9 +535,10 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             flat = data.reshape(-1).select(*minibatch_keys, strict=False)
             stats = []
             for _ in range(cfg.epochs):
-                perm = torch.randperm(flat.shape[0], device=device)
+                # One gather per epoch; the minibatches are slices (views) of it.
+                shuffled = flat[torch.randperm(flat.shape[0], device=device)]
                 for start in range(0, flat.shape[0] - cfg.minibatch_size + 1, cfg.minibatch_size):
-                    stats.append(gradient_step(flat[perm[start : start + cfg.minibatch_size]]))
+                    stats.append(gradient_step(shuffled[start : start + cfg.minibatch_size]))
             frames += flat.shape[0]
             updates += 1
             t_train = time.perf_counter() - t0
@@ -533,7 +557,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                 "charts/terminations": tracker.terminations,
                 "losses/policy": mean("loss_objective"),
                 "losses/value": mean("loss_critic"),
-                "losses/entropy": mean("entropy"),
+                "losses/entropy": policy_entropy(actor, flat),
                 "losses/approx_kl": mean("kl_approx"),
                 "losses/clip_fraction": mean("clip_fraction"),
                 "losses/explained_variance": mean("explained_variance"),

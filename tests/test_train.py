@@ -117,7 +117,7 @@ def test_compiled_gradient_steps_match_eager_ones():
     for a, b in zip(eager, comp):
         assert float(b["loss_critic"]) == pytest.approx(float(a["loss_critic"]), rel=1e-4)
         assert float(b["loss_objective"]) == pytest.approx(float(a["loss_objective"]), abs=1e-5)
-        assert float(b["entropy"]) == pytest.approx(float(a["entropy"]), rel=1e-5)
+        assert float(b["explained_variance"]) == pytest.approx(float(a["explained_variance"]), abs=1e-4)
     moved = max(float((p - q).abs().max()) for p, q in zip(p_eager, [p.detach() for p in actor.parameters()] + [p.detach() for p in critic.parameters()]))
     differ = max(float((p - q).abs().max()) for p, q in zip(p_eager, p_comp))
     assert moved > 1e-4 and differ < 0.05 * moved, (moved, differ)
