@@ -21,7 +21,6 @@ import time
 from pathlib import Path
 
 import torch
-from torch import nn
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,28 +38,34 @@ def run(mode: str, updates: int, compile_: bool) -> tuple[float, float]:
 
 
 def networks_alone(compile_: bool, steps: int = 640) -> float:
-    """Milliseconds per gradient step of the two 128-128-64 tanh MLPs on a minibatch of 256
-    (forward, a stand-in loss, backward, clipping, Adam): no distribution, no TensorDict."""
+    """Milliseconds per gradient step of the run's own two networks (radial-basis gap
+    features, 128-128-64 tanh MLPs) on minibatches of 256, with a stand-in loss and the
+    run's optimizer and clipping: no distribution, no TensorDict, no PPO terms."""
+    from marl import models, train
 
-    def mlp(n_in, n_out):
-        return nn.Sequential(nn.Linear(n_in, 128), nn.Tanh(), nn.Linear(128, 128), nn.Tanh(),
-                             nn.Linear(128, 64), nn.Tanh(), nn.Linear(64, n_out))
+    cfg = train.TrainConfig()
+    actor, critic = models.build("centralized", 2, cfg.hidden, cfg.obs_encoding, 5.0, 70.0)
+    anet, cnet = actor.module[0].module, critic.module
+    params = list(anet.parameters()) + list(cnet.parameters())
+    optim = train.make_optimizer(params, cfg.learning_rate, compile_)
+    x, a, target = torch.rand(16384, 5), torch.randint(0, 8, (16384,)), torch.randn(16384, 1)
 
-    actor, critic = mlp(29, 8), mlp(29, 1)
-    params = list(actor.parameters()) + list(critic.parameters())
-    optim = torch.optim.Adam(params, lr=torch.tensor(1e-4), fused=True)
-    x, a, target = torch.randn(16384, 29), torch.randint(0, 8, (16384,)), torch.randn(16384)
+    def losses(x, a, target):
+        logp = torch.log_softmax(anet(x), -1).gather(-1, a[:, None])
+        return -logp.mean() + ((cnet(x) - target) ** 2).mean()
 
-    def step(idx):
-        logp = torch.log_softmax(actor(x[idx]), -1).gather(-1, a[idx, None])
-        loss = -logp.mean() + ((critic(x[idx])[:, 0] - target[idx]) ** 2).mean()
-        optim.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 0.5, foreach=True)
+    def update():
+        torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, foreach=True)
         optim.step()
 
     if compile_:
-        step = torch.compile(step)
+        losses, update = torch.compile(losses), torch.compile(update)
+
+    def step(idx):
+        optim.zero_grad(set_to_none=True)
+        losses(x[idx], a[idx], target[idx]).backward()
+        update()
+
     for _ in range(3):
         step(torch.randperm(16384)[:256])
     t0 = time.perf_counter()

@@ -11,7 +11,7 @@ A run folder (``--out``, default ``runs/<mode>-<timestamp>``) holds config.json,
 eval.csv, TensorBoard events under tb/, last.pt (everything needed to resume) and best.pt (the
 best evaluated policy), each written atomically. The loop is TorchRL's: a `Collector` over
 the batched Rust env, GAE under no_grad, epochs x minibatches of `ClipPPOLoss` (centralized)
-or `MAPPOLoss` / `IPPOLoss`, a clipped (fused) Adam step; each gradient step is compiled with
+or `MAPPOLoss` / `IPPOLoss`, a clipped Adam step; the loss and the update are compiled with
 torch.compile unless ``--compile false``.
 """
 
@@ -301,7 +301,8 @@ def make_estimator(loss, cfg: TrainConfig):
     TorchRL GAE on the same keys whose value targets replace the first's. Returns a function
     that writes advantages and value targets into a batch (call it under no_grad)."""
     if cfg.value_lambda != cfg.gae_lambda:
-        loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.value_lambda)
+        # Called second: the critic's values are already in the batch (skip_existing).
+        loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.value_lambda, skip_existing=True)
         targets = loss.value_estimator
     else:
         targets = None
@@ -327,19 +328,33 @@ def learning_rate(cfg: TrainConfig, frames: int) -> float:
     return cfg.learning_rate * max(0.0, 1.0 - frames / cfg.total_steps)
 
 
-def make_optimizer(params, learning_rate: float) -> torch.optim.Adam:
-    """Fused Adam with its step size held in a tensor: the schedule changes it in place, so a
-    compiled gradient step is not recompiled."""
-    return torch.optim.Adam(params, lr=torch.tensor(learning_rate), fused=True)
+def _adam_flags(compile: bool) -> dict:
+    # Compiled: capturable (step counts held in tensors) so that torch.compile fuses the
+    # whole update, clipping included; eager: the fused kernel (capturable needs a GPU there).
+    return {"foreach": True, "capturable": True, "fused": None} if compile else {"foreach": None, "capturable": False, "fused": True}
+
+
+def make_optimizer(params, learning_rate: float, compile: bool) -> torch.optim.Adam:
+    """Adam with its step size held in a tensor (the schedule changes it in place, so a
+    compiled update is not recompiled), built for a compiled or an eager gradient step."""
+    return torch.optim.Adam(params, lr=torch.tensor(learning_rate), **_adam_flags(compile))
+
+
+def load_optimizer_state(optim: torch.optim.Adam, state: dict, compile: bool) -> None:
+    """Restores a saved Adam state into an optimizer for a compiled or an eager step (a
+    resumed run may change --compile; the saved groups carry the old kernel's flags)."""
+    optim.load_state_dict(state)
+    for group in optim.param_groups:
+        group.update(_adam_flags(compile))
 
 
 def make_gradient_step(loss, optim: torch.optim.Optimizer, max_grad_norm: float, compile: bool):
     """One PPO gradient step on a minibatch: the loss's terms summed, backward, global
-    gradient-norm clipping, Adam. Returns the loss's outputs (detached). With `compile` the
-    loss (forward, and through AOTAutograd its backward) and the clipping go through
-    torch.compile; Adam is the fused one either way. The optimizer and ``backward()`` stay
-    outside the compiled functions, which Dynamo would otherwise split into a few more graphs
-    per step, each with its own guards to check."""
+    gradient-norm clipping, Adam. Returns the loss's outputs (detached). With `compile`, two
+    functions go through torch.compile: the loss (its forward and, through AOTAutograd, its
+    backward) and the update (clipping and Adam, fused). ``backward()`` and ``zero_grad``
+    stay outside, where Dynamo would otherwise split the step into more graphs, each with
+    guards to check at every call."""
     params = [p for g in optim.param_groups for p in g["params"]]
 
     def losses(mb):
@@ -349,18 +364,18 @@ def make_gradient_step(loss, optim: torch.optim.Optimizer, max_grad_norm: float,
             total = total + out["loss_entropy"]
         return total, out.detach()
 
-    def clip():
+    def update():
         torch.nn.utils.clip_grad_norm_(params, max_grad_norm, foreach=True)
+        optim.step()
 
     if compile:
-        losses, clip = torch.compile(losses), torch.compile(clip)
+        losses, update = torch.compile(losses), torch.compile(update)
 
     def gradient_step(mb):
         optim.zero_grad(set_to_none=True)
         total, out = losses(mb)
         total.backward()
-        clip()
-        optim.step()
+        update()
         return out
 
     return gradient_step
@@ -491,7 +506,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     ks = loss.tensor_keys
     minibatch_keys = [k for k in loss.in_keys if not (isinstance(k, tuple) and k[0] == "next")]
     minibatch_keys += [ks.advantage, ks.value_target, ks.value]
-    optim = make_optimizer(params, cfg.learning_rate)
+    optim = make_optimizer(params, cfg.learning_rate, cfg.compile)
     gradient_step = make_gradient_step(loss, optim, cfg.max_grad_norm, cfg.compile)
     tracker = EpisodeTracker(cfg.n_envs, cfg.reward_scale)
     metrics, evals = [], []
@@ -501,7 +516,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         ck = torch.load(run_dir / "last.pt", map_location=device, weights_only=False)
         actor.load_state_dict(ck["actor"])
         critic.load_state_dict(ck["critic"])
-        optim.load_state_dict(ck["optim"])
+        load_optimizer_state(optim, ck["optim"], cfg.compile)
         tracker.load_state_dict(ck["tracker"])
         frames, updates, best, elapsed = ck["frames"], ck["updates"], ck["best"], ck["elapsed"]
         metrics, evals = ck["metrics"], ck["evals"]

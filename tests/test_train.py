@@ -58,6 +58,25 @@ def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path):
     assert [e["det_return"] for e in a["evals"]] == [e["det_return"] for e in b["evals"]]
 
 
+def test_a_run_resumes_across_compiled_and_eager_steps(tmp_path):
+    """--compile may change on resume: Adam's state (moments, step counts) carries over into
+    the other kind of update, eager to compiled and back."""
+    out = tmp_path / "run"
+    tiny = [a for a in TINY if a not in ("--compile", "false")]
+    cli("marl.train", "--total-steps", "1024", "--out", str(out), *tiny, "--compile", "false")
+    steps = 2 * 1024 // 256  # gradient steps per update
+    for total, compiled in ((2048, "true"), (3072, "false")):
+        before = torch.load(out / "last.pt", weights_only=False)
+        cli("marl.train", "--resume", str(out), "--total-steps", str(total), "--compile", compiled)
+        after = torch.load(out / "last.pt", weights_only=False)
+        assert after["frames"] == total
+        state = after["optim"]["state"]
+        assert {float(v["step"]) for v in state.values()} == {total // 1024 * steps}
+        group = after["optim"]["param_groups"][0]
+        assert group["capturable"] == (compiled == "true") and bool(group["fused"]) == (compiled == "false")
+        assert any(not torch.equal(before["actor"][k], after["actor"][k]) for k in after["actor"])
+
+
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_an_interrupted_run_resumes_exactly(tmp_path, sig):
     """Ctrl-C (SIGINT) or SIGTERM in the middle of a run with the linear schedule, then
@@ -108,7 +127,7 @@ def test_compiled_gradient_steps_match_eager_ones():
         loss = train.build_loss(cfg, copy.deepcopy(actor), copy.deepcopy(critic))
         with torch.no_grad():
             train.make_estimator(loss, cfg)(batch := data.clone())
-        optim = train.make_optimizer(loss.parameters(), cfg.learning_rate)
+        optim = train.make_optimizer(loss.parameters(), cfg.learning_rate, compiled)
         step = train.make_gradient_step(loss, optim, cfg.max_grad_norm, compiled)
         flat = batch.reshape(-1)
         outs = [step(flat[i * 256 : (i + 1) * 256]) for i in range(4)]
