@@ -54,12 +54,9 @@ def networks_alone(compile_: bool, steps: int = 640) -> float:
         logp = torch.log_softmax(anet(x), -1).gather(-1, a[:, None])
         return -logp.mean() + ((cnet(x) - target) ** 2).mean()
 
-    def update():
-        torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, foreach=True)
-        optim.step()
-
     if compile_:
-        losses, update = torch.compile(losses), torch.compile(update)
+        losses = torch.compile(losses)
+    update = train.make_update(optim, cfg.max_grad_norm, compile_)
 
     def step(idx):
         optim.zero_grad(set_to_none=True)

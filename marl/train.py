@@ -348,6 +348,18 @@ def load_optimizer_state(optim: torch.optim.Adam, state: dict, compile: bool) ->
         group.update(_adam_flags(compile))
 
 
+def make_update(optim: torch.optim.Optimizer, max_grad_norm: float, compile: bool):
+    """The update after a backward pass: global gradient-norm clipping and the optimizer's
+    step, fused into one kernel by torch.compile when `compile`."""
+    params = [p for g in optim.param_groups for p in g["params"]]
+
+    def update():
+        torch.nn.utils.clip_grad_norm_(params, max_grad_norm, foreach=True)
+        optim.step()
+
+    return torch.compile(update) if compile else update
+
+
 def make_gradient_step(loss, optim: torch.optim.Optimizer, max_grad_norm: float, compile: bool):
     """One PPO gradient step on a minibatch: the loss's terms summed, backward, global
     gradient-norm clipping, Adam. Returns the loss's outputs (detached). With `compile`, two
@@ -355,7 +367,6 @@ def make_gradient_step(loss, optim: torch.optim.Optimizer, max_grad_norm: float,
     backward) and the update (clipping and Adam, fused). ``backward()`` and ``zero_grad``
     stay outside, where Dynamo would otherwise split the step into more graphs, each with
     guards to check at every call."""
-    params = [p for g in optim.param_groups for p in g["params"]]
 
     def losses(mb):
         out = loss(mb)
@@ -364,12 +375,9 @@ def make_gradient_step(loss, optim: torch.optim.Optimizer, max_grad_norm: float,
             total = total + out["loss_entropy"]
         return total, out.detach()
 
-    def update():
-        torch.nn.utils.clip_grad_norm_(params, max_grad_norm, foreach=True)
-        optim.step()
-
     if compile:
-        losses, update = torch.compile(losses), torch.compile(update)
+        losses = torch.compile(losses)
+    update = make_update(optim, max_grad_norm, compile)
 
     def gradient_step(mb):
         optim.zero_grad(set_to_none=True)
