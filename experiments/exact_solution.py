@@ -95,7 +95,7 @@ def replay(sc: SwimmerConfig, policy, grid, steps: int) -> dict:
         if te or tr:
             break
     gaps, arms = np.array(gaps), np.array(arms)
-    v1 = single_swimmer_speed(**{k: getattr(sc, k) for k in ("radius", "arm_extended", "arm_contracted", "viscosity", "mobility", "substeps")})
+    v1 = single_swimmer_speed(**{k: getattr(sc, k) for k in ("radius", "arm_extended", "arm_contracted", "viscosity", "mobility", "integrator", "substeps")})
     q = slice(3 * len(gaps) // 4, len(gaps))
     out = {
         "steps": len(disp),

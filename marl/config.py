@@ -26,8 +26,12 @@ class SwimmerConfig:
     """Dynamic viscosity mu."""
     mobility: str = "oseen"
     """Pair mobility: "oseen" (the paper's) or "rpy" (Rotne-Prager-Yamakawa)."""
+    integrator: str = "collocation"
+    """How untabulated steps are integrated: "collocation" (6-point Gauss-Legendre over 1 - 4
+    substeps picked from the smallest gap, RK4 near contact; the default) or "rk4"."""
     substeps: int = 256
-    """RK4 substeps per step: the integrator's accuracy knob (<= 1e-9 per step at 256)."""
+    """RK4 substeps per step (the rk4 integrator, and collocation's fallback near contact):
+    RK4's accuracy knob (<= 1e-9 per step at 256)."""
     tabulate: bool = True
     """Step a pair through its tabulated step map (exact to the integrator's accuracy)."""
     d_lower: float = 5.0

@@ -116,7 +116,7 @@ def summarize(trace: dict, config: SwimmerConfig) -> dict:
     disp = trace["displacement"][:steps, 0]
     gaps = trace["gaps"][: steps + 1, 0]
     arms = trace["arms"][: steps + 1, 0]
-    kernel = {k: getattr(config, k) for k in ("radius", "arm_extended", "arm_contracted", "viscosity", "mobility", "substeps")}
+    kernel = {k: getattr(config, k) for k in ("radius", "arm_extended", "arm_contracted", "viscosity", "mobility", "integrator", "substeps")}
     v_single = single_swimmer_speed(**kernel)
     mean = float(disp.mean(axis=1).sum() / max(steps, 1))
     q = slice(3 * (steps + 1) // 4, steps + 1)

@@ -8,7 +8,7 @@ use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyReadonlyArray
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use swimmers::batch::{for_each_system, grain};
-use swimmers::{state_dim, Chain, Mobility, Outcome, SwimmerError, SwimmerParams, Task, TaskParams, TaskSnapshot, AGENT_OBS_DIM};
+use swimmers::{state_dim, Chain, Integrator, Mobility, Outcome, SwimmerError, SwimmerParams, Task, TaskParams, TaskSnapshot, AGENT_OBS_DIM};
 
 fn to_py(e: SwimmerError) -> PyErr {
     match e {
@@ -24,6 +24,7 @@ fn swimmer_params(
     arm_contracted: f64,
     viscosity: f64,
     mobility: &str,
+    integrator: &str,
     substeps: usize,
     tabulate: bool,
 ) -> PyResult<SwimmerParams> {
@@ -33,6 +34,7 @@ fn swimmer_params(
         arm_contracted,
         viscosity,
         mobility: Mobility::from_name(mobility).map_err(to_py)?,
+        integrator: Integrator::from_name(integrator).map_err(to_py)?,
         substeps,
         tabulate,
     };
@@ -119,7 +121,7 @@ struct Swimmers {
 #[pymethods]
 impl Swimmers {
     #[new]
-    #[pyo3(signature = (gaps, extended, *, radius=1.0, arm_extended=10.0, arm_contracted=6.0, viscosity=1.0, mobility="oseen", substeps=256, tabulate=true))]
+    #[pyo3(signature = (gaps, extended, *, radius=1.0, arm_extended=10.0, arm_contracted=6.0, viscosity=1.0, mobility="oseen", integrator="collocation", substeps=256, tabulate=true))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -130,10 +132,11 @@ impl Swimmers {
         arm_contracted: f64,
         viscosity: f64,
         mobility: &str,
+        integrator: &str,
         substeps: usize,
         tabulate: bool,
     ) -> PyResult<Self> {
-        let p = swimmer_params(radius, arm_extended, arm_contracted, viscosity, mobility, substeps, tabulate)?;
+        let p = swimmer_params(radius, arm_extended, arm_contracted, viscosity, mobility, integrator, substeps, tabulate)?;
         let ext = extended.as_array();
         let (batch, n) = (ext.shape()[0], ext.shape()[1]);
         if ext.shape()[2] != 2 || n == 0 || batch == 0 {
@@ -214,7 +217,7 @@ struct TaskBatch {
 #[pymethods]
 impl TaskBatch {
     #[new]
-    #[pyo3(signature = (batch, n_swimmers=2, seed=0, *, radius=1.0, arm_extended=10.0, arm_contracted=6.0, viscosity=1.0, mobility="oseen", substeps=256, tabulate=true, d_lower=5.0, d_soft=6.0, d_upper=70.0, r_soft=-0.3, r_terminate=-1.0, max_steps=16384, reset_gap_low=6.0, reset_gap_high=30.0))]
+    #[pyo3(signature = (batch, n_swimmers=2, seed=0, *, radius=1.0, arm_extended=10.0, arm_contracted=6.0, viscosity=1.0, mobility="oseen", integrator="collocation", substeps=256, tabulate=true, d_lower=5.0, d_soft=6.0, d_upper=70.0, r_soft=-0.3, r_terminate=-1.0, max_steps=16384, reset_gap_low=6.0, reset_gap_high=30.0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -226,6 +229,7 @@ impl TaskBatch {
         arm_contracted: f64,
         viscosity: f64,
         mobility: &str,
+        integrator: &str,
         substeps: usize,
         tabulate: bool,
         d_lower: f64,
@@ -243,7 +247,7 @@ impl TaskBatch {
         if n_swimmers == 0 {
             return Err(to_py(SwimmerError::NoSwimmers(0)));
         }
-        let p = swimmer_params(radius, arm_extended, arm_contracted, viscosity, mobility, substeps, tabulate)?;
+        let p = swimmer_params(radius, arm_extended, arm_contracted, viscosity, mobility, integrator, substeps, tabulate)?;
         let t = TaskParams { d_lower, d_soft, d_upper, r_soft, r_terminate, max_steps, reset_gap_low, reset_gap_high };
         t.validate().map_err(to_py)?;
         let tasks = py.detach(|| {

@@ -5,8 +5,9 @@
 //! positions are integrated over a learning step with classical RK4; the arm lengths are
 //! prescribed (linear in time for a toggled arm), so they are not integrated.
 
+use crate::collocation::{self, CollocationStep};
 use crate::error::SwimmerError;
-use crate::params::SwimmerParams;
+use crate::params::{Integrator, SwimmerParams};
 use crate::table::{Lookup, StepTable};
 use std::sync::Arc;
 
@@ -296,9 +297,21 @@ impl Chain {
         Ok(())
     }
 
-    /// RK4 over the unit step on the rear-sphere positions, with the arm lengths and rates
-    /// set in the evaluation buffers. Commits the result only if every evaluation succeeded.
+    /// Integrates the unit step with the chain's integrator, the arm lengths and rates set in
+    /// the evaluation buffers. Commits the result only if it succeeded.
     fn integrate(&mut self) -> Result<(), SwimmerError> {
+        if self.params.integrator == Integrator::Collocation {
+            let e = &self.eval;
+            if collocation::step(&self.params, &mut self.rear, &e.len0, &e.rate) == CollocationStep::Done {
+                return Ok(());
+            }
+        }
+        self.integrate_rk4()
+    }
+
+    /// RK4 over the unit step on the rear-sphere positions. Contact is checked at every stage
+    /// point and at the end of the step.
+    fn integrate_rk4(&mut self) -> Result<(), SwimmerError> {
         let n = self.n_swimmers();
         let steps = self.params.substeps;
         let h = 1.0 / steps as f64;
@@ -326,6 +339,15 @@ impl Chain {
             rear_velocity(p, e, trial, t + h, k4)?;
             for i in 0..n {
                 state[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+            }
+        }
+        // The last stage point is the end of the step only up to the RK4 error: check the
+        // end state itself, so that an accepted step never ends with spheres overlapping.
+        let min = 2.0 * p.radius;
+        for k in 1..n {
+            let arm = |a: usize| e.len0[a] + e.rate[a];
+            if !(state[k] - state[k - 1] - arm(2 * k - 2) - arm(2 * k - 1) >= min) {
+                return Err(SwimmerError::Contact { gap: k - 1, start: f64::NAN, min });
             }
         }
         self.rear.copy_from_slice(state);

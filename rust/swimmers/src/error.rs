@@ -45,6 +45,9 @@ pub enum SwimmerError {
     /// A mobility name other than "oseen" or "rpy".
     #[error("unknown mobility {0:?}: expected \"oseen\" or \"rpy\"")]
     UnknownMobility(String),
+    /// An integrator name other than "collocation" or "rk4".
+    #[error("unknown integrator {0:?}: expected \"collocation\" or \"rk4\"")]
+    UnknownIntegrator(String),
     /// Zero swimmers.
     #[error("n_swimmers must be >= 1, got {0}")]
     NoSwimmers(usize),

@@ -10,6 +10,7 @@
 
 pub mod batch;
 mod chain;
+mod collocation;
 mod error;
 pub mod mobility3d;
 mod params;
@@ -18,6 +19,6 @@ mod task;
 
 pub use chain::{check_action, Chain, Evaluation, IDLE, TOGGLE_ARM_1, TOGGLE_ARM_2};
 pub use error::SwimmerError;
-pub use params::{Mobility, SwimmerParams};
+pub use params::{Integrator, Mobility, SwimmerParams};
 pub use table::{Lookup, StepTable};
 pub use task::{state_dim, Outcome, Task, TaskParams, TaskSnapshot, AGENT_OBS_DIM};

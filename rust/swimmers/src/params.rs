@@ -31,6 +31,37 @@ impl Mobility {
     }
 }
 
+/// How a step that is not looked up in the step table is integrated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Integrator {
+    /// Classical RK4 with [`SwimmerParams::substeps`] substeps per step.
+    Rk4,
+    /// Six-point Gauss-Legendre collocation (order 12) over 1 to 4 substeps chosen from the
+    /// smallest gap, started from each swimmer's lone motion; steps that come within about
+    /// 0.6 strokes of contact (and uncalibrated geometries) fall back to RK4. The default:
+    /// 50 - 100x fewer velocity evaluations than RK4 x 256 at the same accuracy.
+    Collocation,
+}
+
+impl Integrator {
+    /// Parses the names used on the Python side (`"rk4"`, `"collocation"`).
+    pub fn from_name(name: &str) -> Result<Self, SwimmerError> {
+        match name {
+            "rk4" => Ok(Self::Rk4),
+            "collocation" => Ok(Self::Collocation),
+            other => Err(SwimmerError::UnknownIntegrator(other.to_string())),
+        }
+    }
+
+    /// The name accepted by [`Integrator::from_name`].
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Rk4 => "rk4",
+            Self::Collocation => "collocation",
+        }
+    }
+}
+
 /// Everything that fixes the mechanics of one swimmer chain.
 ///
 /// Lengths are in units of the sphere radius when `radius = 1` (the paper's scaling), the
@@ -48,8 +79,10 @@ pub struct SwimmerParams {
     pub viscosity: f64,
     /// Pair mobility between distinct spheres. Default [`Mobility::Oseen`].
     pub mobility: Mobility,
-    /// Number of classical fourth-order Runge-Kutta substeps per learning step: the accuracy
-    /// knob of the integrator. The error of the per-step displacement falls as `substeps^-4`;
+    /// How steps are integrated. Default [`Integrator::Collocation`].
+    pub integrator: Integrator,
+    /// Number of classical fourth-order Runge-Kutta substeps per learning step (the RK4
+    /// integrator, and collocation's fallback near contact): the accuracy knob of RK4. The error of the per-step displacement falls as `substeps^-4`;
     /// the default 256 keeps it below 1e-9 for the default geometry, even for steps that end
     /// with spheres nearly touching (`cargo run --release --example accuracy`).
     pub substeps: usize,
@@ -67,6 +100,7 @@ impl Default for SwimmerParams {
             arm_contracted: 6.0,
             viscosity: 1.0,
             mobility: Mobility::Oseen,
+            integrator: Integrator::Collocation,
             substeps: 256,
             tabulate: true,
         }

@@ -2,15 +2,21 @@
 
 use glam::{DMat3, DVec3};
 use swimmers::mobility3d::solve_swimmers;
-use swimmers::{Chain, Mobility, SwimmerError, SwimmerParams};
+use swimmers::{Chain, Integrator, Mobility, SwimmerError, SwimmerParams};
 
 /// Integration accuracy expected of the default integrator per step.
 const STEP_TOL: f64 = 1e-9;
 /// Round-off level of one force-free solve.
 const ROUND_OFF: f64 = 1e-12;
 
+/// Every step integrated with the default integrator (collocation, RK4 near contact).
 fn direct() -> SwimmerParams {
     SwimmerParams { tabulate: false, ..Default::default() }
+}
+
+/// Every step integrated with RK4 at `substeps`.
+fn rk4() -> SwimmerParams {
+    SwimmerParams { integrator: Integrator::Rk4, ..direct() }
 }
 
 fn lone(params: SwimmerParams) -> Chain {
@@ -31,7 +37,7 @@ fn run(chain: &mut Chain, actions: &[&[i64]]) -> Vec<Vec<f64>> {
 
 #[test]
 fn scallop_theorem_reciprocal_strokes_return_to_start() {
-    for params in [direct(), SwimmerParams::default()] {
+    for params in [direct(), rk4(), SwimmerParams::default()] {
         // A lone swimmer toggling one arm twice.
         for arm in [1, 2] {
             let mut c = lone(params);
@@ -55,25 +61,29 @@ fn scallop_theorem_reciprocal_strokes_return_to_start() {
 
 #[test]
 fn ng_stroke_moves_forward_with_mirror_time_reversal_symmetry() {
-    let mut c = lone(direct());
+    for params in [direct(), rk4()] {
+    let mut c = lone(params);
     let d: Vec<f64> = run(&mut c, &[&[1], &[2], &[1], &[2]]).iter().map(|v| v[0]).collect();
     assert!(d.iter().sum::<f64>() > 0.0, "N-G stroke swims towards +x: {d:?}");
     assert!((d[0] - d[3]).abs() < STEP_TOL, "step 1 {} vs step 4 {}", d[0], d[3]);
     assert!((d[1] - d[2]).abs() < STEP_TOL, "step 2 {} vs step 3 {}", d[1], d[2]);
     assert!((d[0] - d[1]).abs() > 1e-3, "the symmetry is not trivial");
+    }
 }
 
 #[test]
 fn small_amplitude_limit_matches_golestanian_ajdari() {
     // Arms 200 +- 0.5: R / L = 1/200, loop area A = 1 in the (L1, L2) plane.
     let (l, eps) = (200.0, 0.5);
-    let params = SwimmerParams { arm_extended: l + eps, arm_contracted: l - eps, substeps: 64, ..direct() };
-    let mut c = lone(params);
-    let net: f64 = run(&mut c, &[&[1], &[2], &[1], &[2]]).iter().map(|v| v[0]).sum();
-    let area = (2.0 * eps) * (2.0 * eps);
-    let k = (1.0 / 3.0) * (2.0 / (l * l) - 1.0 / (4.0 * l * l));
-    let theory = k * area;
-    assert!((net / theory - 1.0).abs() < 0.01, "net {net:e} vs K A = {theory:e}");
+    for base in [direct(), rk4()] {
+        let params = SwimmerParams { arm_extended: l + eps, arm_contracted: l - eps, substeps: 64, ..base };
+        let mut c = lone(params);
+        let net: f64 = run(&mut c, &[&[1], &[2], &[1], &[2]]).iter().map(|v| v[0]).sum();
+        let area = (2.0 * eps) * (2.0 * eps);
+        let k = (1.0 / 3.0) * (2.0 / (l * l) - 1.0 / (4.0 * l * l));
+        let theory = k * area;
+        assert!((net / theory - 1.0).abs() < 0.01, "net {net:e} vs K A = {theory:e}");
+    }
 }
 
 #[test]
@@ -100,7 +110,7 @@ fn force_free_and_arm_rates_hold_to_round_off() {
 #[test]
 fn integrator_converges_at_fourth_order() {
     let at = |substeps| {
-        let p = SwimmerParams { substeps, ..direct() };
+        let p = SwimmerParams { substeps, ..rk4() };
         let mut c = Chain::new(p, &[6.5], &[[true, false], [false, true]]).unwrap();
         let mut d = [0.0; 2];
         c.step(&[2, 1], &mut d).unwrap();
@@ -112,7 +122,11 @@ fn integrator_converges_at_fourth_order() {
         let order = (w[0] / w[1]).log2();
         assert!((3.7..4.3).contains(&order), "observed order {order}, errors {errors:?}");
     }
-    assert!((at(direct().substeps) - reference).abs() < STEP_TOL, "default accuracy");
+    assert!((at(rk4().substeps) - reference).abs() < STEP_TOL, "default RK4 accuracy");
+    let mut c = Chain::new(direct(), &[6.5], &[[true, false], [false, true]]).unwrap();
+    let mut d = [0.0; 2];
+    c.step(&[2, 1], &mut d).unwrap();
+    assert!((d[0] - reference).abs() < STEP_TOL, "collocation {} vs {reference}", d[0]);
 }
 
 #[test]
@@ -145,7 +159,7 @@ fn colinear_path_agrees_with_general_3d_assembly() {
 fn mirrored_pair_moves_mirrored() {
     // Reflect x -> -x: the order of swimmers and of each swimmer's arms reverses, arm 1 and
     // arm 2 swap roles, and every displacement changes sign.
-    for params in [direct(), SwimmerParams::default()] {
+    for params in [direct(), rk4(), SwimmerParams::default()] {
         for config in 0..16usize {
             let arms = [[config & 1 != 0, config & 2 != 0], [config & 4 != 0, config & 8 != 0]];
             let mirror = [[arms[1][1], arms[1][0]], [arms[0][1], arms[0][0]]];
@@ -166,7 +180,7 @@ fn mirrored_pair_moves_mirrored() {
 
 #[test]
 fn tabulated_step_map_matches_fine_integration() {
-    let fine = SwimmerParams { substeps: 1024, ..direct() };
+    let fine = SwimmerParams { substeps: 1024, ..rk4() };
     let mut worst: f64 = 0.0;
     for config in 0..16usize {
         let arms = [[config & 1 != 0, config & 2 != 0], [config & 4 != 0, config & 8 != 0]];
@@ -193,12 +207,31 @@ fn tabulated_step_map_matches_fine_integration() {
 fn contact_is_refused_and_leaves_the_chain_unchanged() {
     // Back swimmer extends its front arm, front swimmer extends its rear arm, from gap 5.5.
     let arms = [[true, false], [false, true]];
-    for params in [direct(), SwimmerParams::default()] {
+    for params in [direct(), rk4(), SwimmerParams::default()] {
         let mut c = Chain::new(params, &[5.5], &arms).unwrap();
         let mut d = [0.0; 2];
         let err = c.step(&[2, 1], &mut d).unwrap_err();
         assert!(matches!(err, SwimmerError::Contact { gap: 0, .. }), "{err:?}");
         assert_eq!(c.gap(0), 5.5);
         assert_eq!(c.arms(0), [true, false]);
+    }
+}
+
+#[test]
+fn no_accepted_step_ends_with_spheres_overlapping() {
+    // RK4 checks contact at its stage points; this step's last stage point is just above
+    // 2 R while the end of the step is 5e-11 below it. It must be refused.
+    let arms = [[true, true], [false, false]];
+    for params in [direct(), rk4(), SwimmerParams::default()] {
+        let mut c = Chain::new(params, &[2.06734375951627], &arms).unwrap();
+        let mut d = [0.0; 2];
+        match c.step(&[1, 2], &mut d) {
+            Ok(()) => assert!(c.gap(0) >= 2.0 * params.radius, "ended at gap {}", c.gap(0)),
+            Err(SwimmerError::Contact { .. }) => assert!((c.gap(0) - 2.06734375951627).abs() < 1e-12),
+            Err(e) => panic!("{e:?}"),
+        }
+        // Whatever the step did, the state it left can be set again (a checkpoint resumes).
+        let (rear, ext) = (c.rear_positions().to_vec(), [c.arms(0), c.arms(1)]);
+        c.set_positions(&rear, &ext).unwrap();
     }
 }

@@ -1,0 +1,416 @@
+//! Gauss-Legendre collocation: the fast step map of a chain that is not tabulated.
+//!
+//! Over one learning step the arm lengths are prescribed (linear in time for a toggled arm),
+//! so the velocity of every rear sphere is a known, analytic function of time and a weak
+//! function of the gaps (the swimmers couple through the Oseen tensor as `1 / d`). Two
+//! consequences make collocation far cheaper than RK4 with fixed substeps:
+//! - the time dependence is resolved spectrally: `STAGES`-point Gauss-Legendre collocation
+//!   has order `2 STAGES` (12), so one to four substeps per step suffice where RK4 needs 256;
+//! - the implicit stage equations converge in a few fixed-point sweeps when started from the
+//!   motion each swimmer would have alone (its own arms, no neighbours): only the weak
+//!   coupling is left to iterate on.
+//!
+//! Each evaluation splits into what depends on time only (the intra-swimmer blocks of the
+//! tension system, computed once per stage time) and what depends on the gaps (the
+//! inter-swimmer blocks, recomputed every sweep).
+//!
+//! The substep count is chosen from the smallest gap at the stage points (and at the end of
+//! the step), in units of the stroke `S = arm_extended - arm_contracted` (how far one step
+//! can close a gap): 1 substep from `1.5 S`, 2 from `0.75 S`, 4 from `0.625 S` (6, 3 and 2.5
+//! radii for the default arms). Closer than that, when the sweeps do not converge, or for a
+//! geometry whose arms contract to less than `1.5 S` (where the intra-swimmer singularity
+//! comes nearer than the default's), [`CollocationStep::Fallback`] asks the caller to
+//! integrate with RK4, which also decides contact exactly as before. The thresholds were
+//! calibrated with `examples/accuracy.rs` against 4096 RK4 substeps and are checked by
+//! `tests/chains.rs`.
+
+use std::sync::OnceLock;
+
+use crate::params::SwimmerParams;
+
+/// Gauss-Legendre points per substep.
+pub(crate) const STAGES: usize = 6;
+/// Largest number of substeps before falling back to RK4.
+const MAX_SUBSTEPS: usize = 4;
+/// Fixed-point sweeps allowed per substep before falling back to RK4.
+const MAX_SWEEPS: usize = 16;
+/// The sweeps stop when no stage position moves by more than this (length units of R = 1,
+/// scaled by the radius).
+const SWEEP_TOL: f64 = 1e-12;
+/// Smallest gap served, as a fraction of the stroke, for 1, 2 and 4 substeps.
+const GAP_PER_STROKE: [(f64, usize); 3] = [(1.5, 1), (0.75, 2), (0.625, 4)];
+/// Smallest gap served, in radii (contact is at 2).
+const MIN_GAP_RADII: f64 = 2.5;
+/// Smallest `arm_contracted / S` for which the thresholds above were calibrated.
+const MIN_CONTRACTED_PER_STROKE: f64 = 1.5;
+
+/// The collocation rule on `[0, 1]`: nodes `c`, weights `w`, and `a[i][j]` the integral of
+/// the `j`-th Lagrange polynomial of the nodes from 0 to `c[i]`.
+struct Rule {
+    c: [f64; STAGES],
+    w: [f64; STAGES],
+    a: [[f64; STAGES]; STAGES],
+}
+
+fn rule() -> &'static Rule {
+    static RULE: OnceLock<Rule> = OnceLock::new();
+    RULE.get_or_init(|| {
+        let (c, w) = gauss_legendre();
+        let mut a = [[0.0; STAGES]; STAGES];
+        // Each Lagrange polynomial has degree STAGES - 1: the rule itself integrates it exactly.
+        for i in 0..STAGES {
+            for j in 0..STAGES {
+                let mut acc = 0.0;
+                for q in 0..STAGES {
+                    let tau = c[i] * c[q];
+                    let mut l = 1.0;
+                    for m in (0..STAGES).filter(|&m| m != j) {
+                        l *= (tau - c[m]) / (c[j] - c[m]);
+                    }
+                    acc += w[q] * l;
+                }
+                a[i][j] = acc * c[i];
+            }
+        }
+        Rule { c, w, a }
+    })
+}
+
+/// Gauss-Legendre nodes and weights on `[0, 1]` (Newton on the Legendre polynomial).
+fn gauss_legendre() -> ([f64; STAGES], [f64; STAGES]) {
+    let (mut c, mut w) = ([0.0; STAGES], [0.0; STAGES]);
+    let s = STAGES as f64;
+    for i in 0..STAGES {
+        let mut z = (std::f64::consts::PI * (i as f64 + 0.75) / (s + 0.5)).cos();
+        let mut dp = 1.0;
+        for _ in 0..100 {
+            let (mut p1, mut p2) = (1.0, 0.0);
+            for j in 0..STAGES {
+                let p3 = p2;
+                p2 = p1;
+                p1 = ((2 * j + 1) as f64 * z * p2 - j as f64 * p3) / (j + 1) as f64;
+            }
+            dp = s * (z * p1 - p2) / (z * z - 1.0);
+            let dz = p1 / dp;
+            z -= dz;
+            if dz.abs() < 1e-16 {
+                break;
+            }
+        }
+        c[i] = 0.5 * (1.0 - z);
+        w[i] = 1.0 / ((1.0 - z * z) * dp * dp);
+    }
+    (c, w)
+}
+
+/// What a collocation step did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum CollocationStep {
+    /// The rear positions were advanced.
+    Done,
+    /// Not served here (too close, not converged, more than 8 swimmers, or an
+    /// uncalibrated geometry): integrate with RK4. The positions are unchanged.
+    Fallback,
+}
+
+/// Advances `rear` over one step with arm lengths `len0 + t * rate` (`t` in `[0, 1]`), or
+/// leaves it as it is and asks for the RK4 fallback.
+pub(crate) fn step(p: &SwimmerParams, rear: &mut [f64], len0: &[f64], rate: &[f64]) -> CollocationStep {
+    let stroke = p.arm_extended - p.arm_contracted;
+    if p.arm_contracted < MIN_CONTRACTED_PER_STROKE * stroke {
+        return CollocationStep::Fallback;
+    }
+    // Buffers live on the stack, sized per N; longer chains integrate with RK4.
+    match rear.len() {
+        1 => Stepper::<1, 2>::new(p, len0, rate).step(rear),
+        2 => Stepper::<2, 4>::new(p, len0, rate).step(rear),
+        3 => Stepper::<3, 6>::new(p, len0, rate).step(rear),
+        4 => Stepper::<4, 8>::new(p, len0, rate).step(rear),
+        5 => Stepper::<5, 10>::new(p, len0, rate).step(rear),
+        6 => Stepper::<6, 12>::new(p, len0, rate).step(rear),
+        7 => Stepper::<7, 14>::new(p, len0, rate).step(rear),
+        8 => Stepper::<8, 16>::new(p, len0, rate).step(rear),
+        _ => CollocationStep::Fallback,
+    }
+}
+
+/// One step of a chain of `N` swimmers (`NA = 2N` arms), all buffers on the stack.
+struct Stepper<'a, const N: usize, const NA: usize> {
+    p: &'a SwimmerParams,
+    /// Arm lengths at the start of the step and their rates.
+    len0: [f64; NA],
+    rate: [f64; NA],
+    /// Sphere offsets from the rear sphere, `[L1, L1 + L2]`, per stage and swimmer.
+    offset: [[[f64; 2]; N]; STAGES],
+    /// Intra-swimmer tension blocks `[M00, M01, M11]`, per stage and swimmer.
+    intra: [[[f64; 3]; N]; STAGES],
+    /// Intra-swimmer rows of the rear-sphere velocity `[H_r0 - H_r1, H_r1 - H_r2]`.
+    own: [[[f64; 2]; N]; STAGES],
+    /// Stage slopes of the rear spheres, per stage and swimmer.
+    k: [[f64; N]; STAGES],
+    /// Stage positions of the rear spheres.
+    x: [[f64; N]; STAGES],
+    /// Rear positions at the end of the substeps done so far.
+    end: [f64; N],
+}
+
+impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
+    fn new(p: &'a SwimmerParams, len0: &[f64], rate: &[f64]) -> Self {
+        debug_assert_eq!(NA, 2 * N);
+        let mut s = Self {
+            p,
+            len0: [0.0; NA],
+            rate: [0.0; NA],
+            offset: [[[0.0; 2]; N]; STAGES],
+            intra: [[[0.0; 3]; N]; STAGES],
+            own: [[[0.0; 2]; N]; STAGES],
+            k: [[0.0; N]; STAGES],
+            x: [[0.0; N]; STAGES],
+            end: [0.0; N],
+        };
+        s.len0.copy_from_slice(len0);
+        s.rate.copy_from_slice(rate);
+        s
+    }
+
+    fn step(&mut self, rear: &mut [f64]) -> CollocationStep {
+        // The smallest gap the swimmers would meet if each moved alone picks the first count.
+        let Some(mut substeps) = substeps_for(self.p, self.predicted_min_gap(rear)) else {
+            return CollocationStep::Fallback;
+        };
+        loop {
+            match self.integrate(rear, substeps) {
+                // Converged: accept if the gaps actually met stay within what this count serves.
+                Some(min_gap) => match substeps_for(self.p, min_gap) {
+                    Some(m) if m <= substeps => {
+                        rear.copy_from_slice(&self.end);
+                        return CollocationStep::Done;
+                    }
+                    Some(m) => substeps = m,
+                    None => return CollocationStep::Fallback,
+                },
+                None if substeps < MAX_SUBSTEPS => substeps *= 2,
+                None => return CollocationStep::Fallback,
+            }
+        }
+    }
+
+    /// The smallest gap at the stage points and the end of a single substep if every swimmer
+    /// moved as if alone.
+    fn predicted_min_gap(&mut self, rear: &[f64]) -> f64 {
+        if N < 2 {
+            return f64::INFINITY;
+        }
+        self.prepare(0.0, 1.0);
+        self.end.copy_from_slice(rear);
+        self.place(1.0);
+        let mut min = f64::INFINITY;
+        for i in 0..STAGES {
+            min = min.min(self.stage_min_gap(i));
+        }
+        self.advance(1.0);
+        min.min(self.end_min_gap(1.0))
+    }
+
+    /// Integrates `substeps` substeps from `rear` into `self.end`. Returns the smallest gap
+    /// met at a stage point or substep end, or `None` if the sweeps did not converge or two
+    /// spheres touched.
+    fn integrate(&mut self, rear: &[f64], substeps: usize) -> Option<f64> {
+        let h = 1.0 / substeps as f64;
+        let tol = SWEEP_TOL * self.p.radius;
+        self.end.copy_from_slice(rear);
+        let mut min_gap = f64::INFINITY;
+        for sub in 0..substeps {
+            self.prepare(sub as f64 * h, h);
+            let mut converged = false;
+            for _ in 0..MAX_SWEEPS {
+                // Gauss-Seidel: each stage sees the slopes already updated in this sweep.
+                let mut change: f64 = 0.0;
+                for i in 0..STAGES {
+                    let a = &rule().a[i];
+                    for k in 0..N {
+                        let v: f64 = (0..STAGES).map(|j| a[j] * self.k[j][k]).sum();
+                        self.x[i][k] = self.end[k] + h * v;
+                    }
+                    let v = self.velocity(i)?;
+                    for k in 0..N {
+                        change = change.max((v[k] - self.k[i][k]).abs());
+                    }
+                    self.k[i] = v;
+                }
+                if change * h < tol {
+                    converged = true;
+                    break;
+                }
+            }
+            if !converged {
+                return None;
+            }
+            for i in 0..STAGES {
+                min_gap = min_gap.min(self.stage_min_gap(i));
+            }
+            self.advance(h);
+            min_gap = min_gap.min(self.end_min_gap((sub + 1) as f64 * h));
+        }
+        Some(min_gap)
+    }
+
+    /// The time-only part of the stage evaluations of the substep `[t0, t0 + h]`, and the
+    /// starting slopes of the sweeps: each swimmer's lone motion (a 2 x 2 tension system).
+    fn prepare(&mut self, t0: f64, h: f64) {
+        let r = rule();
+        let p = self.p;
+        let self_mob = p.self_mobility();
+        for i in 0..STAGES {
+            let t = t0 + r.c[i] * h;
+            for k in 0..N {
+                let (r1, r2) = (self.rate[2 * k], self.rate[2 * k + 1]);
+                let l1 = self.len0[2 * k] + t * r1;
+                let l2 = self.len0[2 * k + 1] + t * r2;
+                let (h01, h12, h02) = (p.axial_mobility(l1), p.axial_mobility(l2), p.axial_mobility(l1 + l2));
+                let (m00, m01, m11) = (2.0 * (self_mob - h01), h01 - h02 - self_mob + h12, 2.0 * (self_mob - h12));
+                let (o0, o1) = (self_mob - h01, h01 - h02);
+                self.offset[i][k] = [l1, l1 + l2];
+                self.intra[i][k] = [m00, m01, m11];
+                self.own[i][k] = [o0, o1];
+                // M T = -rate for the lone swimmer.
+                let det = m00 * m11 - m01 * m01;
+                let t1 = (-r1 * m11 + r2 * m01) / det;
+                let t2 = (-r2 * m00 + r1 * m01) / det;
+                self.k[i][k] = o0 * t1 + o1 * t2;
+            }
+        }
+    }
+
+    /// Stage positions from the current slopes over a substep of length `h`.
+    fn place(&mut self, h: f64) {
+        let r = rule();
+        for i in 0..STAGES {
+            for k in 0..N {
+                let v: f64 = (0..STAGES).map(|j| r.a[i][j] * self.k[j][k]).sum();
+                self.x[i][k] = self.end[k] + h * v;
+            }
+        }
+    }
+
+    /// Moves `end` over a substep of length `h` with the current slopes.
+    fn advance(&mut self, h: f64) {
+        let r = rule();
+        for k in 0..N {
+            self.end[k] += h * (0..STAGES).map(|i| r.w[i] * self.k[i][k]).sum::<f64>();
+        }
+    }
+
+    /// Rear-sphere velocities at stage `i` for the stage positions; `None` if two spheres
+    /// touch (or the system is not positive definite).
+    #[inline]
+    fn velocity(&self, i: usize) -> Option<[f64; N]> {
+        let p = self.p;
+        let min = 2.0 * p.radius;
+        let (x, offset, intra) = (&self.x[i], &self.offset[i], &self.intra[i]);
+        let spheres: [[f64; 3]; N] = std::array::from_fn(|k| [x[k], x[k] + offset[k][0], x[k] + offset[k][1]]);
+        for k in 1..N {
+            if !(spheres[k][0] - spheres[k - 1][2] >= min) {
+                return None;
+            }
+        }
+        let mut m = [[0.0; NA]; NA];
+        let mut t = [0.0; NA];
+        // g[q][pp][i][j]: mobility of sphere i of swimmer pp and sphere j of swimmer q > pp.
+        let mut g = [[[[0.0; 3]; 3]; N]; N];
+        for q in 0..N {
+            let [m00, m01, m11] = intra[q];
+            let a = 2 * q;
+            m[a][a] = m00;
+            m[a + 1][a] = m01;
+            m[a + 1][a + 1] = m11;
+            t[a] = -self.rate[a];
+            t[a + 1] = -self.rate[a + 1];
+            for pp in 0..q {
+                let gq = &mut g[q][pp];
+                for (gi, xi) in gq.iter_mut().zip(spheres[pp]) {
+                    for (gij, xj) in gi.iter_mut().zip(spheres[q]) {
+                        *gij = p.axial_mobility(xj - xi);
+                    }
+                }
+                let b = 2 * pp;
+                for ap in 0..2 {
+                    for bq in 0..2 {
+                        m[a + bq][b + ap] = gq[ap][bq] - gq[ap][bq + 1] - gq[ap + 1][bq] + gq[ap + 1][bq + 1];
+                    }
+                }
+            }
+        }
+        cholesky_solve_fixed(&mut m, &mut t)?;
+        let own = &self.own[i];
+        let mut v: [f64; N] = std::array::from_fn(|k| own[k][0] * t[2 * k] + own[k][1] * t[2 * k + 1]);
+        for q in 0..N {
+            for pp in 0..q {
+                let gq = &g[q][pp];
+                // The rear sphere of q feels the arms of pp, the rear sphere of pp those of q.
+                v[q] += (gq[0][0] - gq[1][0]) * t[2 * pp] + (gq[1][0] - gq[2][0]) * t[2 * pp + 1];
+                v[pp] += (gq[0][0] - gq[0][1]) * t[2 * q] + (gq[0][1] - gq[0][2]) * t[2 * q + 1];
+            }
+        }
+        Some(v)
+    }
+
+    /// Smallest gap of the stage positions at stage `i`.
+    fn stage_min_gap(&self, i: usize) -> f64 {
+        (1..N).map(|k| self.x[i][k] - self.x[i][k - 1] - self.offset[i][k - 1][1]).fold(f64::INFINITY, f64::min)
+    }
+
+    /// Smallest gap of the positions in `end` with the arm lengths at time `t` of the step.
+    fn end_min_gap(&self, t: f64) -> f64 {
+        let len = |arm: usize| self.len0[arm] + t * self.rate[arm];
+        (1..N).map(|k| self.end[k] - self.end[k - 1] - len(2 * k - 2) - len(2 * k - 1)).fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// Solves `M x = b` in place for a symmetric positive definite `M` of which only the lower
+/// triangle is read; `None` if a pivot is not positive.
+#[inline]
+fn cholesky_solve_fixed<const NA: usize>(m: &mut [[f64; NA]; NA], b: &mut [f64; NA]) -> Option<()> {
+    let mut inv = [0.0; NA];
+    for j in 0..NA {
+        let mut d = m[j][j];
+        for k in 0..j {
+            d -= m[j][k] * m[j][k];
+        }
+        if !(d > 0.0) {
+            return None;
+        }
+        inv[j] = 1.0 / d.sqrt();
+        for i in j + 1..NA {
+            let mut s = m[i][j];
+            for k in 0..j {
+                s -= m[i][k] * m[j][k];
+            }
+            m[i][j] = s * inv[j];
+        }
+    }
+    for i in 0..NA {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= m[i][k] * b[k];
+        }
+        b[i] = s * inv[i];
+    }
+    for i in (0..NA).rev() {
+        let mut s = b[i];
+        for k in i + 1..NA {
+            s -= m[k][i] * b[k];
+        }
+        b[i] = s * inv[i];
+    }
+    Some(())
+}
+
+/// Substeps needed for a smallest gap `gap`, `None` if collocation does not serve it.
+fn substeps_for(p: &SwimmerParams, gap: f64) -> Option<usize> {
+    if !(gap >= MIN_GAP_RADII * p.radius) {
+        return None;
+    }
+    let stroke = p.arm_extended - p.arm_contracted;
+    GAP_PER_STROKE.iter().find(|(f, _)| gap >= f * stroke).map(|&(_, m)| m)
+}
