@@ -40,7 +40,7 @@ from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 from marl import models
 from marl.config import SwimmerConfig
 from marl.evaluate import rollout, summarize
-from marl.io import atomic_write_bytes, atomic_write_text
+from marl.io import atomic_write_bytes, atomic_write_text, remove_stale_temps
 from marl.shaping import PotentialShaping
 from marl.torchrl_env import GROUP, SwimmerEnv
 
@@ -459,10 +459,41 @@ def evaluate_policy(actor, cfg: TrainConfig, sc: SwimmerConfig, index: int) -> d
     }
 
 
+def _plain(obj):
+    """`obj` with numpy arrays as tensors and numpy scalars as Python numbers: what
+    ``torch.load(weights_only=True)`` reads back without running any pickled code."""
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(obj))
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, deque)):
+        return type(obj)(_plain(v) for v in obj) if isinstance(obj, tuple) else [_plain(v) for v in obj]
+    return obj
+
+
 def _save(path: Path, obj) -> None:
     buf = io.BytesIO()
-    torch.save(obj, buf)
+    torch.save(_plain(obj), buf)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: Path, map_location="cpu") -> dict:
+    """A best.pt or last.pt, read with ``weights_only=True``: a run folder is data, and a
+    checkpoint that would run code when unpickled is refused (ValueError)."""
+    try:
+        ck = torch.load(path, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # torch raises UnpicklingError (or others) for what it refuses
+        raise ValueError(
+            f"{path} is not a checkpoint this version reads safely (tensors, numbers, strings, lists "
+            f"and dicts only; checkpoints from before this rule held pickled numpy arrays): {e}"
+        ) from None
+    if "env" in ck:
+        ck["env"] = {k: v.numpy() for k, v in ck["env"].items()}
+    return ck
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
@@ -480,7 +511,7 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
 
 def load_policy(path: Path):
     """(actor, mode, SwimmerConfig) from a best.pt or last.pt of a run."""
-    ck = torch.load(path, map_location="cpu", weights_only=False)
+    ck = load_checkpoint(path)
     cfg = config_from_dict(ck["config"])
     sc = swimmer_config(cfg)
     actor, _ = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper)
@@ -495,6 +526,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     from tqdm import tqdm
 
     run_dir.mkdir(parents=True, exist_ok=True)
+    remove_stale_temps(run_dir)  # left by a run killed (kill -9) during a write
     device = torch.device(cfg.device)
     sc = swimmer_config(cfg)
     torch.manual_seed(cfg.seed)
@@ -521,7 +553,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     frames, updates, best, elapsed = 0, 0, -math.inf, 0.0
     ck = None
     if resume:
-        ck = torch.load(run_dir / "last.pt", map_location=device, weights_only=False)
+        ck = load_checkpoint(run_dir / "last.pt", map_location=device)
         actor.load_state_dict(ck["actor"])
         critic.load_state_dict(ck["critic"])
         load_optimizer_state(optim, ck["optim"], cfg.compile)

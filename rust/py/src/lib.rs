@@ -42,6 +42,25 @@ fn swimmer_params(
     Ok(p)
 }
 
+/// Largest memory a batch may ask for; above it the constructor refuses with the figure.
+const MAX_BATCH_BYTES: u128 = 16 << 30;
+
+/// Refuses a batch whose chains would need more than `MAX_BATCH_BYTES` (each chain keeps a
+/// 3N x 3N mobility matrix and a 2N x 2N tension system).
+fn check_batch_memory(batch: usize, n: usize) -> PyResult<()> {
+    let (b, n) = (batch as u128, n as u128);
+    let per_system = n.saturating_mul(n).saturating_mul(13).saturating_add(40 * n).saturating_mul(8).saturating_add(512);
+    let bytes = b.saturating_mul(per_system);
+    if bytes > MAX_BATCH_BYTES {
+        return Err(PyValueError::new_err(format!(
+            "a batch of {batch} systems of {n} swimmers would need about {:.1} GiB; expected at most {} GiB (fewer systems or swimmers)",
+            bytes as f64 / (1u64 << 30) as f64,
+            MAX_BATCH_BYTES >> 30
+        )));
+    }
+    Ok(())
+}
+
 /// Reads an int64 action array of shape (batch, n) into a flat vector.
 fn read_actions(actions: &Bound<'_, PyAny>, batch: usize, n: usize) -> PyResult<Vec<i64>> {
     let arr: PyReadonlyArray2<i64> = actions.extract().map_err(|_| {
@@ -145,6 +164,7 @@ impl Swimmers {
                 ext.shape()
             )));
         }
+        check_batch_memory(batch, n)?;
         let g = read_gaps(gaps.as_array(), batch, n)?;
         let arms: Vec<[bool; 2]> = ext.outer_iter().flat_map(|s| s.outer_iter().map(|a| [a[0], a[1]]).collect::<Vec<_>>()).collect();
         let chains = py.detach(|| {
@@ -168,16 +188,27 @@ impl Swimmers {
     }
 
     /// Steps every system once. `actions`: int64 (B, N) codes 0 idle, 1 toggle arm 1,
-    /// 2 toggle arm 2. Returns the centroid displacements (B, N) float64. Bad actions move
-    /// nothing; a contact (ValueError) leaves the chain that touched as it was, while the
-    /// other systems of the batch have stepped.
+    /// 2 toggle arm 2. Returns the centroid displacements (B, N) float64. All or nothing: on
+    /// a bad action or a contact (ValueError, naming the first system that touched) no system
+    /// of the batch moves.
     fn step<'py>(&mut self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let (b, n) = (self.chains.len(), self.n);
         let acts = checked_actions(actions, b, n)?;
         let mut out = vec![0.0; b * n];
         let g = grain(self.chains[0].is_tabulated());
-        py.detach(|| for_each_system(&mut self.chains, &acts, n, &mut out, n, g, |_, c, a, o| c.step(a, o)))
-            .map_err(to_py)?;
+        let before: Vec<(Vec<f64>, Vec<[bool; 2]>)> =
+            self.chains.iter().map(|c| (c.rear_positions().to_vec(), (0..n).map(|k| c.arms(k)).collect())).collect();
+        let result = py.detach(|| {
+            for_each_system(&mut self.chains, &acts, n, &mut out, n, g, |i, c, a, o| {
+                c.step(a, o).map_err(|e| (i, e))
+            })
+        });
+        if let Err((i, e)) = result {
+            for (c, (rear, arms)) in self.chains.iter_mut().zip(&before) {
+                c.set_positions(rear, arms).expect("a state the chain held is valid");
+            }
+            return Err(PyValueError::new_err(format!("system {i}: {e}; no system moved")));
+        }
         Ok(Array2::from_shape_vec((b, n), out).expect("shape").into_pyarray(py))
     }
 
@@ -247,6 +278,7 @@ impl TaskBatch {
         if n_swimmers == 0 {
             return Err(to_py(SwimmerError::NoSwimmers(0)));
         }
+        check_batch_memory(batch, n_swimmers)?;
         let p = swimmer_params(radius, arm_extended, arm_contracted, viscosity, mobility, integrator, substeps, tabulate)?;
         let t = TaskParams { d_lower, d_soft, d_upper, r_soft, r_terminate, max_steps, reset_gap_low, reset_gap_high };
         t.validate().map_err(to_py)?;
@@ -405,15 +437,28 @@ impl TaskBatch {
         let seed: PyReadonlyArray2<u8> = get("rng_seed")?.extract()?;
         let stream: numpy::PyReadonlyArray1<u64> = get("rng_stream")?.extract()?;
         let pos: PyReadonlyArray2<u64> = get("rng_word_pos")?.extract()?;
-        if rear.shape() != [b, n] || ext.shape() != [b, n, 2] || seed.shape() != [b, 32] || pos.shape() != [b, 2] {
-            return Err(PyValueError::new_err(format!(
-                "state is for a batch of shape {:?}, expected ({b}, {n})",
-                rear.shape()
-            )));
+        let shapes: [(&str, &[usize], Vec<usize>); 8] = [
+            ("rear", rear.shape(), vec![b, n]),
+            ("displacement", disp.shape(), vec![b, n]),
+            ("extended", ext.shape(), vec![b, n, 2]),
+            ("steps", steps.shape(), vec![b]),
+            ("over", over.shape(), vec![b]),
+            ("rng_seed", seed.shape(), vec![b, 32]),
+            ("rng_stream", stream.shape(), vec![b]),
+            ("rng_word_pos", pos.shape(), vec![b, 2]),
+        ];
+        for (name, got, expected) in shapes {
+            if got != expected.as_slice() {
+                return Err(PyValueError::new_err(format!(
+                    "state[{name:?}] has shape {got:?}, expected {expected:?} for a batch of {b} systems of {n} swimmers"
+                )));
+            }
         }
         let (rear, disp, ext, steps, over, seed, stream, pos) =
             (rear.as_array(), disp.as_array(), ext.as_array(), steps.as_array(), over.as_array(), seed.as_array(), stream.as_array(), pos.as_array());
-        for (i, t) in self.tasks.iter_mut().enumerate() {
+        // All or nothing: restore into copies, keep them only if every system restored.
+        let mut restored = self.tasks.clone();
+        for (i, t) in restored.iter_mut().enumerate() {
             let mut rng_seed = [0u8; 32];
             rng_seed.iter_mut().zip(seed.row(i)).for_each(|(d, s)| *d = *s);
             let snap = TaskSnapshot {
@@ -426,8 +471,9 @@ impl TaskBatch {
                 rng_stream: stream[i],
                 rng_word_pos: pos[[i, 0]] as u128 | ((pos[[i, 1]] as u128) << 64),
             };
-            t.restore(&snap).map_err(to_py)?;
+            t.restore(&snap).map_err(|e| PyValueError::new_err(format!("system {i}: {e}; nothing was restored")))?;
         }
+        self.tasks = restored;
         Ok(())
     }
 

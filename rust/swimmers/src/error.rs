@@ -96,6 +96,20 @@ pub enum SwimmerError {
         /// Two radii.
         min: f64,
     },
+    /// Arms too long for the sphere radius (the step table's cost grows as 1 / radius).
+    #[error("arm_extended = {arm} is {ratio} radii (radius = {radius}): expected at most {max} radii{hint}")]
+    ArmPerRadius {
+        /// The extended arm length.
+        arm: f64,
+        /// The radius.
+        radius: f64,
+        /// Their ratio.
+        ratio: f64,
+        /// The largest ratio allowed.
+        max: f64,
+        /// What allows a larger one.
+        hint: &'static str,
+    },
     /// Inconsistent task bounds or penalties.
     #[error("invalid task parameters: {0}")]
     Task(String),

@@ -2,6 +2,11 @@
 
 use crate::error::SwimmerError;
 
+/// Largest `arm_extended / radius` for a tabulated pair.
+pub const MAX_TABULATED_ARM_PER_RADIUS: f64 = 100.0;
+/// Largest `arm_extended / radius` for integrated steps.
+pub const MAX_ARM_PER_RADIUS: f64 = 1000.0;
+
 /// Which pair mobility couples two distinct spheres.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Mobility {
@@ -131,6 +136,19 @@ impl SwimmerParams {
                 what: "arm_contracted",
                 distance: self.arm_contracted,
                 min: 2.0 * self.radius,
+            });
+        }
+        // Lengths span a sane range of radii: the step table's pieces scale as 1 / radius (its
+        // build time and memory with them), and past 1e3 radii the point-force model of
+        // spheres this small gains nothing.
+        let max_ratio = if self.tabulate { MAX_TABULATED_ARM_PER_RADIUS } else { MAX_ARM_PER_RADIUS };
+        if !(self.arm_extended <= max_ratio * self.radius) {
+            return Err(SwimmerError::ArmPerRadius {
+                arm: self.arm_extended,
+                radius: self.radius,
+                ratio: self.arm_extended / self.radius,
+                max: max_ratio,
+                hint: if self.tabulate { " for a tabulated pair (tabulate=False allows 1000)" } else { "" },
             });
         }
         if self.substeps == 0 || self.substeps > 1 << 20 {

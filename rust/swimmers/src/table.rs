@@ -26,6 +26,9 @@ const NODES: usize = 12;
 /// Start gaps within this distance above a contact threshold are integrated directly: the
 /// bisection that finds the threshold stops at 1e-9, well inside it.
 const CONTACT_MARGIN: f64 = 1e-6;
+/// Bisection steps for a contact threshold: 200 halvings reach the float spacing from any
+/// bracket of finite width.
+const BISECTION_MAX: usize = 200;
 /// Smallest start gap considered at all (spheres touch at 2 R).
 const MIN_GAP_RADII: f64 = 2.0;
 
@@ -146,7 +149,12 @@ fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Series {
     let (mut d_contact, mut d_min) = (f64::NEG_INFINITY, floor);
     if direct(params, config, joint, floor).is_none() {
         let (mut lo, mut hi) = (floor, floor + 4.0 * params.arm_extended);
-        while hi - lo > 1e-9 * params.radius {
+        // 1e-9 radii, or a few float spacings where that is finer than the float grid at
+        // the threshold (huge arms, tiny spheres): never an endless loop.
+        for _ in 0..BISECTION_MAX {
+            if hi - lo <= (1e-9 * params.radius).max(8.0 * f64::EPSILON * hi) {
+                break;
+            }
             let mid = 0.5 * (lo + hi);
             if direct(params, config, joint, mid).is_some() {
                 hi = mid;

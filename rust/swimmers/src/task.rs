@@ -186,6 +186,14 @@ impl Task {
         if n == 0 {
             return Err(SwimmerError::NoSwimmers(n));
         }
+        // Every random reset must be a valid chain: no gap below two radii.
+        if params.reset_gap_low < 2.0 * swimmer.radius {
+            return Err(SwimmerError::Task(format!(
+                "reset_gap_low = {} is below 2 radius = {}: random resets would place overlapping spheres",
+                params.reset_gap_low,
+                2.0 * swimmer.radius
+            )));
+        }
         let gaps = vec![0.5 * (params.reset_gap_low + params.reset_gap_high); n - 1];
         let arms = vec![[true, true]; n];
         let chain = Chain::new(swimmer, &gaps, &arms)?;

@@ -1,0 +1,101 @@
+"""Bad input and interrupted writes: clear errors naming the value, never a panic, a hang, an
+abort or a half-changed batch; a run folder is data, never code."""
+
+from __future__ import annotations
+
+import os
+import stat
+
+import numpy as np
+import pytest
+import torch
+
+from marl import _kernel
+from marl.io import atomic_write_text, remove_stale_temps
+from marl.train import load_checkpoint, load_policy
+
+
+class _Payload:
+    """Unpickling this runs a command (what a hostile best.pt would carry)."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_checkpoint_that_would_run_code_is_refused(tmp_path):
+    marker = tmp_path / "pwned"
+    path = tmp_path / "best.pt"
+    torch.save({"config": {"mode": "centralized"}, "actor": _Payload(marker)}, path)
+    for load in (load_policy, load_checkpoint):
+        with pytest.raises(ValueError, match="not a checkpoint this version reads safely"):
+            load(path)
+    assert not marker.exists(), "unpickling ran the payload"
+
+
+def test_atomic_writes_follow_the_umask_and_stale_temps_are_removed(tmp_path):
+    old = os.umask(0o022)
+    try:
+        atomic_write_text(tmp_path / "config.json", "{}\n")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "config.json").stat().st_mode) == 0o644
+    # What a kill -9 during a write leaves: a hidden temp file beside the real one.
+    stale = tmp_path / ".last.pt.k2j3h4.tmp"
+    stale.write_bytes(b"partial")
+    assert remove_stale_temps(tmp_path) == [stale]
+    assert not stale.exists() and (tmp_path / "config.json").exists()
+
+
+@pytest.mark.parametrize("n", [100_000, 2**62])
+def test_huge_chains_are_refused_with_the_memory_they_would_need(n):
+    with pytest.raises(ValueError, match="GiB"):
+        _kernel.TaskBatch(1, n)
+
+
+
+def test_huge_batches_are_refused_with_the_memory_they_would_need():
+    from marl.torchrl_env import SwimmerEnv
+
+    with pytest.raises(ValueError, match="10000000000 systems.*GiB"):
+        _kernel.TaskBatch(10**10, 2)
+    with pytest.raises(ValueError, match="GiB"):
+        SwimmerEnv(batch_size=10**8)
+
+
+@pytest.mark.parametrize("kw", [{"arm_extended": 1e7}, {"radius": 1e-7}])
+def test_arms_of_millions_of_radii_are_refused_not_a_hang(kw):
+    with pytest.raises(ValueError, match="radii"):
+        _kernel.TaskBatch(1, 2, 0, **kw)
+
+
+def test_reset_gaps_below_two_radii_are_refused_at_construction():
+    with pytest.raises(ValueError, match="reset_gap_low = 1.5"):
+        _kernel.TaskBatch(1, 2, 0, d_lower=1.0, reset_gap_low=1.5)
+
+
+@pytest.mark.parametrize("key", ["steps", "over", "rng_stream", "displacement"])
+def test_set_state_of_the_wrong_length_is_a_value_error_and_changes_nothing(key):
+    tb = _kernel.TaskBatch(4, 2, 0)
+    good = tb.get_state()
+    tb.step(np.ones((4, 2), np.int64))
+    before = {k: v.copy() for k, v in tb.get_state().items()}
+    bad = dict(good)
+    bad[key] = good[key][:2]
+    with pytest.raises(ValueError, match=key):
+        tb.set_state(bad)
+    after = tb.get_state()
+    for k in before:
+        np.testing.assert_array_equal(after[k], before[k])
+
+
+def test_a_batch_step_with_one_contact_moves_no_system():
+    gaps = np.array([[12.0], [5.5]])
+    arms = np.array([[[True, True], [True, True]], [[True, False], [False, True]]])
+    s = _kernel.Swimmers(gaps, arms)
+    before = s.positions().copy()
+    with pytest.raises(ValueError, match="system 1.*no system moved"):
+        s.step(np.array([[1, 0], [2, 1]], np.int64))
+    np.testing.assert_array_equal(s.positions(), before)
