@@ -22,10 +22,11 @@ from marl.env import parallel_env  # noqa: E402
 from marl.torchrl_env import SwimmerEnv  # noqa: E402
 
 
-def raw_kernel(b: int, steps: int) -> float:
-    """System-steps per second of `TaskBatch.step` with resets of finished systems."""
-    k = SwimmerConfig().task_batch(b, 0)
-    acts = np.random.default_rng(0).integers(0, 3, (steps, b, 2))
+def raw_kernel(b: int, steps: int, n_swimmers: int = 2) -> float:
+    """System-steps per second of `TaskBatch.step` with random actions and resets of finished
+    systems."""
+    k = SwimmerConfig(n_swimmers=n_swimmers).task_batch(b, 0)
+    acts = np.random.default_rng(0).integers(0, 3, (steps, b, n_swimmers))
     t0 = time.perf_counter()
     for t in range(steps):
         res = k.step(acts[t])
@@ -83,6 +84,10 @@ def main() -> None:
         env_fps = med(lambda: torchrl_env(b, steps))
         raw = med(lambda: raw_kernel(b, steps))
         print(f"{b:>6} {env_fps:>22.0f} {raw:>20.0f} {raw / env_fps:>7.2f}")
+    # Chains of three and four: no step table, every step integrated (collocation).
+    for n in (3, 4):
+        raw = med(lambda: raw_kernel(256, 100, n))
+        print(f"raw kernel, 256 systems of {n} swimmers:   {raw:10.0f} system-steps/s")
 
 
 if __name__ == "__main__":
