@@ -468,8 +468,10 @@ def _plain(obj):
         return obj.item()
     if isinstance(obj, dict):
         return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple, deque)):
-        return type(obj)(_plain(v) for v in obj) if isinstance(obj, tuple) else [_plain(v) for v in obj]
+    if isinstance(obj, tuple):
+        return tuple(_plain(v) for v in obj)
+    if isinstance(obj, (list, deque)):
+        return [_plain(v) for v in obj]
     return obj
 
 

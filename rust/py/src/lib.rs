@@ -196,16 +196,17 @@ impl Swimmers {
         let acts = checked_actions(actions, b, n)?;
         let mut out = vec![0.0; b * n];
         let g = grain(self.chains[0].is_tabulated());
-        let before: Vec<(Vec<f64>, Vec<[bool; 2]>)> =
-            self.chains.iter().map(|c| (c.rear_positions().to_vec(), (0..n).map(|k| c.arms(k)).collect())).collect();
+        // What every chain holds now, flat (B x N), to put back if any system fails.
+        let rear: Vec<f64> = self.chains.iter().flat_map(|c| c.rear_positions().iter().copied()).collect();
+        let arms: Vec<[bool; 2]> = self.chains.iter().flat_map(|c| (0..n).map(|k| c.arms(k))).collect();
         let result = py.detach(|| {
             for_each_system(&mut self.chains, &acts, n, &mut out, n, g, |i, c, a, o| {
                 c.step(a, o).map_err(|e| (i, e))
             })
         });
         if let Err((i, e)) = result {
-            for (c, (rear, arms)) in self.chains.iter_mut().zip(&before) {
-                c.set_positions(rear, arms).expect("a state the chain held is valid");
+            for ((c, r), a) in self.chains.iter_mut().zip(rear.chunks(n)).zip(arms.chunks(n)) {
+                c.set_positions(r, a).expect("a state the chain held is valid");
             }
             return Err(PyValueError::new_err(format!("system {i}: {e}; no system moved")));
         }

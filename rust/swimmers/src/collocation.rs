@@ -152,6 +152,8 @@ struct Stepper<'a, const N: usize, const NA: usize> {
     x: [[f64; N]; STAGES],
     /// Rear positions at the end of the substeps done so far.
     end: [f64; N],
+    /// `prepare` last ran for the whole step `[0, 1]` and the slopes are still the lone ones.
+    prepared_whole_step: bool,
 }
 
 impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
@@ -167,6 +169,7 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
             k: [[0.0; N]; STAGES],
             x: [[0.0; N]; STAGES],
             end: [0.0; N],
+            prepared_whole_step: false,
         };
         s.len0.copy_from_slice(len0);
         s.rate.copy_from_slice(rate);
@@ -203,12 +206,13 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
         }
         self.prepare(0.0, 1.0);
         self.end.copy_from_slice(rear);
-        self.place(1.0);
         let mut min = f64::INFINITY;
         for i in 0..STAGES {
+            self.place(i, 1.0);
             min = min.min(self.stage_min_gap(i));
         }
         self.advance(1.0);
+        self.prepared_whole_step = true;
         min.min(self.end_min_gap(1.0))
     }
 
@@ -221,17 +225,17 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
         self.end.copy_from_slice(rear);
         let mut min_gap = f64::INFINITY;
         for sub in 0..substeps {
-            self.prepare(sub as f64 * h, h);
+            // A single substep starts from what `predicted_min_gap` prepared for [0, 1].
+            if substeps > 1 || !self.prepared_whole_step {
+                self.prepare(sub as f64 * h, h);
+            }
+            self.prepared_whole_step = false;
             let mut converged = false;
             for _ in 0..MAX_SWEEPS {
                 // Gauss-Seidel: each stage sees the slopes already updated in this sweep.
                 let mut change: f64 = 0.0;
                 for i in 0..STAGES {
-                    let a = &rule().a[i];
-                    for k in 0..N {
-                        let v: f64 = (0..STAGES).map(|j| a[j] * self.k[j][k]).sum();
-                        self.x[i][k] = self.end[k] + h * v;
-                    }
+                    self.place(i, h);
                     let v = self.velocity(i)?;
                     for k in 0..N {
                         change = change.max((v[k] - self.k[i][k]).abs());
@@ -282,14 +286,13 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
         }
     }
 
-    /// Stage positions from the current slopes over a substep of length `h`.
-    fn place(&mut self, h: f64) {
-        let r = rule();
-        for i in 0..STAGES {
-            for k in 0..N {
-                let v: f64 = (0..STAGES).map(|j| r.a[i][j] * self.k[j][k]).sum();
-                self.x[i][k] = self.end[k] + h * v;
-            }
+    /// Positions at stage `i` from the current slopes over a substep of length `h`.
+    #[inline]
+    fn place(&mut self, i: usize, h: f64) {
+        let a = &rule().a[i];
+        for k in 0..N {
+            let v: f64 = (0..STAGES).map(|j| a[j] * self.k[j][k]).sum();
+            self.x[i][k] = self.end[k] + h * v;
         }
     }
 
