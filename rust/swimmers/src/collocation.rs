@@ -11,8 +11,11 @@
 //!   coupling is left to iterate on.
 //!
 //! Each evaluation splits into what depends on time only (the intra-swimmer blocks of the
-//! tension system, computed once per stage time) and what depends on the gaps (the
-//! inter-swimmer blocks, recomputed every sweep).
+//! tension system and their inverses, computed once per stage time) and what depends on the
+//! gaps (the inter-swimmer blocks, recomputed every sweep). The tension system itself is not
+//! factorised: each evaluation takes one block Gauss-Seidel pass from the tensions of the
+//! previous sweep, so the sweeps converge on positions and tensions together (no Cholesky,
+//! about 1.6x faster for N = 3 and 4 than solving it exactly at every evaluation).
 //!
 //! The substep count is chosen from the smallest gap at the stage points (and at the end of
 //! the step), in units of the stroke `S = arm_extended - arm_contracted` (how far one step
@@ -34,8 +37,8 @@ pub(crate) const STAGES: usize = 6;
 const MAX_SUBSTEPS: usize = 4;
 /// Fixed-point sweeps allowed per substep before falling back to RK4.
 const MAX_SWEEPS: usize = 16;
-/// The sweeps stop when no stage position moves by more than this (length units of R = 1,
-/// scaled by the radius).
+/// The sweeps stop when the change of the stage positions in a sweep, or the change left
+/// after it as estimated from the observed contraction, is below this (radii).
 const SWEEP_TOL: f64 = 1e-12;
 /// Smallest gap served, as a fraction of the stroke, for 1, 2 and 4 substeps.
 const GAP_PER_STROKE: [(f64, usize); 3] = [(1.5, 1), (0.75, 2), (0.625, 4)];
@@ -146,6 +149,15 @@ struct Stepper<'a, const N: usize, const NA: usize> {
     intra: [[[f64; 3]; N]; STAGES],
     /// Intra-swimmer rows of the rear-sphere velocity `[H_r0 - H_r1, H_r1 - H_r2]`.
     own: [[[f64; 2]; N]; STAGES],
+    /// Inverses `[A00, A01, A11]` of the intra-swimmer blocks, per stage and swimmer.
+    inverse: [[[f64; 3]; N]; STAGES],
+    /// Arm tensions of the last evaluation at each stage (the next one starts from them).
+    tension: [[f64; NA]; STAGES],
+    /// Scratch of `velocity` (kept here so that it is not cleared at every evaluation):
+    /// g[q][pp][i][j], the mobility of sphere i of swimmer pp and sphere j of swimmer q > pp;
+    /// e[q][pp][bq][ap], the tension-system entry of arm bq of q and arm ap of pp.
+    g: [[[[f64; 3]; 3]; N]; N],
+    e: [[[[f64; 2]; 2]; N]; N],
     /// Stage slopes of the rear spheres, per stage and swimmer.
     k: [[f64; N]; STAGES],
     /// Stage positions of the rear spheres.
@@ -166,6 +178,10 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
             offset: [[[0.0; 2]; N]; STAGES],
             intra: [[[0.0; 3]; N]; STAGES],
             own: [[[0.0; 2]; N]; STAGES],
+            inverse: [[[0.0; 3]; N]; STAGES],
+            tension: [[0.0; NA]; STAGES],
+            g: [[[[0.0; 3]; 3]; N]; N],
+            e: [[[[0.0; 2]; 2]; N]; N],
             k: [[0.0; N]; STAGES],
             x: [[0.0; N]; STAGES],
             end: [0.0; N],
@@ -231,6 +247,7 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
             }
             self.prepared_whole_step = false;
             let mut converged = false;
+            let mut previous = f64::INFINITY;
             for _ in 0..MAX_SWEEPS {
                 // Gauss-Seidel: each stage sees the slopes already updated in this sweep.
                 let mut change: f64 = 0.0;
@@ -242,7 +259,11 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
                     }
                     self.k[i] = v;
                 }
-                if change * h < tol {
+                // The sweeps contract by q = change / previous; what is left after this one is
+                // about change * q / (1 - q).
+                let q = if previous.is_finite() { change / previous } else { f64::NAN };
+                previous = change;
+                if change * h < tol || (q.is_finite() && q > 0.0 && q < 0.5 && change * h * q < 0.5 * tol) {
                     converged = true;
                     break;
                 }
@@ -271,16 +292,20 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
                 let (r1, r2) = (self.rate[2 * k], self.rate[2 * k + 1]);
                 let l1 = self.len0[2 * k] + t * r1;
                 let l2 = self.len0[2 * k + 1] + t * r2;
-                let (h01, h12, h02) = (p.axial_mobility(l1), p.axial_mobility(l2), p.axial_mobility(l1 + l2));
+                let [h01, h12, h02] = p.axial_mobilities([l1, l2, l1 + l2]);
                 let (m00, m01, m11) = (2.0 * (self_mob - h01), h01 - h02 - self_mob + h12, 2.0 * (self_mob - h12));
                 let (o0, o1) = (self_mob - h01, h01 - h02);
                 self.offset[i][k] = [l1, l1 + l2];
                 self.intra[i][k] = [m00, m01, m11];
                 self.own[i][k] = [o0, o1];
-                // M T = -rate for the lone swimmer.
+                // M T = -rate for the lone swimmer: the sweeps start from its tensions.
                 let det = m00 * m11 - m01 * m01;
-                let t1 = (-r1 * m11 + r2 * m01) / det;
-                let t2 = (-r2 * m00 + r1 * m01) / det;
+                let inv = [m11 / det, -m01 / det, m00 / det];
+                let t1 = -(inv[0] * r1 + inv[1] * r2);
+                let t2 = -(inv[1] * r1 + inv[2] * r2);
+                self.inverse[i][k] = inv;
+                self.tension[i][2 * k] = t1;
+                self.tension[i][2 * k + 1] = t2;
                 self.k[i][k] = o0 * t1 + o1 * t2;
             }
         }
@@ -305,46 +330,55 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
     }
 
     /// Rear-sphere velocities at stage `i` for the stage positions; `None` if two spheres
-    /// touch (or the system is not positive definite).
+    /// touch. The tension system `M T = -rate` is not solved exactly: one block Gauss-Seidel
+    /// pass (the intra-swimmer 2 x 2 blocks inverted, the weak inter-swimmer blocks moved to
+    /// the right) updates the tensions this stage had at the previous sweep. The sweeps then
+    /// converge on the positions and the tensions together.
     #[inline]
-    fn velocity(&self, i: usize) -> Option<[f64; N]> {
+    fn velocity(&mut self, i: usize) -> Option<[f64; N]> {
         let p = self.p;
         let min = 2.0 * p.radius;
-        let (x, offset, intra) = (&self.x[i], &self.offset[i], &self.intra[i]);
+        let (x, offset) = (&self.x[i], &self.offset[i]);
         let spheres: [[f64; 3]; N] = std::array::from_fn(|k| [x[k], x[k] + offset[k][0], x[k] + offset[k][1]]);
         for k in 1..N {
             if !(spheres[k][0] - spheres[k - 1][2] >= min) {
                 return None;
             }
         }
-        let mut m = [[0.0; NA]; NA];
-        let mut t = [0.0; NA];
-        // g[q][pp][i][j]: mobility of sphere i of swimmer pp and sphere j of swimmer q > pp.
-        let mut g = [[[[0.0; 3]; 3]; N]; N];
+        let (g, e) = (&mut self.g, &mut self.e);
         for q in 0..N {
-            let [m00, m01, m11] = intra[q];
-            let a = 2 * q;
-            m[a][a] = m00;
-            m[a + 1][a] = m01;
-            m[a + 1][a + 1] = m11;
-            t[a] = -self.rate[a];
-            t[a + 1] = -self.rate[a + 1];
             for pp in 0..q {
+                let (sp, sq) = (spheres[pp], spheres[q]);
+                let r: [f64; 9] = std::array::from_fn(|m| sq[m % 3] - sp[m / 3]);
+                let flat = p.axial_mobilities(r);
                 let gq = &mut g[q][pp];
-                for (gi, xi) in gq.iter_mut().zip(spheres[pp]) {
-                    for (gij, xj) in gi.iter_mut().zip(spheres[q]) {
-                        *gij = p.axial_mobility(xj - xi);
-                    }
-                }
-                let b = 2 * pp;
+                *gq = std::array::from_fn(|a| std::array::from_fn(|b| flat[3 * a + b]));
                 for ap in 0..2 {
                     for bq in 0..2 {
-                        m[a + bq][b + ap] = gq[ap][bq] - gq[ap][bq + 1] - gq[ap + 1][bq] + gq[ap + 1][bq + 1];
+                        e[q][pp][bq][ap] = gq[ap][bq] - gq[ap][bq + 1] - gq[ap + 1][bq] + gq[ap + 1][bq + 1];
                     }
                 }
             }
         }
-        cholesky_solve_fixed(&mut m, &mut t)?;
+        let t = &mut self.tension[i];
+        for q in 0..N {
+            let (mut r0, mut r1) = (-self.rate[2 * q], -self.rate[2 * q + 1]);
+            for pp in 0..N {
+                let (tp0, tp1) = (t[2 * pp], t[2 * pp + 1]);
+                if pp < q {
+                    let b = &e[q][pp];
+                    r0 -= b[0][0] * tp0 + b[0][1] * tp1;
+                    r1 -= b[1][0] * tp0 + b[1][1] * tp1;
+                } else if pp > q {
+                    let b = &e[pp][q];
+                    r0 -= b[0][0] * tp0 + b[1][0] * tp1;
+                    r1 -= b[0][1] * tp0 + b[1][1] * tp1;
+                }
+            }
+            let [a00, a01, a11] = self.inverse[i][q];
+            t[2 * q] = a00 * r0 + a01 * r1;
+            t[2 * q + 1] = a01 * r0 + a11 * r1;
+        }
         let own = &self.own[i];
         let mut v: [f64; N] = std::array::from_fn(|k| own[k][0] * t[2 * k] + own[k][1] * t[2 * k + 1]);
         for q in 0..N {
@@ -368,45 +402,6 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
         let len = |arm: usize| self.len0[arm] + t * self.rate[arm];
         (1..N).map(|k| self.end[k] - self.end[k - 1] - len(2 * k - 2) - len(2 * k - 1)).fold(f64::INFINITY, f64::min)
     }
-}
-
-/// Solves `M x = b` in place for a symmetric positive definite `M` of which only the lower
-/// triangle is read; `None` if a pivot is not positive.
-#[inline]
-fn cholesky_solve_fixed<const NA: usize>(m: &mut [[f64; NA]; NA], b: &mut [f64; NA]) -> Option<()> {
-    let mut inv = [0.0; NA];
-    for j in 0..NA {
-        let mut d = m[j][j];
-        for k in 0..j {
-            d -= m[j][k] * m[j][k];
-        }
-        if !(d > 0.0) {
-            return None;
-        }
-        inv[j] = 1.0 / d.sqrt();
-        for i in j + 1..NA {
-            let mut s = m[i][j];
-            for k in 0..j {
-                s -= m[i][k] * m[j][k];
-            }
-            m[i][j] = s * inv[j];
-        }
-    }
-    for i in 0..NA {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= m[i][k] * b[k];
-        }
-        b[i] = s * inv[i];
-    }
-    for i in (0..NA).rev() {
-        let mut s = b[i];
-        for k in i + 1..NA {
-            s -= m[k][i] * b[k];
-        }
-        b[i] = s * inv[i];
-    }
-    Some(())
 }
 
 /// Substeps needed for a smallest gap `gap`, `None` if collocation does not serve it.

@@ -177,13 +177,20 @@ impl SwimmerParams {
     /// the `xx` entry of the pair tensor for a separation along `x`.
     #[inline]
     pub fn axial_mobility(&self, r: f64) -> f64 {
-        let oseen = 1.0 / (4.0 * std::f64::consts::PI * self.viscosity * r);
-        match self.mobility {
-            Mobility::Oseen => oseen,
-            Mobility::RotnePragerYamakawa => {
-                let a2 = self.radius * self.radius;
-                oseen * (1.0 - 2.0 * a2 / (3.0 * r * r))
+        self.axial_mobilities([r])[0]
+    }
+
+    /// [`SwimmerParams::axial_mobility`] of `K` distances at once (the divisions vectorize).
+    #[inline]
+    pub fn axial_mobilities<const K: usize>(&self, r: [f64; K]) -> [f64; K] {
+        let c = 1.0 / (4.0 * std::f64::consts::PI * self.viscosity);
+        let mut out = r.map(|r| c / r);
+        if self.mobility == Mobility::RotnePragerYamakawa {
+            let a2 = 2.0 * self.radius * self.radius / 3.0;
+            for (o, r) in out.iter_mut().zip(r) {
+                *o *= 1.0 - a2 / (r * r);
             }
         }
+        out
     }
 }
