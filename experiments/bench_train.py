@@ -6,13 +6,15 @@ and what the two networks alone cost per gradient step (the floor under any PPO 
 
 Each setting trains in a fresh process (`python -m marl.train`, evaluation off) and reports
 the median over its updates after the first (which holds the compilation) of the env steps
-per second that the run itself logs (collection and update, the whole loop).
+per second that the run itself logs (collection and update, the whole loop). Then two runs
+side by side, with one thread each (the default) and with all cores each, against one alone.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import os
 import statistics
 import subprocess
 import sys
@@ -25,16 +27,35 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run(mode: str, updates: int, compile_: bool) -> tuple[float, float]:
-    """(median env steps/s, median collection steps/s) of a short run."""
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "marl.train", "--mode", mode, "--total-steps", str(16384 * updates),
-               "--eval-every", str(10**9), "--compile", str(compile_).lower(), "--out", str(out)]
-        subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
-        rows = list(csv.DictReader((out / "metrics.csv").open()))[1:]
+def start(mode: str, updates: int, compile_: bool, out: Path, extra: tuple = ()) -> subprocess.Popen:
+    """A short run of `marl.train` (evaluation off) in its own process."""
+    cmd = [sys.executable, "-m", "marl.train", "--mode", mode, "--total-steps", str(16384 * updates),
+           "--eval-every", str(10**9), "--compile", str(compile_).lower(), "--out", str(out), *extra]
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def finish(proc: subprocess.Popen, out: Path) -> tuple[float, float]:
+    """(median env steps/s, median collection steps/s) over the updates after the first."""
+    _, err = proc.communicate()
+    if proc.returncode != 0:
+        raise RuntimeError(f"training failed ({proc.returncode}): {err[-2000:]}")
+    rows = list(csv.DictReader((out / "metrics.csv").open()))[1:]
     med = lambda k: statistics.median(float(r[k]) for r in rows)
     return med("perf/env_steps_per_s"), med("perf/collect_steps_per_s")
+
+
+def run(mode: str, updates: int, compile_: bool, extra: tuple = ()) -> tuple[float, float]:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        return finish(start(mode, updates, compile_, out, extra), out)
+
+
+def side_by_side(mode: str, updates: int, extra: tuple = ()) -> list[float]:
+    """Env steps/s of two default runs started together (each against the other's load)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        outs = [Path(tmp) / f"run{i}" for i in range(2)]
+        procs = [start(mode, updates, True, out, extra) for out in outs]
+        return [finish(p, out)[0] for p, out in zip(procs, outs)]
 
 
 def networks_alone(compile_: bool, steps: int = 640) -> float:
@@ -82,6 +103,14 @@ def main() -> None:
         per_mb = (16384 / total - 16384 / collect) / 640 * 1e3
         print(f"compile={c!s:5}: {total:7.0f} env steps/s end to end, collection alone {collect:7.0f} steps/s, "
               f"~{per_mb:.2f} ms per gradient step")
+    # Contention: two runs side by side on this machine, with the default one thread each and
+    # with as many threads as there are cores (the old default).
+    cores = str(os.cpu_count())
+    for label, extra in (("--threads 1 (default)", ()), (f"--threads {cores}", ("--threads", cores))):
+        alone = run(args.mode, args.updates, True, extra)[0]
+        pair = side_by_side(args.mode, args.updates, extra)
+        print(f"{label}: alone {alone:7.0f} env steps/s; two side by side {pair[0]:7.0f} and {pair[1]:7.0f} "
+              f"({min(pair) / alone:.0%} and {max(pair) / alone:.0%} of alone)")
     for c in (False, True):
         ms = networks_alone(c)
         print(f"the two networks alone, compile={c!s:5}: {ms:.2f} ms per gradient step "

@@ -33,7 +33,6 @@ The centralized view (one agent choosing among 3^N - 1 joint actions, `marl.join
 
 from __future__ import annotations
 
-import functools
 
 import gymnasium
 import numpy as np
@@ -127,11 +126,11 @@ class SwimmerParallelEnv(ParallelEnv):
         self._obs = np.zeros((n, AGENT_OBS_DIM), np.float32)
         self._state = np.zeros(3 * n - 1, np.float32)
 
-    @functools.lru_cache(maxsize=None)
+    # The same space object for every agent and call (PettingZoo's API test asks for that),
+    # held by the env itself: a cache keyed by the env would keep every env alive.
     def observation_space(self, agent: str) -> spaces.Space:
         return self._obs_space
 
-    @functools.lru_cache(maxsize=None)
     def action_space(self, agent: str) -> spaces.Space:
         return self._act_space
 
@@ -255,7 +254,10 @@ class JointActionEnv(gymnasium.Env):
 
     def step(self, action):
         n = self.parallel.config.n_swimmers
-        codes = joint.decode(np.asarray(action), n).reshape(-1)
+        a = np.asarray(action)
+        if a.ndim != 0 or not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(f"action must be one integer joint action in [0, {self.action_space.n}), got {action!r}")
+        codes = joint.decode(a, n).reshape(-1)
         acts = {a: int(codes[k]) for k, a in enumerate(self.parallel.possible_agents)}
         _, rewards, terms, truncs, infos = self.parallel.step(acts)
         a0 = self.parallel.possible_agents[0]

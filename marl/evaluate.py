@@ -2,12 +2,18 @@
 
     python -m marl.evaluate RUN_DIR [--deterministic] [--steps N] [--checkpoint best.pt]
 
-prints JSON with the pair's mean displacement per step, its ratio to a lone N-G swimmer, the
-gap range over the last quarter, the detected stages (approach until the gap pattern repeats
-for 5 gait cycles, then synchronization, with the step of the switch) and the lag between the
-swimmers' strokes (SPEC.md's convention: the front lags the back by k when
-a_front(t) = a_back(t - k)). Decentralized policies act per swimmer from their own
-observations. The reward is always the paper's (Eq. 4).
+prints JSON (progress goes to stderr). Keys: ``run``, ``checkpoint`` (best.pt, or last.pt
+when the run has not been evaluated yet and ``--checkpoint`` is not given), ``mode``,
+``deterministic``, and from `summarize`: ``steps`` (steps the episode lasted within the
+replay), ``terminated`` (it ended at a bound or in contact), ``return`` (sum of the paper's
+rewards, Eq. 4), ``mean_displacement_per_step`` (the swimmers' mean centroid displacement),
+``single_displacement_per_step`` (a lone N-G swimmer's), ``ratio_to_single`` (their ratio),
+``gap_min`` / ``gap_max`` over the last quarter, ``switch_step`` (where the approach ends: the
+arm states and gaps repeat with period ``gait_period`` for 5 periods; None if they never
+do), ``stages`` (each with ``name``, ``start``, ``end``) and ``lag`` (the front swimmer lags
+the back one by k steps when a_front(t) = a_back(t - k) for the N-G stroke 1, 2, 1, 2, k mod
+4; a list, neighbour by neighbour, for N > 2; None unless both swim it). Decentralized
+policies act per swimmer from their own observations. The reward is always the paper's.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import numpy as np
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from marl.cli import ArgumentParser
 from marl.config import SwimmerConfig
 from marl.strokes import lag_between, single_swimmer_speed
 from marl.torchrl_env import SwimmerEnv
@@ -34,11 +41,12 @@ def paper_start(n_swimmers: int) -> dict:
     return {"gaps": [PAPER_GAP] * (n_swimmers - 1), "extended": [[True, True]] * n_swimmers}
 
 
-def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: bool, batch: int = 1, seed: int = 0) -> dict:
+def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: bool, batch: int = 1, seed: int = 0, progress: bool = False) -> dict:
     """Runs `batch` episodes of at most `steps` steps from the paper's start. Returns arrays
     over time: reward (T, B), displacement (T, B, N), gaps (T+1, B, N-1), arms (T+1, B, N, 2),
     alive (T, B) (False after an episode's end), ended (B,): the episode ended (terminated or
-    truncated) within the budget, and terminated (B,): it ended at a bound or in contact."""
+    truncated) within the budget, and terminated (B,): it ended at a bound or in contact.
+    `progress` shows a bar on stderr."""
     env = SwimmerEnv(batch_size=batch, seed=seed, joint_action=(mode == "centralized"), **dataclasses.asdict(config))
     n = config.n_swimmers
     start = paper_start(n)
@@ -49,8 +57,10 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
     ended = np.zeros(batch, bool)
     terminated = np.zeros(batch, bool)
     kind = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    from tqdm import tqdm
+
     with torch.no_grad(), set_exploration_type(kind):
-        for _ in range(steps):
+        for _ in tqdm(range(steps), disable=not progress, unit="step", file=sys.stderr, leave=False):
             td = actor(td)
             out = env.step(td)["next"]
             rewards.append(np.where(live, out["reward"][:, 0].numpy(), 0.0))
@@ -140,22 +150,27 @@ def summarize(trace: dict, config: SwimmerConfig) -> dict:
 def main(argv: list[str] | None = None) -> int:
     from marl.train import load_policy  # the training module knows how runs are stored
 
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(prog="python -m marl.evaluate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--deterministic", action="store_true", help="take the most likely action (default: sample)")
     ap.add_argument("--steps", type=int, default=16384, help="steps of the replay (default: one episode, 16384)")
-    ap.add_argument("--checkpoint", default="best.pt", help="checkpoint file in RUN_DIR (default best.pt)")
+    ap.add_argument("--checkpoint", default=None, help="checkpoint file in RUN_DIR (default best.pt, last.pt if the run has no best.pt yet)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the stochastic replay")
     args = ap.parse_args(argv)
     if args.steps < 8:
         ap.error(f"--steps must be >= 8, got {args.steps}")
-    path = args.run_dir / args.checkpoint
-    if not path.is_file():
-        ap.error(f"no checkpoint at {path}")
+    names = [args.checkpoint] if args.checkpoint else ["best.pt", "last.pt"]
+    path = next((args.run_dir / n for n in names if (args.run_dir / n).is_file()), None)
+    if path is None:
+        ap.error(f"no checkpoint at {args.run_dir / names[0]}" + ("" if args.checkpoint else " (nor last.pt)"))
+    print(f"evaluating {path}", file=sys.stderr)
     torch.manual_seed(args.seed)
-    actor, mode, config = load_policy(path)
-    trace = rollout(actor, mode, config, args.steps, args.deterministic, seed=args.seed)
-    result = {"run": str(args.run_dir), "checkpoint": args.checkpoint, "mode": mode, "deterministic": args.deterministic}
+    try:
+        actor, mode, config = load_policy(path)
+    except ValueError as e:
+        ap.error(str(e))
+    trace = rollout(actor, mode, config, args.steps, args.deterministic, seed=args.seed, progress=True)
+    result = {"run": str(args.run_dir), "checkpoint": path.name, "mode": mode, "deterministic": args.deterministic}
     result.update(summarize(trace, config))
     json.dump(result, sys.stdout, indent=2)
     print()

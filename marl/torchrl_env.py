@@ -53,6 +53,9 @@ class SwimmerEnv(EnvBase):
     ):
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
+        seed = _check_seed(seed)
+        if not isinstance(joint_action, (bool, np.bool_)):
+            raise ValueError(f"joint_action must be True or False, got {joint_action!r}")
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.config = SwimmerConfig.from_kwargs(**config)
         self.joint_action = bool(joint_action)
@@ -168,11 +171,13 @@ class SwimmerEnv(EnvBase):
         return self._reset_output()
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        key = "action" if self.joint_action else (GROUP, "action")
+        a = tensordict.get(key, None)
+        if a is None:
+            raise ValueError(f"the tensordict has no action at {key!r} (joint_action={self.joint_action})")
         if self.joint_action:
-            a = tensordict.get("action")
             codes = joint.decode(a.cpu().numpy(), self.n_swimmers)
         else:
-            a = tensordict.get((GROUP, "action"))
             if a.dtype.is_floating_point or a.dtype == torch.bool:
                 raise ValueError(f"actions must be an integer tensor, got dtype {a.dtype}")
             codes = a.cpu().numpy().astype(np.int64, copy=False)
@@ -182,7 +187,7 @@ class SwimmerEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         # The next reset re-seeds every system (stream = index); later resets continue.
         if seed is not None:
-            self._pending_seed = int(seed)
+            self._pending_seed = _check_seed(seed)
 
     # -- extras -------------------------------------------------------------------------
     def reset_to(self, gaps=None, extended=None, seed: int | None = None, indices=None) -> TensorDictBase:
@@ -190,9 +195,26 @@ class SwimmerEnv(EnvBase):
         `marl.env` reset options; what is not given is drawn) and returns the tensordict of
         every system, as after a reset (done flags false)."""
         ic = parse_reset_options({"gaps": gaps, "extended": extended}, self.n_swimmers)
-        for i in range(self.batch_size[0]) if indices is None else indices:
+        if seed is not None:
+            seed = _check_seed(seed)
+        for i in self._indices(indices):
             self._kernel.reset_one(int(i), seed=seed, **ic)
         return self._reset_output()
+
+    def _indices(self, indices) -> np.ndarray:
+        """System indices from None (all), a bool mask (B,) or integers in [0, B)."""
+        B = self.batch_size[0]
+        if indices is None:
+            return np.arange(B)
+        idx = indices.cpu().numpy() if isinstance(indices, torch.Tensor) else np.asarray(indices)
+        if idx.dtype == bool:
+            if idx.shape != (B,):
+                raise ValueError(f"a mask of indices must have shape ({B},), got {idx.shape}")
+            return np.flatnonzero(idx)
+        idx = idx.reshape(-1)
+        if not np.issubdtype(idx.dtype, np.integer) or (idx.size and (idx.min() < 0 or idx.max() >= B)):
+            raise ValueError(f"indices must be integers in [0, {B}) or a bool mask of shape ({B},), got {indices!r}")
+        return idx
 
     def kernel_state(self) -> dict:
         """Everything that decides the systems' future (positions, arms, step counts and the
@@ -212,3 +234,9 @@ class SwimmerEnv(EnvBase):
     def positions(self) -> np.ndarray:
         """Current sphere positions (B, N, 3, 3) float64."""
         return self._kernel.positions()
+
+
+def _check_seed(seed) -> int:
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**64:
+        raise ValueError(f"seed must be an integer in [0, 2**64), got {seed!r}")
+    return int(seed)

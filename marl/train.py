@@ -22,7 +22,9 @@ import csv
 import dataclasses
 import io
 import json
+import logging
 import math
+import os
 import signal
 import sys
 import time
@@ -38,11 +40,23 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
 from marl import models
+from marl.cli import ArgumentParser
 from marl.config import SwimmerConfig
 from marl.evaluate import rollout, summarize
 from marl.io import atomic_write_bytes, atomic_write_text, remove_stale_temps
 from marl.shaping import PotentialShaping
 from marl.torchrl_env import GROUP, SwimmerEnv
+
+
+class _NoProfilerNotes(logging.Filter):
+    """TorchRL's losses mark their forward with torch.profiler.record_function, which
+    torch.compile ignores with a one-time note that lands in the middle of the progress bar."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "will be ignored" not in record.getMessage()
+
+
+logging.getLogger("torch._dynamo.variables.ctx_manager").addFilter(_NoProfilerNotes())
 
 
 @dataclass
@@ -116,6 +130,10 @@ class TrainConfig:
     """Steps of each evaluation replay from the paper's start."""
     eval_episodes: int = 8
     """Stochastic evaluation replays (run as one batch)."""
+    threads: int = 1
+    """CPU threads of torch and of the Rust kernel's pool (RAYON_NUM_THREADS, when set, wins
+    for the kernel). One is within 3 % of two on a quiet 2-core machine and does not collapse
+    when other runs share it; all threads did (159 - 760 against 9.3 k env steps/s)."""
     compile: bool = True
     """Compile each gradient step (loss, backward, clipping, Adam) with torch.compile: about
     a third faster on a CPU, after a warm-up of some seconds. Changes nothing that is learned
@@ -129,7 +147,7 @@ PRESETS = {
 }
 
 # Settings that describe how much to run rather than what is learned: a resumed run may change them.
-RESUMABLE = {"total_steps", "device", "compile"}
+RESUMABLE = {"total_steps", "device", "compile", "threads"}
 
 
 def config_from_dict(saved: dict) -> TrainConfig:
@@ -144,7 +162,7 @@ def _fields():
 
 
 def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path | None, Path | None]:
-    ap = argparse.ArgumentParser(prog="python -m marl.train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(prog="python -m marl.train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=None, help="run folder (default runs/<mode>-<timestamp>)")
     ap.add_argument("--resume", type=Path, default=None, help="continue the run in this folder")
     docs = _docs()
@@ -221,10 +239,12 @@ def validate(cfg: TrainConfig) -> None:
     """Raises ValueError naming the first bad setting."""
     if cfg.mode not in models.MODES:
         raise ValueError(f"--mode must be one of {list(models.MODES)}, got {cfg.mode!r}")
-    for name in ("total_steps", "steps_per_update", "minibatch_size", "epochs", "n_envs", "n_swimmers", "eval_every", "eval_steps", "eval_episodes", "train_episode_steps"):
+    for name in ("total_steps", "steps_per_update", "minibatch_size", "epochs", "n_envs", "n_swimmers", "eval_every", "eval_steps", "eval_episodes", "train_episode_steps", "threads"):
         v = getattr(cfg, name)
         if not isinstance(v, int) or v < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {v!r}")
+    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or not 0 <= cfg.seed < 2**63:
+        raise ValueError(f"--seed must be an integer in [0, 2**63), got {cfg.seed!r}")
     if cfg.n_swimmers < 2:
         raise ValueError(f"--n-swimmers must be >= 2 for a cooperative task, got {cfg.n_swimmers}")
     if cfg.steps_per_update % cfg.n_envs:
@@ -529,6 +549,9 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
 
     run_dir.mkdir(parents=True, exist_ok=True)
     remove_stale_temps(run_dir)  # left by a run killed (kill -9) during a write
+    # Before the kernel's pool starts (the first env builds the step table on it).
+    os.environ.setdefault("RAYON_NUM_THREADS", str(cfg.threads))
+    torch.set_num_threads(cfg.threads)
     device = torch.device(cfg.device)
     sc = swimmer_config(cfg)
     torch.manual_seed(cfg.seed)
@@ -567,13 +590,21 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
     remaining = cfg.total_steps - frames
     if remaining <= 0:
+        print(f"{run_dir} is complete at {frames} steps (--total-steps {cfg.total_steps}); "
+              f"resume with a larger --total-steps to continue", file=sys.stderr)
         return metrics[-1] if metrics else {}
+    if remaining % cfg.steps_per_update:
+        end = frames + math.ceil(remaining / cfg.steps_per_update) * cfg.steps_per_update
+        print(f"note: updates are whole ({cfg.steps_per_update} steps): the run stops at {end} steps, "
+              f"not {cfg.total_steps}", file=sys.stderr)
     collector = Collector(
         env, actor, frames_per_batch=cfg.steps_per_update, total_frames=-1, device=device, auto_register_policy_transforms=False
     )
     if ck is not None:
         torch.set_rng_state(ck["torch_rng"])
-    writer = SummaryWriter(str(run_dir / "tb"), purge_step=frames if resume else None)
+    # A resumed run drops the events logged after its checkpoint (step `frames` itself was
+    # saved with it and stays).
+    writer = SummaryWriter(str(run_dir / "tb"), purge_step=frames + 1 if resume else None)
     bar = tqdm(total=cfg.total_steps, initial=frames, unit="step", disable=not progress, dynamic_ncols=True)
     n_updates = math.ceil(cfg.total_steps / cfg.steps_per_update)
     last_row: dict = metrics[-1] if metrics else {}
@@ -663,8 +694,6 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             if frames >= cfg.total_steps:
                 break
             t_batch = time.perf_counter()
-    except KeyboardInterrupt:
-        print(f"\ninterrupted at {frames} steps; continue with: python -m marl.train --resume {run_dir}", file=sys.stderr)
     finally:
         bar.close()
         writer.close()
@@ -672,8 +701,16 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     return last_row
 
 
+class Stopped(KeyboardInterrupt):
+    """A run stopped by a signal other than SIGINT (SIGTERM): handled like Ctrl-C."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
 def _interrupt(signum, frame):
-    raise KeyboardInterrupt
+    raise Stopped(signum)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -693,7 +730,15 @@ def main(argv: list[str] | None = None) -> int:
     # complete update, resumable. (Background jobs of a script ignore SIGINT, so this is
     # also the way to stop those.)
     signal.signal(signal.SIGTERM, _interrupt)
-    row = train(cfg, run_dir, resume=resume is not None)
+    try:
+        row = train(cfg, run_dir, resume=resume is not None)
+    except KeyboardInterrupt as e:
+        if (run_dir / "last.pt").exists():
+            print(f"\ninterrupted; continue with: python -m marl.train --resume {run_dir}", file=sys.stderr)
+        else:
+            print("\ninterrupted before the first update: nothing was saved to resume, start the run again", file=sys.stderr)
+        # The shell's convention for a process ended by a signal: 128 + its number (130, 143).
+        return 128 + getattr(e, "signum", signal.SIGINT)
     print(json.dumps({"run_dir": str(run_dir), **row}))
     return 0
 

@@ -99,3 +99,65 @@ def test_a_batch_step_with_one_contact_moves_no_system():
     with pytest.raises(ValueError, match="system 1.*no system moved"):
         s.step(np.array([[1, 0], [2, 1]], np.int64))
     np.testing.assert_array_equal(s.positions(), before)
+
+
+def test_pettingzoo_spaces_do_not_keep_envs_alive():
+    import gc
+    import weakref
+
+    from marl.env import parallel_env
+
+    env = parallel_env()
+    assert env.observation_space("swimmer_0") is env.observation_space("swimmer_0")
+    assert env.action_space("swimmer_1") is env.action_space("swimmer_1")
+    ref = weakref.ref(env)
+    del env
+    gc.collect()
+    assert ref() is None, "something still holds the env"
+
+
+def test_lenient_inputs_are_refused():
+    from tensordict import TensorDict
+
+    from marl.env import JointActionEnv
+    from marl.torchrl_env import SwimmerEnv
+
+    j = JointActionEnv()
+    j.reset(seed=0)
+    with pytest.raises(ValueError, match="one integer joint action"):
+        j.step(np.array([0, 7]))
+    with pytest.raises(ValueError, match="seed must be an integer"):
+        SwimmerEnv(seed="0")
+    with pytest.raises(ValueError, match="joint_action must be True or False"):
+        SwimmerEnv(joint_action="no")
+    env = SwimmerEnv(batch_size=4, seed=1)
+    env.reset()
+    with pytest.raises(ValueError, match="no action at"):
+        env.step(TensorDict({}, batch_size=[4]))
+    with pytest.raises(ValueError, match=r"indices must be integers in \[0, 4\)"):
+        env.reset_to(gaps=[20.0], indices=[4])
+
+
+def test_reset_to_takes_a_bool_mask_as_a_mask():
+    from marl.torchrl_env import SwimmerEnv
+
+    env = SwimmerEnv(batch_size=4, seed=1)
+    env.reset()
+    before = env.gaps()[:, 0].copy()
+    env.reset_to(gaps=[20.0], indices=np.array([True, False, False, True]))
+    after = env.gaps()[:, 0]
+    assert after[0] == after[3] == 20.0
+    np.testing.assert_array_equal(after[1:3], before[1:3])
+
+
+@pytest.mark.parametrize("args, needle", [(["--seed", "-1"], "--seed"), (["--threads", "0"], "--threads")])
+def test_bad_training_arguments_print_the_error_first(tmp_path, capsys, args, needle):
+    from marl.train import parse_args
+
+    with pytest.raises(SystemExit) as e:
+        parse_args(["--out", str(tmp_path / "x"), *args])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("python -m marl.train: error: ") and needle in err.splitlines()[0], err
+    assert len(err.splitlines()) <= 2, "the error is not buried under the usage block"
+    assert not (tmp_path / "x").exists()

@@ -67,7 +67,9 @@ def test_a_run_resumes_across_compiled_and_eager_steps(tmp_path):
     steps = 2 * 1024 // 256  # gradient steps per update
     for total, compiled in ((2048, "true"), (3072, "false")):
         before = torch.load(out / "last.pt", weights_only=False)
-        cli("marl.train", "--resume", str(out), "--total-steps", str(total), "--compile", compiled)
+        r = cli("marl.train", "--resume", str(out), "--total-steps", str(total), "--compile", compiled)
+        # torch.compile's note on TorchRL's profiler marks no longer lands in the progress bar.
+        assert "will be ignored" not in r.stderr
         after = torch.load(out / "last.pt", weights_only=False)
         assert after["frames"] == total
         state = after["optim"]["state"]
@@ -97,6 +99,7 @@ def test_an_interrupted_run_resumes_exactly(tmp_path, sig):
     half = torch.load(cut / "last.pt", weights_only=False)
     assert half["frames"] < 8192, "the run was not interrupted"
     assert "--resume" in err
+    assert p.returncode == 128 + getattr(signal, sig), "a stopped run exits as stopped by its signal"
     cli("marl.train", "--resume", str(cut))
     a = torch.load(straight / "last.pt", weights_only=False)
     b = torch.load(cut / "last.pt", weights_only=False)
@@ -106,6 +109,43 @@ def test_an_interrupted_run_resumes_exactly(tmp_path, sig):
     for part in ("actor", "critic"):
         for k in a[part]:
             assert torch.equal(a[part][k], b[part][k]), f"{part}.{k}"
+    # TensorBoard keeps every update once, the one saved just before the stop included.
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(cut / "tb"))
+    events.Reload()
+    steps = [e.step for e in events.Scalars("charts/learning_rate")]
+    assert steps == [m["frames"] for m in b["metrics"]], steps
+
+
+def test_a_run_stopped_before_its_first_update_says_there_is_nothing_to_resume(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    args = ["--total-steps", "65536", *TINY, "--steps-per-update", "16384", "--out", str(out)]
+    p = subprocess.Popen([sys.executable, "-m", "marl.train", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (out / "config.json").exists() and time.time() < deadline and p.poll() is None:
+        time.sleep(0.02)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert not (out / "last.pt").exists(), "the first update finished before the signal"
+    assert p.returncode == 143 and "nothing was saved to resume" in err and "--resume" not in err, err
+
+
+def test_evaluation_before_the_first_evaluation_uses_last_pt_and_a_finished_run_says_so(tmp_path):
+    out = tmp_path / "run"
+    r = cli("marl.train", "--total-steps", "1500", *TINY, "--eval-every", str(10**9), "--out", str(out))
+    assert "stops at 2048 steps, not 1500" in r.stderr
+    # A finished run has evaluated at its end; one stopped before its first evaluation has
+    # only last.pt, as this folder now does.
+    (out / "best.pt").unlink()
+    r = cli("marl.evaluate", str(out), "--steps", "16")
+    assert json.loads(r.stdout)["checkpoint"] == "last.pt" and "last.pt" in r.stderr
+    r = cli("marl.train", "--resume", str(out))
+    assert "is complete at 2048 steps" in r.stderr
 
 
 def test_compiled_gradient_steps_match_eager_ones():
@@ -206,6 +246,6 @@ def test_bad_arguments_are_refused_clearly(tmp_path, args, needle):
 
 def test_evaluate_and_resume_refuse_missing_runs(tmp_path):
     r = cli("marl.evaluate", str(tmp_path), check=False)
-    assert r.returncode == 2 and "no checkpoint" in r.stderr
+    assert r.returncode == 2 and "no checkpoint" in r.stderr and "nor last.pt" in r.stderr
     r = cli("marl.train", "--resume", str(tmp_path), check=False)
     assert r.returncode == 2 and "config.json" in r.stderr
