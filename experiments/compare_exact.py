@@ -73,7 +73,7 @@ def load(path: Path):
     if cfg.mode != "centralized" or cfg.n_swimmers != 2:
         raise ValueError(f"this diagnostic is for centralized runs of two swimmers, got mode {cfg.mode!r}, n_swimmers {cfg.n_swimmers}")
     sc = swimmer_config(cfg)
-    actor, critic = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper)
+    actor, critic = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper, sc.agent_obs_dim)
     actor.load_state_dict(ck["actor"])
     has_critic = "critic" in ck
     if has_critic:

@@ -50,6 +50,15 @@ class SwimmerConfig:
     """Random resets draw each gap uniformly from [reset_gap_low, reset_gap_high)."""
     reset_gap_high: float = 30.0
     """Upper end of the random reset gaps (covers the paper's evaluation start d = 20)."""
+    sense_neighbour_arms: bool = False
+    """Each swimmer also senses the arm states of its neighbours (behind, then ahead; 0, 0
+    where there is none): observations of 8 instead of 4 (what a swimmer could sense of its
+    neighbours' shape through the flow). Not a kernel setting: the envs add it."""
+
+    @property
+    def agent_obs_dim(self) -> int:
+        """Length of one swimmer's observation."""
+        return 8 if self.sense_neighbour_arms else 4
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> "SwimmerConfig":
@@ -64,6 +73,7 @@ class SwimmerConfig:
         """Keyword arguments of `marl._kernel.TaskBatch` (everything but n_swimmers)."""
         kw = dataclasses.asdict(self)
         kw.pop("n_swimmers")
+        kw.pop("sense_neighbour_arms")
         return kw
 
     def task_batch(self, batch: int, seed: int):

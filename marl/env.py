@@ -4,7 +4,7 @@
 |---|---|
 | Agents | ``swimmer_0`` (back) ... ``swimmer_{N-1}`` (front); N = ``n_swimmers`` (default 2) |
 | Actions | ``Discrete(3)`` per swimmer: 0 idle, 1 toggle arm 1 (rear), 2 toggle arm 2 (front) |
-| Observations | ``Box(0, 1, (4,), float32)`` per swimmer: ``[arm 1, arm 2, gap behind, gap ahead]`` |
+| Observations | ``Box(0, 1, (4,), float32)`` per swimmer: ``[arm 1, arm 2, gap behind, gap ahead]``; with ``sense_neighbour_arms=True`` ``(8,)``: then the arms of the neighbour behind and ahead |
 | State | ``Box(0, 1, (3N - 1,), float32)``: every arm state (swimmer 0 arm 1, arm 2, swimmer 1 ...), then every gap |
 | Reward | Eq. 4 of Liu et al. 2023, the same team reward for every swimmer |
 | Termination | smallest gap <= ``d_lower`` (or spheres touching within a step), largest gap >= ``d_upper`` |
@@ -14,6 +14,12 @@ Observations: an arm state is 1 when extended, 0 when contracted. A gap ``d`` is
 ``(d - d_lower) / (d_upper - d_lower)`` clipped to [0, 1]: the distance a swimmer can sense to
 its neighbour behind and ahead. A swimmer without a neighbour on one side sees 1 there, as
 if it were at ``d_upper``. The joint state is what the paper's centralized agent sees.
+
+What each swimmer senses, by variant: by default its own two arm states and the two gaps to
+its neighbours, nothing else (no trace of a neighbour's stroke phase but what the gaps
+show). With ``sense_neighbour_arms=True`` also its neighbours' arm states (``[arm 1, arm 2]``
+of the swimmer behind, then of the one ahead; ``0, 0`` on a side without a neighbour), as a
+swimmer could sense a neighbour's shape through the flow it makes.
 
 Reset: ``reset(seed, options)``; without options the arm states are uniformly random and each
 gap uniform in ``[reset_gap_low, reset_gap_high)`` (default [6, 30)). ``options={"gaps":
@@ -43,6 +49,18 @@ from marl import joint
 from marl.config import SwimmerConfig
 
 AGENT_OBS_DIM = 4
+
+
+def with_neighbour_arms(obs: np.ndarray, state: np.ndarray, n: int) -> np.ndarray:
+    """Observations (..., N, 4) with the arm states of each swimmer's neighbours appended,
+    behind then ahead, 0, 0 where there is none: (..., N, 8). `state` (..., 3N - 1) holds the
+    arms."""
+    arms = state[..., : 2 * n].reshape(*state.shape[:-1], n, 2)
+    behind = np.zeros_like(arms)
+    ahead = np.zeros_like(arms)
+    behind[..., 1:, :] = arms[..., :-1, :]
+    ahead[..., :-1, :] = arms[..., 1:, :]
+    return np.concatenate([obs, behind, ahead], axis=-1)
 
 
 def parallel_env(**kwargs) -> "SwimmerParallelEnv":
@@ -120,10 +138,10 @@ class SwimmerParallelEnv(ParallelEnv):
         self._seeded = False
         self.possible_agents = [f"swimmer_{k}" for k in range(n)]
         self.agents: list[str] = []
-        self._obs_space = spaces.Box(0.0, 1.0, (AGENT_OBS_DIM,), np.float32)
+        self._obs_space = spaces.Box(0.0, 1.0, (self.config.agent_obs_dim,), np.float32)
         self._act_space = spaces.Discrete(3)
         self.state_space = spaces.Box(0.0, 1.0, (3 * n - 1,), np.float32)
-        self._obs = np.zeros((n, AGENT_OBS_DIM), np.float32)
+        self._obs = np.zeros((n, self.config.agent_obs_dim), np.float32)
         self._state = np.zeros(3 * n - 1, np.float32)
 
     # The same space object for every agent and call (PettingZoo's API test asks for that),
@@ -136,6 +154,8 @@ class SwimmerParallelEnv(ParallelEnv):
 
     # The core steps every system of its batch; this view is the batch of one.
     def _observe(self, obs: np.ndarray, state: np.ndarray) -> dict:
+        if self.config.sense_neighbour_arms:
+            obs = with_neighbour_arms(obs, state, self.config.n_swimmers)
         self._obs, self._state = obs[0], state[0]
         return {a: self._obs[k] for k, a in enumerate(self.agents)}
 

@@ -73,10 +73,10 @@ def _encoder(kind: str, gap_columns: list[int], d_lower: float, d_upper: float) 
     raise ValueError(f"obs_encoding must be 'raw' or 'rbf', got {kind!r}")
 
 
-def _per_swimmer(encoder: nn.Module, extra: int, n_out: int, n: int, cells: list[int]) -> nn.Module:
+def _per_swimmer(encoder: nn.Module, obs_dim: int, n_out: int, n: int, cells: list[int]) -> nn.Module:
     """An encoder and a decentralized MultiAgentMLP with one set of parameters per swimmer."""
     mlp = MultiAgentMLP(
-        n_agent_inputs=AGENT_OBS_DIM + extra,
+        n_agent_inputs=obs_dim,
         n_agent_outputs=n_out,
         n_agents=n,
         centralized=False,
@@ -92,8 +92,9 @@ def _joint(encoder: nn.Module, n_in: int, n_out: int, cells: list[int]) -> nn.Mo
     return nn.Sequential(encoder, MLP(in_features=n_in, out_features=n_out, num_cells=cells, activation_class=nn.Tanh))
 
 
-def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str, d_lower: float, d_upper: float):
-    """Returns (actor, critic): a `ProbabilisticActor` and a value `TensorDictModule`."""
+def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str, d_lower: float, d_upper: float, agent_obs_dim: int = AGENT_OBS_DIM):
+    """Returns (actor, critic): a `ProbabilisticActor` and a value `TensorDictModule`.
+    `agent_obs_dim` is the length of a swimmer's observation (its gaps are columns 2, 3)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     n = n_swimmers
@@ -115,7 +116,7 @@ def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str
             return_log_prob=True,
         )
     else:
-        net = _per_swimmer(agent_enc, agent_extra, 3, n, cells)
+        net = _per_swimmer(agent_enc, agent_obs_dim + agent_extra, 3, n, cells)
         actor_module = TensorDictModule(net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "logits")])
         actor = ProbabilisticActor(
             actor_module,
@@ -131,6 +132,6 @@ def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str
         net = _SharedValue(_joint(state_enc, state_dim + state_extra, 1, cells), n)
         critic = TensorDictModule(net, in_keys=["state"], out_keys=[(GROUP, "state_value")])
     else:
-        net = _per_swimmer(agent_enc, agent_extra, 1, n, cells)
+        net = _per_swimmer(agent_enc, agent_obs_dim + agent_extra, 1, n, cells)
         critic = TensorDictModule(net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")])
     return actor, critic

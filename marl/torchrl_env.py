@@ -33,7 +33,7 @@ from torchrl.envs import EnvBase
 
 from marl import joint
 from marl.config import SwimmerConfig
-from marl.env import AGENT_OBS_DIM, parse_reset_options
+from marl.env import parse_reset_options, with_neighbour_arms
 
 GROUP = "swimmer"
 
@@ -68,7 +68,7 @@ class SwimmerEnv(EnvBase):
         self.observation_spec = Composite(
             {
                 GROUP: Composite(
-                    observation=Bounded(0.0, 1.0, shape=(B, n, AGENT_OBS_DIM), dtype=torch.float32, device=dev),
+                    observation=Bounded(0.0, 1.0, shape=(B, n, self.config.agent_obs_dim), dtype=torch.float32, device=dev),
                     shape=(B, n),
                 ),
                 "state": Bounded(0.0, 1.0, shape=(B, 3 * n - 1), dtype=torch.float32, device=dev),
@@ -109,6 +109,8 @@ class SwimmerEnv(EnvBase):
     def _output(self, terminated, truncated, obs, state, reward=None, displacement=None) -> TensorDict:
         """The tensordict of a reset (no reward) or a step, from the kernel's arrays."""
         B, n = self.batch_size[0], self.n_swimmers
+        if self.config.sense_neighbour_arms:
+            obs = with_neighbour_arms(obs, state, n)
         te = torch.from_numpy(terminated).unsqueeze(-1)
         tr = torch.from_numpy(truncated).unsqueeze(-1)
         done = te | tr

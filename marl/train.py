@@ -124,6 +124,9 @@ class TrainConfig:
     """Random resets draw gaps from [reset_gap_low, reset_gap_high)."""
     reset_gap_high: float = 30.0
     """Upper end of the reset gaps."""
+    sense_neighbour_arms: bool = False
+    """ctde / ippo: each swimmer's actor (and ippo critic) also senses its neighbours' arm
+    states (`SwimmerConfig.sense_neighbour_arms`)."""
     eval_every: int = 200_000
     """Environment steps between evaluations (the paper: 2e5)."""
     eval_steps: int = 4096
@@ -280,7 +283,8 @@ def validate(cfg: TrainConfig) -> None:
 
 def swimmer_config(cfg: TrainConfig) -> SwimmerConfig:
     """The environment of a run: the paper's task, with the run's reset range."""
-    sc = SwimmerConfig(n_swimmers=cfg.n_swimmers, reset_gap_low=cfg.reset_gap_low, reset_gap_high=cfg.reset_gap_high)
+    sc = SwimmerConfig(n_swimmers=cfg.n_swimmers, reset_gap_low=cfg.reset_gap_low, reset_gap_high=cfg.reset_gap_high,
+                       sense_neighbour_arms=cfg.sense_neighbour_arms)
     sc.task_batch(1, 0)  # raises ValueError on inconsistent settings
     return sc
 
@@ -536,7 +540,7 @@ def load_policy(path: Path):
     ck = load_checkpoint(path)
     cfg = config_from_dict(ck["config"])
     sc = swimmer_config(cfg)
-    actor, _ = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper)
+    actor, _ = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper, sc.agent_obs_dim)
     actor.load_state_dict(ck["actor"])
     actor.eval()
     return actor, cfg.mode, sc
@@ -562,7 +566,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         env = TransformedEnv(env, PotentialShaping(cfg.shaping_coef, cfg.gamma, cfg.n_swimmers))
     if cfg.reward_scale != 1.0:
         env = TransformedEnv(env, RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
-    actor, critic = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper)
+    actor, critic = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper, sc.agent_obs_dim)
     actor, critic = actor.to(device), critic.to(device)
     loss = build_loss(cfg, actor, critic).to(device)
     estimate = make_estimator(loss, cfg)

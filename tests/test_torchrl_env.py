@@ -104,3 +104,23 @@ def test_bad_actions_raise_value_error():
         joint.step(td)
     with pytest.raises(ValueError, match="batch_size"):
         SwimmerEnv(batch_size=0)
+
+
+def test_swimmers_can_sense_their_neighbours_arms_in_both_views():
+    from pettingzoo.test import parallel_api_test
+
+    parallel_api_test(parallel_env(n_swimmers=3, sense_neighbour_arms=True), num_cycles=200)
+    env = SwimmerEnv(batch_size=2, n_swimmers=3, sense_neighbour_arms=True)
+    check_env_specs(env)
+    ext = [[True, False], [False, True], [True, True]]
+    td = env.reset_to(gaps=[12.0, 15.0], extended=ext)
+    obs = td["swimmer", "observation"][0].numpy()
+    assert obs.shape == (3, 8)
+    np.testing.assert_array_equal(obs[:, :2], np.array(ext, np.float32))
+    # Behind, then ahead; nothing on the far sides.
+    np.testing.assert_array_equal(obs[:, 4:6], np.array([[0, 0], ext[0], ext[1]], np.float32))
+    np.testing.assert_array_equal(obs[:, 6:8], np.array([ext[1], ext[2], [0, 0]], np.float32))
+    pz = parallel_env(n_swimmers=3, sense_neighbour_arms=True)
+    o, _ = pz.reset(seed=0, options={"gaps": [12.0, 15.0], "extended": ext})
+    for k in range(3):
+        np.testing.assert_array_equal(o[f"swimmer_{k}"], obs[k])
