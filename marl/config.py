@@ -1,4 +1,5 @@
-"""Every physical and task parameter, with the names and defaults of the Rust core.
+"""Every physical and task parameter, with the names and defaults of the Rust core (which
+`marl._kernel.defaults()` reports; `tests/test_kernel.py` checks that they agree).
 
 One dataclass feeds both environment views (PettingZoo and TorchRL), so they can only
 differ in how they present the same task.

@@ -45,17 +45,36 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from marl import joint
+from marl import _kernel, joint
 from marl.config import SwimmerConfig
 
-AGENT_OBS_DIM = 4
+# The observation and state layout is the kernel's (`Task::observe` in rust/swimmers).
+AGENT_OBS_DIM = _kernel.AGENT_OBS_DIM
+"""Length of a swimmer's own observation: [arm 1, arm 2, gap behind, gap ahead]."""
+OBS_GAP_COLUMNS = [2, 3]
+"""Where a swimmer's observation holds its gaps."""
+
+
+def state_dim(n: int) -> int:
+    """Length of the joint state of `n` swimmers: 2n arm states, then n - 1 gaps."""
+    return _kernel.state_dim(n)
+
+
+def state_arms(state: np.ndarray, n: int) -> np.ndarray:
+    """The arm states (..., n, 2) held by joint states (..., state_dim(n))."""
+    return state[..., : 2 * n].reshape(*state.shape[:-1], n, 2)
+
+
+def state_gap_columns(n: int) -> list[int]:
+    """Where the joint state holds the gaps."""
+    return list(range(2 * n, state_dim(n)))
 
 
 def with_neighbour_arms(obs: np.ndarray, state: np.ndarray, n: int) -> np.ndarray:
     """Observations (..., N, 4) with the arm states of each swimmer's neighbours appended,
     behind then ahead, 0, 0 where there is none: (..., N, 8). `state` (..., 3N - 1) holds the
     arms."""
-    arms = state[..., : 2 * n].reshape(*state.shape[:-1], n, 2)
+    arms = state_arms(state, n)
     behind = np.zeros_like(arms)
     ahead = np.zeros_like(arms)
     behind[..., 1:, :] = arms[..., :-1, :]
@@ -140,9 +159,9 @@ class SwimmerParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self._obs_space = spaces.Box(0.0, 1.0, (self.config.agent_obs_dim,), np.float32)
         self._act_space = spaces.Discrete(3)
-        self.state_space = spaces.Box(0.0, 1.0, (3 * n - 1,), np.float32)
+        self.state_space = spaces.Box(0.0, 1.0, (state_dim(n),), np.float32)
         self._obs = np.zeros((n, self.config.agent_obs_dim), np.float32)
-        self._state = np.zeros(3 * n - 1, np.float32)
+        self._state = np.zeros(state_dim(n), np.float32)
 
     # The same space object for every agent and call (PettingZoo's API test asks for that),
     # held by the env itself: a cache keyed by the env would keep every env alive.

@@ -30,6 +30,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from marl.cli import ArgumentParser
 from marl.config import SwimmerConfig
+from marl.env import state_arms
 from marl.strokes import lag_between, single_swimmer_speed
 from marl.torchrl_env import SwimmerEnv
 
@@ -90,7 +91,7 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
 
 
 def _arms(td, n: int) -> np.ndarray:
-    return td["state"][:, : 2 * n].numpy().reshape(-1, n, 2) > 0.5
+    return state_arms(td["state"].numpy(), n) > 0.5
 
 
 def detect_stages(arms: np.ndarray, gaps: np.ndarray, cycles: int = 5, max_period: int = 16, tol: float = 1e-3) -> dict:

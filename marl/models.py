@@ -18,7 +18,7 @@ from torch import nn
 from torchrl.modules import MLP, MultiAgentMLP, ProbabilisticActor, ValueOperator
 
 from marl import joint
-from marl.env import AGENT_OBS_DIM
+from marl.env import AGENT_OBS_DIM, OBS_GAP_COLUMNS, state_dim, state_gap_columns
 from marl.torchrl_env import GROUP
 
 MODES = ("centralized", "ctde", "ippo")
@@ -98,15 +98,15 @@ def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     n = n_swimmers
-    state_dim = 3 * n - 1
+    n_state = state_dim(n)
     cells = list(hidden)
-    state_gaps = list(range(2 * n, 3 * n - 1))
-    obs_gaps = [2, 3]
+    state_gaps = state_gap_columns(n)
+    obs_gaps = OBS_GAP_COLUMNS
     # The agent observations of the actors (and ippo critics).
     agent_enc, agent_extra = _encoder(obs_encoding, obs_gaps, d_lower, d_upper)
     state_enc, state_extra = _encoder(obs_encoding, state_gaps, d_lower, d_upper)
     if mode == "centralized":
-        net = _joint(state_enc, state_dim + state_extra, joint.n_joint_actions(n), cells)
+        net = _joint(state_enc, n_state + state_extra, joint.n_joint_actions(n), cells)
         actor_module = TensorDictModule(net, in_keys=["state"], out_keys=["logits"])
         actor = ProbabilisticActor(
             actor_module,
@@ -127,9 +127,9 @@ def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str
             log_prob_key=(GROUP, "action_log_prob"),
         )
     if mode == "centralized":
-        critic = ValueOperator(_joint(state_enc, state_dim + state_extra, 1, cells), in_keys=["state"])
+        critic = ValueOperator(_joint(state_enc, n_state + state_extra, 1, cells), in_keys=["state"])
     elif mode == "ctde":
-        net = _SharedValue(_joint(state_enc, state_dim + state_extra, 1, cells), n)
+        net = _SharedValue(_joint(state_enc, n_state + state_extra, 1, cells), n)
         critic = TensorDictModule(net, in_keys=["state"], out_keys=[(GROUP, "state_value")])
     else:
         net = _per_swimmer(agent_enc, agent_obs_dim + agent_extra, 1, n, cells)

@@ -14,6 +14,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Unbounded
 from torchrl.envs import Transform
 
+from marl.env import state_gap_columns
 from marl.torchrl_env import GROUP
 
 
@@ -25,8 +26,8 @@ class PotentialShaping(Transform):
         self.coef, self.gamma, self.n = float(coef), float(gamma), n_swimmers
 
     def _potential(self, state: torch.Tensor) -> torch.Tensor:
-        # The state's last N-1 entries are the gaps scaled to [0, 1] over [d_lower, d_upper].
-        gaps = state[..., 2 * self.n :]
+        # The gaps, scaled to [0, 1] over [d_lower, d_upper].
+        gaps = state[..., state_gap_columns(self.n)]
         return self.coef * (1.0 - gaps).sum(-1, keepdim=True)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:

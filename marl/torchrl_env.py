@@ -33,7 +33,7 @@ from torchrl.envs import EnvBase
 
 from marl import joint
 from marl.config import SwimmerConfig
-from marl.env import parse_reset_options, with_neighbour_arms
+from marl.env import parse_reset_options, state_dim, with_neighbour_arms
 
 GROUP = "swimmer"
 
@@ -71,7 +71,7 @@ class SwimmerEnv(EnvBase):
                     observation=Bounded(0.0, 1.0, shape=(B, n, self.config.agent_obs_dim), dtype=torch.float32, device=dev),
                     shape=(B, n),
                 ),
-                "state": Bounded(0.0, 1.0, shape=(B, 3 * n - 1), dtype=torch.float32, device=dev),
+                "state": Bounded(0.0, 1.0, shape=(B, state_dim(n)), dtype=torch.float32, device=dev),
                 "displacement": Unbounded(shape=(B, n), dtype=torch.float32, device=dev),
             },
             shape=(B,),

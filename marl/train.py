@@ -733,6 +733,11 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM (a scheduler's preemption, `kill`) stops a run like Ctrl-C: after the last
     # complete update, resumable. (Background jobs of a script ignore SIGINT, so this is
     # also the way to stop those.)
+    # The binding loads numpy's C API on its first array; a KeyboardInterrupt raised inside
+    # that import would reach Rust as a failed import. Load it before a signal can arrive.
+    from marl import _kernel
+
+    _kernel.Swimmers(np.full((1, 1), 12.0), np.ones((1, 2, 2), bool), tabulate=False).gaps()
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         row = train(cfg, run_dir, resume=resume is not None)

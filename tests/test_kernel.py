@@ -153,3 +153,43 @@ def test_rpy_and_direct_integration_options():
     assert np.max(np.abs(rpy - oseen)) > 1e-4, "RPY differs from Oseen at a gap of 7"
     three = _kernel.Swimmers(np.array([[8.0, 9.0]]), np.ones((1, 3, 2), bool), substeps=32)
     assert three.step(np.array([[1, 0, 2]])).shape == (1, 3)
+
+
+def test_python_config_and_kernel_defaults_agree():
+    import dataclasses
+
+    from marl.config import SwimmerConfig
+
+    kernel = _kernel.defaults()
+    python = {k: v for k, v in dataclasses.asdict(SwimmerConfig()).items() if k in kernel}
+    assert python == kernel
+    assert set(kernel) == set(SwimmerConfig().kernel_kwargs()), "every kernel setting is a config field and back"
+    assert [_kernel.state_dim(n) for n in (1, 2, 3)] == [2, 5, 8] and _kernel.AGENT_OBS_DIM == 4
+
+
+def test_unknown_or_mistyped_kernel_settings_name_themselves():
+    with pytest.raises(ValueError, match='unknown setting "radiu"'):
+        _kernel.TaskBatch(1, 2, radiu=1.0)
+    with pytest.raises(ValueError, match='unknown setting "d_lower"'):
+        _kernel.Swimmers(np.array([[10.0]]), np.ones((1, 2, 2), bool), d_lower=5.0)
+    with pytest.raises(ValueError, match="radius must be a number, got abc"):
+        _kernel.TaskBatch(1, 2, radius="abc")
+
+
+def test_the_type_stub_names_what_the_binding_has():
+    import ast
+    from pathlib import Path
+
+    stub = ast.parse((Path(_kernel.__file__).parent / "_kernel.pyi").read_text())
+    for node in stub.body:
+        if isinstance(node, ast.ClassDef):
+            cls = getattr(_kernel, node.name)
+            for item in node.body:
+                if isinstance(item, ast.FunctionDef) and item.name != "__init__":
+                    assert hasattr(cls, item.name), f"{node.name}.{item.name}"
+                elif isinstance(item, ast.AnnAssign):
+                    assert hasattr(cls, item.target.id), f"{node.name}.{item.target.id}"
+        elif isinstance(node, ast.FunctionDef):
+            assert callable(getattr(_kernel, node.name)), node.name
+        elif isinstance(node, ast.AnnAssign):
+            assert hasattr(_kernel, node.target.id), node.target.id

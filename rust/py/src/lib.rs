@@ -7,6 +7,7 @@ use numpy::ndarray::{Array1, Array2, Array3, Array4, ArrayView2};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 use swimmers::batch::{for_each_system, grain};
 use swimmers::{state_dim, Chain, Integrator, Mobility, Outcome, SwimmerError, SwimmerParams, Task, TaskParams, TaskSnapshot, AGENT_OBS_DIM};
 
@@ -17,29 +18,87 @@ fn to_py(e: SwimmerError) -> PyErr {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn swimmer_params(
-    radius: f64,
-    arm_extended: f64,
-    arm_contracted: f64,
-    viscosity: f64,
-    mobility: &str,
-    integrator: &str,
-    substeps: usize,
-    tabulate: bool,
-) -> PyResult<SwimmerParams> {
-    let p = SwimmerParams {
-        radius,
-        arm_extended,
-        arm_contracted,
-        viscosity,
-        mobility: Mobility::from_name(mobility).map_err(to_py)?,
-        integrator: Integrator::from_name(integrator).map_err(to_py)?,
-        substeps,
-        tabulate,
-    };
-    p.validate().map_err(to_py)?;
-    Ok(p)
+/// Reads one keyword argument, naming it and the value on a wrong type.
+fn arg<'a, 'py, T: FromPyObject<'a, 'py>>(name: &str, value: &'a Bound<'py, PyAny>, expected: &str) -> PyResult<T> {
+    value.extract().map_err(|_| PyValueError::new_err(format!("{name} must be {expected}, got {value}")))
+}
+
+/// Physics (and, for a task, task) parameters from keyword arguments named as the core's
+/// fields; what is not given keeps the core's default (`SwimmerParams::default()`,
+/// `TaskParams::default()`: the one place the defaults are written). Validated.
+fn params_from(kwargs: Option<&Bound<'_, PyDict>>, task: bool) -> PyResult<(SwimmerParams, TaskParams)> {
+    let (mut s, mut t) = (SwimmerParams::default(), TaskParams::default());
+    if let Some(kw) = kwargs {
+        for (key, v) in kw.iter() {
+            let name: String = key.extract()?;
+            let (num, int, flag, text) = ("a number", "a non-negative integer", "True or False", "a string");
+            match name.as_str() {
+                "radius" => s.radius = arg(&name, &v, num)?,
+                "arm_extended" => s.arm_extended = arg(&name, &v, num)?,
+                "arm_contracted" => s.arm_contracted = arg(&name, &v, num)?,
+                "viscosity" => s.viscosity = arg(&name, &v, num)?,
+                "mobility" => s.mobility = Mobility::from_name(&arg::<String>(&name, &v, text)?).map_err(to_py)?,
+                "integrator" => s.integrator = Integrator::from_name(&arg::<String>(&name, &v, text)?).map_err(to_py)?,
+                "substeps" => s.substeps = arg(&name, &v, int)?,
+                "tabulate" => s.tabulate = arg(&name, &v, flag)?,
+                "d_lower" if task => t.d_lower = arg(&name, &v, num)?,
+                "d_soft" if task => t.d_soft = arg(&name, &v, num)?,
+                "d_upper" if task => t.d_upper = arg(&name, &v, num)?,
+                "r_soft" if task => t.r_soft = arg(&name, &v, num)?,
+                "r_terminate" if task => t.r_terminate = arg(&name, &v, num)?,
+                "max_steps" if task => t.max_steps = arg(&name, &v, int)?,
+                "reset_gap_low" if task => t.reset_gap_low = arg(&name, &v, num)?,
+                "reset_gap_high" if task => t.reset_gap_high = arg(&name, &v, num)?,
+                other => {
+                    let py = kw.py();
+                    let known: Vec<String> = param_dict(py, &s, &t, task)?.keys().iter().map(|k| k.to_string()).collect();
+                    return Err(PyValueError::new_err(format!("unknown setting {other:?}: expected one of {known:?}")));
+                }
+            }
+        }
+    }
+    s.validate().map_err(to_py)?;
+    if task {
+        t.validate().map_err(to_py)?;
+    }
+    Ok((s, t))
+}
+
+/// The parameters by their Python names (the task's too when `task`).
+fn param_dict<'py>(py: Python<'py>, s: &SwimmerParams, t: &TaskParams, task: bool) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("radius", s.radius)?;
+    d.set_item("arm_extended", s.arm_extended)?;
+    d.set_item("arm_contracted", s.arm_contracted)?;
+    d.set_item("viscosity", s.viscosity)?;
+    d.set_item("mobility", s.mobility.name())?;
+    d.set_item("integrator", s.integrator.name())?;
+    d.set_item("substeps", s.substeps)?;
+    d.set_item("tabulate", s.tabulate)?;
+    if task {
+        d.set_item("d_lower", t.d_lower)?;
+        d.set_item("d_soft", t.d_soft)?;
+        d.set_item("d_upper", t.d_upper)?;
+        d.set_item("r_soft", t.r_soft)?;
+        d.set_item("r_terminate", t.r_terminate)?;
+        d.set_item("max_steps", t.max_steps)?;
+        d.set_item("reset_gap_low", t.reset_gap_low)?;
+        d.set_item("reset_gap_high", t.reset_gap_high)?;
+    }
+    Ok(d)
+}
+
+/// The core's defaults of every physics and task parameter, by the keyword names that
+/// `TaskBatch` and `Swimmers` take (`marl.config.SwimmerConfig` is tested against it).
+#[pyfunction]
+fn defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    param_dict(py, &SwimmerParams::default(), &TaskParams::default(), true)
+}
+
+/// Length of the joint state of `n` swimmers: 2N arm states, then N - 1 gaps.
+#[pyfunction(name = "state_dim")]
+fn py_state_dim(n: usize) -> usize {
+    state_dim(n)
 }
 
 /// Largest memory a batch may ask for; above it the constructor refuses with the figure.
@@ -140,22 +199,14 @@ struct Swimmers {
 #[pymethods]
 impl Swimmers {
     #[new]
-    #[pyo3(signature = (gaps, extended, *, radius=1.0, arm_extended=10.0, arm_contracted=6.0, viscosity=1.0, mobility="oseen", integrator="collocation", substeps=256, tabulate=true))]
-    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (gaps, extended, **params))]
     fn new(
         py: Python<'_>,
         gaps: PyReadonlyArray2<'_, f64>,
         extended: numpy::PyReadonlyArray3<'_, bool>,
-        radius: f64,
-        arm_extended: f64,
-        arm_contracted: f64,
-        viscosity: f64,
-        mobility: &str,
-        integrator: &str,
-        substeps: usize,
-        tabulate: bool,
+        params: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
-        let p = swimmer_params(radius, arm_extended, arm_contracted, viscosity, mobility, integrator, substeps, tabulate)?;
+        let (p, _) = params_from(params, false)?;
         let ext = extended.as_array();
         let (batch, n) = (ext.shape()[0], ext.shape()[1]);
         if ext.shape()[2] != 2 || n == 0 || batch == 0 {
@@ -249,30 +300,8 @@ struct TaskBatch {
 #[pymethods]
 impl TaskBatch {
     #[new]
-    #[pyo3(signature = (batch, n_swimmers=2, seed=0, *, radius=1.0, arm_extended=10.0, arm_contracted=6.0, viscosity=1.0, mobility="oseen", integrator="collocation", substeps=256, tabulate=true, d_lower=5.0, d_soft=6.0, d_upper=70.0, r_soft=-0.3, r_terminate=-1.0, max_steps=16384, reset_gap_low=6.0, reset_gap_high=30.0))]
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        py: Python<'_>,
-        batch: usize,
-        n_swimmers: usize,
-        seed: u64,
-        radius: f64,
-        arm_extended: f64,
-        arm_contracted: f64,
-        viscosity: f64,
-        mobility: &str,
-        integrator: &str,
-        substeps: usize,
-        tabulate: bool,
-        d_lower: f64,
-        d_soft: f64,
-        d_upper: f64,
-        r_soft: f64,
-        r_terminate: f64,
-        max_steps: u64,
-        reset_gap_low: f64,
-        reset_gap_high: f64,
-    ) -> PyResult<Self> {
+    #[pyo3(signature = (batch, n_swimmers=2, seed=0, **params))]
+    fn new(py: Python<'_>, batch: usize, n_swimmers: usize, seed: u64, params: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         if batch == 0 {
             return Err(PyValueError::new_err("batch must be >= 1, got 0"));
         }
@@ -280,9 +309,7 @@ impl TaskBatch {
             return Err(to_py(SwimmerError::NoSwimmers(0)));
         }
         check_batch_memory(batch, n_swimmers)?;
-        let p = swimmer_params(radius, arm_extended, arm_contracted, viscosity, mobility, integrator, substeps, tabulate)?;
-        let t = TaskParams { d_lower, d_soft, d_upper, r_soft, r_terminate, max_steps, reset_gap_low, reset_gap_high };
-        t.validate().map_err(to_py)?;
+        let (p, t) = params_from(params, true)?;
         let tasks = py.detach(|| {
             (0..batch).map(|i| Task::new(p, t, n_swimmers, seed, i as u64)).collect::<Result<Vec<_>, _>>()
         });
@@ -516,12 +543,15 @@ struct StepResult {
     displacement: Py<PyArray2<f64>>,
 }
 
-/// The `marl._kernel` module: `Swimmers`, `TaskBatch`, `StepResult`, `AGENT_OBS_DIM`.
+/// The `marl._kernel` module: `Swimmers`, `TaskBatch`, `StepResult`, `AGENT_OBS_DIM`,
+/// `defaults()`, `state_dim(n)`.
 #[pymodule]
 fn _kernel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Swimmers>()?;
     m.add_class::<TaskBatch>()?;
     m.add_class::<StepResult>()?;
     m.add("AGENT_OBS_DIM", AGENT_OBS_DIM)?;
+    m.add_function(wrap_pyfunction!(defaults, m)?)?;
+    m.add_function(wrap_pyfunction!(py_state_dim, m)?)?;
     Ok(())
 }
