@@ -62,13 +62,14 @@ def networks_alone(compile_: bool, steps: int = 640) -> float:
     """Milliseconds per gradient step of the run's own two networks (radial-basis gap
     features, 128-128-64 tanh MLPs) on minibatches of 256, with a stand-in loss and the
     run's optimizer and clipping: no distribution, no TensorDict, no PPO terms."""
-    from marl import models, train
+    from marl import models, ppo
+    from marl.train_config import TrainConfig
 
-    cfg = train.TrainConfig()
+    cfg = TrainConfig()
     actor, critic = models.build("centralized", 2, cfg.hidden, cfg.obs_encoding, 5.0, 70.0)
     anet, cnet = actor.module[0].module, critic.module
     params = list(anet.parameters()) + list(cnet.parameters())
-    optim = train.make_optimizer(params, cfg.learning_rate, compile_)
+    optim = ppo.make_optimizer(params, cfg.learning_rate, compile_)
     x, a, target = torch.rand(16384, 5), torch.randint(0, 8, (16384,)), torch.randn(16384, 1)
 
     def losses(x, a, target):
@@ -77,7 +78,7 @@ def networks_alone(compile_: bool, steps: int = 640) -> float:
 
     if compile_:
         losses = torch.compile(losses)
-    update = train.make_update(optim, cfg.max_grad_norm, compile_)
+    update = ppo.make_update(optim, cfg.max_grad_norm, compile_)
 
     def step(idx):
         optim.zero_grad(set_to_none=True)

@@ -37,7 +37,8 @@ from exact_solution import arms_of, config_of  # noqa: E402
 from marl import joint, models  # noqa: E402
 from marl.evaluate import detect_stages, paper_start  # noqa: E402
 from marl.torchrl_env import SwimmerEnv  # noqa: E402
-from marl.train import config_from_dict, load_checkpoint, swimmer_config  # noqa: E402
+from marl.run_folder import load_checkpoint  # noqa: E402
+from marl.train_config import config_from_dict, swimmer_config  # noqa: E402
 
 PROFILE_GAPS = (6.5, 7.0, 7.5, 8.0, 9.0, 10.0, 11.0, 12.0, 14.0, 17.0, 20.0, 25.0)
 

@@ -31,6 +31,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from marl.cli import ArgumentParser
 from marl.config import SwimmerConfig
 from marl.env import state_arms
+from marl.run_folder import find_checkpoint, load_policy
 from marl.strokes import lag_between, single_swimmer_speed
 from marl.torchrl_env import SwimmerEnv
 
@@ -148,9 +149,30 @@ def summarize(trace: dict, config: SwimmerConfig) -> dict:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    from marl.train import load_policy  # the training module knows how runs are stored
+def evaluate_policy(actor, cfg, sc: SwimmerConfig, index: int) -> dict:
+    """The evaluation of a training run (`marl.train_config.TrainConfig` `cfg`): a
+    deterministic and `cfg.eval_episodes` stochastic replays of `cfg.eval_steps` steps from the
+    paper's start, on their own RNG so that evaluating does not change the training run."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed * 100_003 + index)
+        det = summarize(rollout(actor, cfg.mode, sc, cfg.eval_steps, True), sc)
+        sto = rollout(actor, cfg.mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
+    returns = sto["reward"].sum(0)
+    ratios = sto["displacement"].mean(-1).sum(0) / np.maximum(sto["alive"].sum(0), 1) / det["single_displacement_per_step"]
+    return {
+        "det_return": det["return"],
+        "det_ratio_to_single": det["ratio_to_single"],
+        "det_gap_min": det["gap_min"],
+        "det_gap_max": det["gap_max"],
+        "det_lag": det.get("lag"),
+        "det_switch_step": det["switch_step"],
+        "det_steps": det["steps"],
+        "stoch_return_mean": float(returns.mean()),
+        "stoch_ratio_mean": float(ratios.mean()),
+    }
 
+
+def main(argv: list[str] | None = None) -> int:
     ap = ArgumentParser(prog="python -m marl.evaluate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--deterministic", action="store_true", help="take the most likely action (default: sample)")
@@ -160,10 +182,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.steps < 8:
         ap.error(f"--steps must be >= 8, got {args.steps}")
-    names = [args.checkpoint] if args.checkpoint else ["best.pt", "last.pt"]
-    path = next((args.run_dir / n for n in names if (args.run_dir / n).is_file()), None)
-    if path is None:
-        ap.error(f"no checkpoint at {args.run_dir / names[0]}" + ("" if args.checkpoint else " (nor last.pt)"))
+    try:
+        path = find_checkpoint(args.run_dir, args.checkpoint)
+    except FileNotFoundError as e:
+        ap.error(str(e))
     print(f"evaluating {path}", file=sys.stderr)
     torch.manual_seed(args.seed)
     try:

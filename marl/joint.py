@@ -29,8 +29,9 @@ def decode(joint, n_swimmers: int) -> np.ndarray:
     if j.size and (j.min() < 0 or j.max() >= n):
         bad = j[(j < 0) | (j >= n)].flat[0]
         raise ValueError(f"joint action {bad} is out of range: expected 0 <= a < {n}")
-    code = j.astype(np.int64) + 1
-    return np.stack([(code // 3**k) % 3 for k in range(n_swimmers)], axis=-1)
+    # numpy's row-major digits put swimmer 0 last: reverse them.
+    digits = np.unravel_index(j.astype(np.int64) + 1, (3,) * n_swimmers)
+    return np.stack(digits[::-1], axis=-1).astype(np.int64)
 
 
 def encode(actions) -> np.ndarray:
@@ -40,7 +41,8 @@ def encode(actions) -> np.ndarray:
         raise ValueError(f"actions must be an integer array (..., N), got {a.dtype} of shape {a.shape}")
     if a.size and (a.min() < 0 or a.max() > 2):
         raise ValueError(f"action codes must be 0, 1 or 2, got {a[(a < 0) | (a > 2)].flat[0]}")
-    code = (a.astype(np.int64) * 3 ** np.arange(a.shape[-1])).sum(-1)
+    n = a.shape[-1]
+    code = np.ravel_multi_index(tuple(a[..., k] for k in reversed(range(n))), (3,) * n)
     if np.any(code == 0):
         raise ValueError("the joint action 'all idle' is excluded from the centralized action set")
     return code - 1

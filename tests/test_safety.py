@@ -12,7 +12,7 @@ import torch
 
 from marl import _kernel
 from marl.io import atomic_write_text, remove_stale_temps
-from marl.train import load_checkpoint, load_policy
+from marl.run_folder import load_checkpoint, load_policy
 
 
 class _Payload:
@@ -152,7 +152,7 @@ def test_reset_to_takes_a_bool_mask_as_a_mask():
 
 @pytest.mark.parametrize("args, needle", [(["--seed", "-1"], "--seed"), (["--threads", "0"], "--threads")])
 def test_bad_training_arguments_print_the_error_first(tmp_path, capsys, args, needle):
-    from marl.train import parse_args
+    from marl.train_config import parse_args
 
     with pytest.raises(SystemExit) as e:
         parse_args(["--out", str(tmp_path / "x"), *args])

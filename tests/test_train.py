@@ -153,22 +153,23 @@ def test_compiled_gradient_steps_match_eager_ones():
     same parameter updates as eager PyTorch, up to float rounding."""
     import copy
 
-    from marl import models, train
+    from marl import models, ppo
+    from marl.train_config import TrainConfig
     from marl.torchrl_env import SwimmerEnv
     from torchrl.collectors import Collector
 
     torch.manual_seed(0)
-    cfg = train.TrainConfig()
+    cfg = TrainConfig()
     actor, critic = models.build("centralized", 2, cfg.hidden, cfg.obs_encoding, 5.0, 70.0)
     env = SwimmerEnv(batch_size=16, seed=1, joint_action=True)
     data = next(iter(Collector(env, actor, frames_per_batch=1024, total_frames=-1, auto_register_policy_transforms=False)))
     runs = []
     for compiled in (False, True):
-        loss = train.build_loss(cfg, copy.deepcopy(actor), copy.deepcopy(critic))
+        loss = ppo.build_loss(cfg, copy.deepcopy(actor), copy.deepcopy(critic))
         with torch.no_grad():
-            train.make_estimator(loss, cfg)(batch := data.clone())
-        optim = train.make_optimizer(loss.parameters(), cfg.learning_rate, compiled)
-        step = train.make_gradient_step(loss, optim, cfg.max_grad_norm, compiled)
+            ppo.make_estimator(loss, cfg)(batch := data.clone())
+        optim = ppo.make_optimizer(loss.parameters(), cfg.learning_rate, compiled)
+        step = ppo.make_gradient_step(loss, optim, cfg.max_grad_norm, compiled)
         flat = batch.reshape(-1)
         outs = [step(flat[i * 256 : (i + 1) * 256]) for i in range(4)]
         runs.append((outs, [p.detach().clone() for p in loss.parameters()]))
@@ -184,15 +185,15 @@ def test_compiled_gradient_steps_match_eager_ones():
 
 def test_the_paper_preset_is_table_1():
     """--preset paper resolves to Table 1 of ../shared/SPEC.md (and one plain environment)."""
-    from marl import train
+    from marl.train_config import parse_args
 
-    cfg, _, _ = train.parse_args(["--preset", "paper"])
+    cfg, _, _ = parse_args(["--preset", "paper"])
     table1 = dict(learning_rate=1e-4, lr_schedule="constant", steps_per_update=16384, minibatch_size=256, epochs=10,
                   gamma=0.9997, clip_coef=0.2, hidden=(128, 128, 64), ent_coef=0.0, shaping_coef=0.0)
     assert {k: getattr(cfg, k) for k in table1} == table1
     assert (cfg.n_envs, cfg.obs_encoding, cfg.reward_scale, cfg.train_episode_steps) == (1, "raw", 1.0, 16384)
     assert cfg.value_lambda == cfg.gae_lambda  # one GAE, as a plain PPO
-    explicit, _, _ = train.parse_args(["--preset", "paper", "--learning-rate", "2e-4"])
+    explicit, _, _ = parse_args(["--preset", "paper", "--learning-rate", "2e-4"])
     assert explicit.learning_rate == 2e-4 and explicit.lr_schedule == "constant"
 
 
@@ -201,19 +202,20 @@ def test_value_targets_and_advantages_can_use_their_own_lambdas():
     while the advantages stay those at --gae-lambda."""
     import dataclasses
 
-    from marl import models, train
+    from marl import models, ppo
+    from marl.train_config import TrainConfig
     from marl.torchrl_env import SwimmerEnv
     from torchrl.collectors import Collector
     from torchrl.objectives.value import GAE
 
     torch.manual_seed(0)
-    cfg = dataclasses.replace(train.TrainConfig(), gae_lambda=0.9, value_lambda=0.99)
+    cfg = dataclasses.replace(TrainConfig(), gae_lambda=0.9, value_lambda=0.99)
     actor, critic = models.build("centralized", 2, cfg.hidden, cfg.obs_encoding, 5.0, 70.0)
     env = SwimmerEnv(batch_size=8, seed=2, joint_action=True)
     data = next(iter(Collector(env, actor, frames_per_batch=512, total_frames=-1, auto_register_policy_transforms=False)))
-    loss = train.build_loss(cfg, actor, critic)
+    loss = ppo.build_loss(cfg, actor, critic)
     with torch.no_grad():
-        both = train.make_estimator(loss, cfg)(data.clone())
+        both = ppo.make_estimator(loss, cfg)(data.clone())
         ref = {lam: GAE(gamma=cfg.gamma, lmbda=lam, value_network=critic)(data.clone()) for lam in (0.9, 0.99)}
     torch.testing.assert_close(both["advantage"], ref[0.9]["advantage"])
     torch.testing.assert_close(both["value_target"], ref[0.99]["value_target"])
@@ -249,3 +251,18 @@ def test_evaluate_and_resume_refuse_missing_runs(tmp_path):
     assert r.returncode == 2 and "no checkpoint" in r.stderr and "nor last.pt" in r.stderr
     r = cli("marl.train", "--resume", str(tmp_path), check=False)
     assert r.returncode == 2 and "config.json" in r.stderr
+
+
+def test_help_lists_every_setting(capsys):
+    """--help prints each TrainConfig field with its docstring (texts may hold a '%')."""
+    import dataclasses
+
+    from marl.train_config import TrainConfig, parse_args
+
+    with pytest.raises(SystemExit) as e:
+        parse_args(["--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    for f in dataclasses.fields(TrainConfig):
+        assert "--" + f.name.replace("_", "-") in out, f.name
+    assert "within 3 % of two" in out

@@ -1,0 +1,186 @@
+"""The PPO pieces of `marl.train`: TorchRL's losses set up for each mode, the GAE estimates,
+Adam and its schedule, the (compiled) gradient step, and the tracker of training episodes."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import torch
+from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
+
+from marl.torchrl_env import GROUP
+from marl.train_config import TrainConfig
+
+
+def build_loss(cfg: TrainConfig, actor, critic):
+    # functional=False: the networks are used as they are (no parameter swapping), which
+    # halves the cost of a minibatch of these small networks.
+    common = dict(
+        clip_epsilon=cfg.clip_coef,
+        # Without a bonus the loss leaves the entropy out: compiled, TorchRL would otherwise
+        # also draw a Monte Carlo estimate of it at every step. The update logs the policy's
+        # entropy on its batch instead (`policy_entropy`).
+        entropy_bonus=cfg.ent_coef > 0,
+        entropy_coeff=cfg.ent_coef,
+        critic_coeff=cfg.vf_coef,
+        loss_critic_type="l2",
+        normalize_advantage=True,
+        functional=False,
+    )
+    if cfg.mode == "centralized":
+        loss = ClipPPOLoss(actor, critic, **common)
+    else:
+        cls = MAPPOLoss if cfg.mode == "ctde" else IPPOLoss
+        loss = cls(actor, critic, **common)
+        loss.set_keys(
+            action=(GROUP, "action"),
+            sample_log_prob=(GROUP, "action_log_prob"),
+            value=(GROUP, "state_value"),
+            reward=(GROUP, "reward"),
+            done=(GROUP, "done"),
+            terminated=(GROUP, "terminated"),
+        )
+    return loss
+
+
+def make_estimator(loss, cfg: TrainConfig):
+    """The loss's GAE (advantages with gae_lambda) and, when value_lambda differs, a second
+    TorchRL GAE on the same keys whose value targets replace the first's. Returns a function
+    that writes advantages and value targets into a batch (call it under no_grad)."""
+    if cfg.value_lambda != cfg.gae_lambda:
+        # Called second: the critic's values are already in the batch (skip_existing).
+        loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.value_lambda, skip_existing=True)
+        targets = loss.value_estimator
+    else:
+        targets = None
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
+    advantages = loss.value_estimator
+    key = loss.tensor_keys.advantage
+
+    def estimate(data):
+        advantages(data)
+        if targets is not None:
+            adv = data.get(key).clone()
+            targets(data)  # writes its own advantages too: put the first ones back
+            data.set(key, adv)
+        return data
+
+    return estimate
+
+
+def learning_rate(cfg: TrainConfig, frames: int) -> float:
+    """Adam's step size for the update that starts after `frames` environment steps."""
+    if cfg.lr_schedule == "constant":
+        return cfg.learning_rate
+    return cfg.learning_rate * max(0.0, 1.0 - frames / cfg.total_steps)
+
+
+def _adam_flags(compile: bool) -> dict:
+    # Compiled: capturable (step counts held in tensors) so that torch.compile fuses the
+    # whole update, clipping included; eager: the fused kernel (capturable needs a GPU there).
+    return {"foreach": True, "capturable": True, "fused": None} if compile else {"foreach": None, "capturable": False, "fused": True}
+
+
+def make_optimizer(params, learning_rate: float, compile: bool) -> torch.optim.Adam:
+    """Adam with its step size held in a tensor (the schedule changes it in place, so a
+    compiled update is not recompiled), built for a compiled or an eager gradient step."""
+    return torch.optim.Adam(params, lr=torch.tensor(learning_rate), **_adam_flags(compile))
+
+
+def load_optimizer_state(optim: torch.optim.Adam, state: dict, compile: bool) -> None:
+    """Restores a saved Adam state into an optimizer for a compiled or an eager step (a
+    resumed run may change --compile; the saved groups carry the old kernel's flags)."""
+    optim.load_state_dict(state)
+    for group in optim.param_groups:
+        group.update(_adam_flags(compile))
+
+
+def make_update(optim: torch.optim.Optimizer, max_grad_norm: float, compile: bool):
+    """The update after a backward pass: global gradient-norm clipping and the optimizer's
+    step, fused into one kernel by torch.compile when `compile`."""
+    params = [p for g in optim.param_groups for p in g["params"]]
+
+    def update():
+        torch.nn.utils.clip_grad_norm_(params, max_grad_norm, foreach=True)
+        optim.step()
+
+    return torch.compile(update) if compile else update
+
+
+def make_gradient_step(loss, optim: torch.optim.Optimizer, max_grad_norm: float, compile: bool):
+    """One PPO gradient step on a minibatch: the loss's terms summed, backward, global
+    gradient-norm clipping, Adam. Returns the loss's outputs (detached). With `compile`, two
+    functions go through torch.compile: the loss (its forward and, through AOTAutograd, its
+    backward) and the update (clipping and Adam, fused). ``backward()`` and ``zero_grad``
+    stay outside, where Dynamo would otherwise split the step into more graphs, each with
+    guards to check at every call."""
+
+    def losses(mb):
+        out = loss(mb)
+        total = out["loss_objective"] + out["loss_critic"]
+        if "loss_entropy" in out.keys():
+            total = total + out["loss_entropy"]
+        return total, out.detach()
+
+    if compile:
+        losses = torch.compile(losses)
+    update = make_update(optim, max_grad_norm, compile)
+
+    def gradient_step(mb):
+        optim.zero_grad(set_to_none=True)
+        total, out = losses(mb)
+        total.backward()
+        update()
+        return out
+
+    return gradient_step
+
+
+@torch.no_grad()
+def policy_entropy(actor, data) -> float:
+    """Mean entropy (nats) of the policy's action distribution over a batch (per swimmer in
+    the decentralized modes)."""
+    return float(actor.get_dist(data).entropy().mean())
+
+
+class EpisodeTracker:
+    """Returns (in the paper's units) of finished training episodes; the moving average of
+    the last 100 is the paper's learning curve (Fig. S1). Also counts terminations (episodes
+    ended at a gap bound or in contact)."""
+
+    def __init__(self, n_envs: int, reward_scale: float):
+        self.scale = reward_scale
+        self.running = torch.zeros(n_envs, dtype=torch.float64)
+        self.last = deque(maxlen=100)
+        self.count = 0
+        self.terminations = 0
+
+    def update(self, data, mode: str) -> None:
+        reward = data["next", "reward"][..., 0].double() / self.scale  # [B, T], the paper's units
+        shaping = data.get(("next", "shaping"), None)
+        if shaping is not None:
+            reward = reward - shaping[..., 0].double()
+        done = data["next", "done"][..., 0]
+        terminated = data["next", "terminated"][..., 0]
+        for t in range(reward.shape[1]):
+            self.running += reward[:, t]
+            ended = done[:, t]
+            if ended.any():
+                for i in torch.nonzero(ended).flatten().tolist():
+                    self.last.append(float(self.running[i]))
+                    self.count += 1
+                self.terminations += int(terminated[:, t].sum())
+                self.running[ended] = 0.0
+
+    def state_dict(self) -> dict:
+        return {"running": self.running.clone(), "last": list(self.last), "count": self.count, "terminations": self.terminations}
+
+    def load_state_dict(self, s: dict) -> None:
+        self.running = s["running"].clone()
+        self.last = deque(s["last"], maxlen=100)
+        self.count, self.terminations = s["count"], s["terminations"]
+
+    def moving_average(self) -> float:
+        return float(np.mean(self.last)) if self.last else float("nan")

@@ -1,0 +1,101 @@
+"""Run folders: what `marl.train` writes and how it is read back.
+
+A run folder holds config.json (the `TrainConfig`), metrics.csv (a row per update), eval.csv
+(a row per evaluation), TensorBoard events under tb/, last.pt and best.pt, each written
+atomically (`marl.io`). A checkpoint is a dict of plain data read with
+``torch.load(weights_only=True)``: ``config`` (the TrainConfig as a dict), ``actor`` (its
+state_dict), ``frames``; best.pt adds ``eval`` (the evaluation that made it best); last.pt adds
+``critic``, ``optim``, ``tracker``, ``env`` (the kernel's state: arrays), ``torch_rng``,
+``updates``, ``best``, ``elapsed``, ``metrics`` and ``evals`` -- everything a resumed run needs.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from marl import models
+from marl.io import atomic_write_bytes, atomic_write_text
+from marl.train_config import config_from_dict, swimmer_config
+
+
+def to_plain(obj):
+    """`obj` with numpy arrays as tensors and numpy scalars as Python numbers: what
+    ``torch.load(weights_only=True)`` reads back without running any pickled code."""
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(obj))
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {k: to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return tuple(to_plain(v) for v in obj)
+    if isinstance(obj, (list, deque)):
+        return [to_plain(v) for v in obj]
+    return obj
+
+
+def save_checkpoint(path: Path, obj: dict) -> None:
+    """Writes a checkpoint atomically, as plain data (`to_plain`)."""
+    buf = io.BytesIO()
+    torch.save(to_plain(obj), buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: Path, map_location="cpu") -> dict:
+    """A best.pt or last.pt, read with ``weights_only=True``: a run folder is data, and a
+    checkpoint that would run code when unpickled is refused (ValueError)."""
+    try:
+        ck = torch.load(path, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # torch raises UnpicklingError (or others) for what it refuses
+        raise ValueError(
+            f"{path} is not a checkpoint this version reads safely (tensors, numbers, strings, lists "
+            f"and dicts only; checkpoints from before this rule held pickled numpy arrays): {e}"
+        ) from None
+    if "env" in ck:
+        ck["env"] = {k: v.numpy() for k, v in ck["env"].items()}
+    return ck
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    """Writes rows (dicts; keys in order of first appearance) as one CSV, atomically."""
+    if not rows:
+        return
+    keys = list(rows[0])
+    for r in rows[1:]:
+        keys += [k for k in r if k not in keys]
+    out = io.StringIO()
+    w = csv.DictWriter(out, fieldnames=keys)
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(path, out.getvalue())
+
+
+def find_checkpoint(run_dir: Path, name: str | None = None) -> Path:
+    """The checkpoint of a run folder: `name` if given, else best.pt, else last.pt (a run not
+    evaluated yet). FileNotFoundError naming what is missing."""
+    run_dir = Path(run_dir)
+    names = [name] if name else ["best.pt", "last.pt"]
+    for n in names:
+        if (run_dir / n).is_file():
+            return run_dir / n
+    missing = f"no checkpoint at {run_dir / names[0]}" + ("" if name else " (nor last.pt)")
+    raise FileNotFoundError(missing)
+
+
+def load_policy(path: Path):
+    """(actor, mode, SwimmerConfig) from a best.pt or last.pt of a run."""
+    ck = load_checkpoint(path)
+    cfg = config_from_dict(ck["config"])
+    sc = swimmer_config(cfg)
+    actor, _ = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper, sc.agent_obs_dim)
+    actor.load_state_dict(ck["actor"])
+    actor.eval()
+    return actor, cfg.mode, sc
