@@ -1,16 +1,18 @@
-"""A trained centralized agent against the exact solution of the task (a diagnostic).
+"""A trained agent (centralized, ctde or ippo) against the exact solution of the task (a diagnostic).
 
     python experiments/exact_solution.py --out runs/exact --spacing 0.1
     python experiments/compare_exact.py RUN_DIR --exact runs/exact/exact_values.npz
 
 Replays the run's policy deterministically from the paper's start and, at every visited
 state s, looks one step ahead with the kernel under every joint action: Q*(s, a) = r +
-gamma V*(s') with V* of the exact solution (value iteration, linear in the gap). Prints JSON:
+gamma V*(s') with V* of the exact solution (value iteration, linear in the gap). The
+decentralized modes choose among 9 joint actions (both swimmers idle included; the
+centralized agent's 8 exclude it), and are judged over those. Prints JSON:
 
 - per stage (approach / synchronization): how often the policy takes a greedy action of Q*,
   and the mean regret Q*(s, a*) - Q*(s, a_policy) per step (in the paper's reward units);
 - the policy's own discounted return from the start against V* there;
-- with a checkpoint that holds the critic (last.pt): the critic's value (divided by the run's
+- with a checkpoint that holds a critic of the joint state (last.pt of centralized or ctde): the critic's value (divided by the run's
   reward scale) against the policy's own return-to-go along the replay and against V*, and
   both as a function of the gap from the paper's arm state (every arm extended): does the
   critic know that a smaller gap is worth more, and by how much?
@@ -36,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from exact_solution import arms_of, config_of  # noqa: E402
 from marl import joint, models  # noqa: E402
 from marl.evaluate import detect_stages, paper_start  # noqa: E402
-from marl.torchrl_env import SwimmerEnv  # noqa: E402
+from marl.torchrl_env import GROUP, SwimmerEnv  # noqa: E402
 from marl.run_folder import load_checkpoint  # noqa: E402
 from marl.train_config import config_from_dict, swimmer_config  # noqa: E402
 
@@ -52,10 +54,16 @@ def interp_v(V: np.ndarray, grid: np.ndarray, c: np.ndarray, d: np.ndarray) -> n
     return (1 - w) * V[c, lo] + w * V[c, lo + 1]
 
 
-def lookahead(sc, V, grid, gamma, configs: np.ndarray, gaps: np.ndarray) -> np.ndarray:
-    """Q*(s, a) for states (configs[i], gaps[i]) and every joint action: (T, A)."""
-    n_act = joint.n_joint_actions(2)
-    codes = joint.decode(np.arange(n_act), 2)
+def action_codes(mode: str) -> np.ndarray:
+    """The joint actions a mode chooses among, as per-swimmer codes (A, 2): the centralized
+    agent's 8 (joint action j is row j), and for the decentralized modes also both idle (row 8)."""
+    codes = joint.decode(np.arange(joint.n_joint_actions(2)), 2)
+    return codes if mode == "centralized" else np.vstack([codes, [[0, 0]]])
+
+
+def lookahead(sc, V, grid, gamma, configs: np.ndarray, gaps: np.ndarray, codes: np.ndarray) -> np.ndarray:
+    """Q*(s, a) for states (configs[i], gaps[i]) and every joint action of `codes` (A, 2): (T, A)."""
+    n_act = len(codes)
     T = len(configs)
     tb = sc.task_batch(T * n_act, 0)
     for i in range(T):
@@ -71,26 +79,31 @@ def lookahead(sc, V, grid, gamma, configs: np.ndarray, gaps: np.ndarray) -> np.n
 def load(path: Path):
     ck = load_checkpoint(path)
     cfg = config_from_dict(ck["config"])
-    if cfg.mode != "centralized" or cfg.n_swimmers != 2:
-        raise ValueError(f"this diagnostic is for centralized runs of two swimmers, got mode {cfg.mode!r}, n_swimmers {cfg.n_swimmers}")
+    if cfg.n_swimmers != 2:
+        raise ValueError(f"this diagnostic is for runs of two swimmers, got n_swimmers {cfg.n_swimmers}")
     sc = swimmer_config(cfg)
     actor, critic = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper, sc.agent_obs_dim)
     actor.load_state_dict(ck["actor"])
-    has_critic = "critic" in ck
+    has_critic = "critic" in ck and cfg.mode != "ippo"  # ippo's critics see observations, not the state
     if has_critic:
         critic.load_state_dict(ck["critic"])
     return cfg, sc, actor, (critic if has_critic else None), ck.get("frames")
 
 
-def replay(actor, sc, steps: int):
-    """Deterministic replay from the paper's start: configs, gaps, states (T+1), actions, rewards (T)."""
-    env = SwimmerEnv(batch_size=1, seed=0, joint_action=True, **dataclasses.asdict(sc))
+def replay(actor, mode: str, sc, steps: int):
+    """Deterministic replay from the paper's start: configs, gaps, states (T+1), actions
+    (rows of `action_codes(mode)`), rewards (T)."""
+    env = SwimmerEnv(batch_size=1, seed=0, joint_action=(mode == "centralized"), **dataclasses.asdict(sc))
+    rows = {tuple(c): i for i, c in enumerate(action_codes(mode))}
     td = env.reset_to(**paper_start(2))
     states, actions, rewards, gaps = [td["state"][0].clone()], [], [], [float(env.gaps()[0, 0])]
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(steps):
             td = actor(td)
-            actions.append(int(td["action"][0]))
+            if mode == "centralized":
+                actions.append(int(td["action"][0]))
+            else:
+                actions.append(rows[tuple(int(a) for a in td[GROUP, "action"][0])])
             out = env.step(td)["next"]
             rewards.append(float(out["reward"][0, 0]))
             states.append(out["state"][0].clone())
@@ -101,6 +114,12 @@ def replay(actor, sc, steps: int):
     states = torch.stack(states)
     configs = config_of((states[:, :4].numpy() > 0.5).reshape(-1, 2, 2))
     return configs, np.array(gaps), states, np.array(actions), np.array(rewards)
+
+
+def state_value(critic, states: torch.Tensor) -> np.ndarray:
+    """The critic's value of joint states (T, S) -> (T,) (ctde's is shared by both swimmers)."""
+    v = critic.module(states)
+    return (v[..., 0, 0] if v.dim() == 3 else v[..., 0]).numpy().astype(float)
 
 
 def main(argv=None) -> int:
@@ -126,9 +145,9 @@ def main(argv=None) -> int:
         found = float(ex["gamma"]) if "gamma" in ex else "none"
         ap.error(f"{args.exact} solves the task with discount {found}, the run trains with {gamma}: solve it again with --gamma {gamma}")
 
-    configs, gaps, states, actions, rewards = replay(actor, sc, args.steps)
+    configs, gaps, states, actions, rewards = replay(actor, cfg.mode, sc, args.steps)
     T = len(actions)
-    Q = lookahead(sc, V, grid, gamma, configs[:T], gaps[:T])
+    Q = lookahead(sc, V, grid, gamma, configs[:T], gaps[:T], action_codes(cfg.mode))
     best = Q.max(axis=1)
     regret = best - Q[np.arange(T), actions]
     greedy = regret <= 1e-9 * np.maximum(1.0, np.abs(best))
@@ -151,6 +170,7 @@ def main(argv=None) -> int:
 
     out = {
         "run": str(args.run_dir),
+        "mode": cfg.mode,
         "checkpoint": args.checkpoint,
         "frames": frames,
         "steps": T,
@@ -163,7 +183,7 @@ def main(argv=None) -> int:
     }
     if critic is not None:
         with torch.no_grad():
-            v = critic.module(states).squeeze(-1).numpy().astype(float) / cfg.reward_scale
+            v = state_value(critic, states) / cfg.reward_scale
         sl = slice(0, T - T // 4)  # return-to-go is exact enough away from the replay's end
         out["critic"] = {
             "start": float(v[0]),
@@ -175,7 +195,7 @@ def main(argv=None) -> int:
         for i, d in enumerate(PROFILE_GAPS):
             td = env.reset_to(gaps=[d], extended=[[True, True], [True, True]], indices=[i])  # every system's state
         with torch.no_grad():
-            vp = critic.module(td["state"]).squeeze(-1).numpy().astype(float) / cfg.reward_scale
+            vp = state_value(critic, td["state"]) / cfg.reward_scale
         vs = interp_v(V, grid, np.full(len(PROFILE_GAPS), 15), np.array(PROFILE_GAPS))
         out["profile_all_extended"] = [
             {"gap": d, "critic": round(float(a), 3), "V_star": round(float(b), 3)} for d, a, b in zip(PROFILE_GAPS, vp, vs)

@@ -53,9 +53,9 @@ def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path):
     idx = np.arange(0, len(grid), 7)
     configs = np.repeat(np.arange(16), len(idx))
     gaps = np.tile(grid[idx], 16)
-    Q = compare_exact.lookahead(SwimmerConfig(), V, grid, gamma, configs, gaps)
-    assert Q.shape == (len(configs), 8)
-    np.testing.assert_allclose(Q.max(axis=1), V[configs, np.tile(idx, 16)], rtol=0, atol=1e-7)
+    Q = compare_exact.lookahead(SwimmerConfig(), V, grid, gamma, configs, gaps, compare_exact.action_codes("ctde"))
+    assert Q.shape == (len(configs), 9)  # the 8 joint actions of the exact solution, then both idle
+    np.testing.assert_allclose(Q[:, :8].max(axis=1), V[configs, np.tile(idx, 16)], rtol=0, atol=1e-7)
 
     out = tmp_path / "run"
     tiny = ["--steps-per-update", "1024", "--n-envs", "16", "--epochs", "1", "--eval-every", "2048",
@@ -71,6 +71,13 @@ def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path):
     assert res["return_over_V_star"] < 1.02  # nothing beats the optimum (up to the grid's interpolation)
     assert {"start", "relative_error_vs_own_return", "relative_error_vs_V_star"} <= set(res["critic"])
     assert [p["gap"] for p in res["profile_all_extended"]] == list(compare_exact.PROFILE_GAPS)
+
+    ctde = tmp_path / "ctde"
+    subprocess.run([sys.executable, "-m", "marl.train", "--mode", "ctde", "--total-steps", "1024", "--gamma", str(gamma), "--out", str(ctde), *tiny],
+                   cwd=ROOT, capture_output=True, check=True)
+    res = json.loads(run("experiments/compare_exact.py", str(ctde), "--exact", str(npz), "--steps", "200").stdout)
+    assert res["mode"] == "ctde" and 0 < res["steps"] <= 200 and res["return_over_V_star"] < 1.02
+    assert {"start", "relative_error_vs_own_return", "relative_error_vs_V_star"} <= set(res["critic"])
 
     np.savez(tmp_path / "other.npz", grid=grid, V=V, policy=ex["policy"], gamma=0.5)
     bad = run("experiments/compare_exact.py", str(out), "--exact", str(tmp_path / "other.npz"), check=False)
