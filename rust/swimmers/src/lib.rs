@@ -12,6 +12,8 @@ pub mod batch;
 mod chain;
 mod collocation;
 mod error;
+mod integrate;
+mod linalg;
 pub mod mobility3d;
 mod params;
 mod table;

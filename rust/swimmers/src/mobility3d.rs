@@ -5,8 +5,8 @@
 
 use glam::{DMat3, DVec3};
 
-use crate::chain::{cholesky_solve, sphere_of_arm};
 use crate::error::SwimmerError;
+use crate::linalg::{cholesky_solve, sphere_of_arm};
 use crate::params::{Mobility, SwimmerParams};
 
 /// The 3 x 3 mobility block coupling two spheres at separation `r` (`r = 0` gives the self

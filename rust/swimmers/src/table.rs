@@ -4,9 +4,10 @@
 //! their two actions and the gap `d` at the start of the step. For each of the 16 x 8 moving
 //! combinations this module tabulates the rear-sphere displacements of both swimmers as
 //! piecewise Chebyshev series in `u = 1 / d` on `[0, 1 / d_min]`, so every gap up to infinity
-//! is covered. The node values come from the RK4 integrator of [`crate::Chain`] at the chain's
-//! `substeps`; the interpolation error is far below that integration error (see
-//! `tests/table.rs`, which compares the table with a finer direct integration).
+//! is covered. The node values come from the untabulated step map (`integrate`: the
+//! parameters' integrator, collocation by default); the interpolation error is far below that
+//! integration error (see `tests/table.rs`, which compares the table with a finer direct
+//! integration).
 //!
 //! Each combination whose step can bring two spheres into contact also stores the contact
 //! threshold of the start gap (found by bisection with the same integrator): below it the
@@ -16,7 +17,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use rayon::prelude::*;
 
-use crate::chain::Chain;
+use crate::integrate::{self, Workspace};
 use crate::params::SwimmerParams;
 
 /// Width of one Chebyshev piece in `u = 1 / d`.
@@ -107,7 +108,11 @@ impl StepTable {
         let last = s.coef.len() / NODES - 1;
         let piece = ((u / PIECE_WIDTH) as usize).min(last);
         let lo = piece as f64 * PIECE_WIDTH;
-        let hi = if piece == last { s.u_max } else { lo + PIECE_WIDTH };
+        let hi = if piece == last {
+            s.u_max
+        } else {
+            lo + PIECE_WIDTH
+        };
         let t = (2.0 * (u - lo) / (hi - lo) - 1.0).clamp(-1.0, 1.0);
         Lookup::Step(clenshaw(&s.coef[piece * NODES..(piece + 1) * NODES], t))
     }
@@ -130,17 +135,25 @@ fn clenshaw(c: &[[f64; 2]], t: f64) -> [f64; 2] {
 
 /// Arm states of a pair from its configuration bits.
 pub(crate) fn config_arms(config: usize) -> [[bool; 2]; 2] {
-    [[config & 1 != 0, config & 2 != 0], [config & 4 != 0, config & 8 != 0]]
+    [
+        [config & 1 != 0, config & 2 != 0],
+        [config & 4 != 0, config & 8 != 0],
+    ]
 }
 
 /// Direct rear-sphere displacements of one step from gap `gap`, `None` on contact.
 fn direct(params: &SwimmerParams, config: usize, joint: usize, gap: f64) -> Option<[f64; 2]> {
-    let arms = config_arms(config);
-    let mut chain = Chain::new(SwimmerParams { tabulate: false, ..*params }, &[gap], &arms).ok()?;
-    let before = [chain.sphere_x(0)[0], chain.sphere_x(1)[0]];
-    let mut disp = [0.0; 2];
-    chain.step(&[(joint % 3) as i64, (joint / 3) as i64], &mut disp).ok()?;
-    Some([chain.sphere_x(0)[0] - before[0], chain.sphere_x(1)[0] - before[1]])
+    if !(gap >= 2.0 * params.radius) {
+        return None;
+    }
+    let [a, b] = config_arms(config);
+    let extended = [a[0], a[1], b[0], b[1]];
+    let before = [0.0, params.arm_length(a[0]) + params.arm_length(a[1]) + gap];
+    let mut rear = before;
+    let mut ws = Workspace::new(2);
+    ws.set_stroke(params, &extended, &[(joint % 3) as i64, (joint / 3) as i64]);
+    integrate::step(params, &mut ws, &mut rear).ok()?;
+    Some([rear[0] - before[0], rear[1] - before[1]])
 }
 
 fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Series {
@@ -175,7 +188,11 @@ fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Series {
     let mut coef = vec![[0.0; 2]; pieces * NODES];
     for piece in 0..pieces {
         let lo = piece as f64 * PIECE_WIDTH;
-        let hi = if piece + 1 == pieces { u_max } else { lo + PIECE_WIDTH };
+        let hi = if piece + 1 == pieces {
+            u_max
+        } else {
+            lo + PIECE_WIDTH
+        };
         let values: Vec<[f64; 2]> = (0..NODES)
             .map(|k| {
                 let theta = std::f64::consts::PI * (k as f64 + 0.5) / NODES as f64;
@@ -196,5 +213,10 @@ fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Series {
             coef[piece * NODES + j] = [c[0] * scale, c[1] * scale];
         }
     }
-    Series { d_contact, d_min, u_max, coef }
+    Series {
+        d_contact,
+        d_min,
+        u_max,
+        coef,
+    }
 }
