@@ -249,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     from marl import _kernel
 
     _kernel.Swimmers(np.full((1, 1), 12.0), np.ones((1, 2, 2), bool), tabulate=False).gaps()
-    signal.signal(signal.SIGTERM, _interrupt)
+    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         row = train(cfg, run_dir, resume=resume is not None)
     except KeyboardInterrupt as e:
@@ -259,6 +259,8 @@ def main(argv: list[str] | None = None) -> int:
             print("\ninterrupted before the first update: nothing was saved to resume, start the run again", file=sys.stderr)
         # The shell's convention for a process ended by a signal: 128 + its number (130, 143).
         return 128 + getattr(e, "signum", signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGTERM, previous)  # main may run inside a longer-lived process
     print(json.dumps({"run_dir": str(run_dir), **row}))
     return 0
 

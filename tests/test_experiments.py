@@ -37,7 +37,7 @@ def test_phase_mismatch_rejects_bad_arguments(tmp_path):
     assert bad.returncode != 0 and "41" in bad.stderr
 
 
-def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path):
+def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path, run_main):
     """The one-step lookahead of compare_exact.py reproduces the exact solution's own fixed
     point (max_a Q*(s, a) = V*(s) on the grid), and the CLI judges a trained run with it."""
     sys.path.insert(0, str(ROOT / "experiments"))
@@ -60,8 +60,7 @@ def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path):
     out = tmp_path / "run"
     tiny = ["--steps-per-update", "1024", "--n-envs", "16", "--epochs", "1", "--eval-every", "2048",
             "--eval-steps", "64", "--eval-episodes", "2", "--compile", "false"]
-    subprocess.run([sys.executable, "-m", "marl.train", "--total-steps", "1024", "--gamma", str(gamma), "--out", str(out), *tiny],
-                   cwd=ROOT, capture_output=True, check=True)
+    run_main("marl.train", "--total-steps", "1024", "--gamma", gamma, "--out", out, *tiny)
     res = json.loads(run("experiments/compare_exact.py", str(out), "--exact", str(npz), "--steps", "200").stdout)
     assert 0 < res["steps"] <= 200
     stages = [s for s in (res["approach"], res["synchronization"]) if s]
@@ -73,8 +72,7 @@ def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path):
     assert [p["gap"] for p in res["profile_all_extended"]] == list(compare_exact.PROFILE_GAPS)
 
     ctde = tmp_path / "ctde"
-    subprocess.run([sys.executable, "-m", "marl.train", "--mode", "ctde", "--total-steps", "1024", "--gamma", str(gamma), "--out", str(ctde), *tiny],
-                   cwd=ROOT, capture_output=True, check=True)
+    run_main("marl.train", "--mode", "ctde", "--total-steps", "1024", "--gamma", gamma, "--out", ctde, *tiny)
     res = json.loads(run("experiments/compare_exact.py", str(ctde), "--exact", str(npz), "--steps", "200").stdout)
     assert res["mode"] == "ctde" and 0 < res["steps"] <= 200 and res["return_over_V_star"] < 1.02
     assert {"start", "relative_error_vs_own_return", "relative_error_vs_V_star"} <= set(res["critic"])

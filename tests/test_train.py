@@ -1,4 +1,5 @@
-"""Training and evaluation through the real CLI, on tiny budgets."""
+"""Training and evaluation on tiny budgets: one real CLI run per mode, the rest in-process
+through the same `main` functions (what needs a signal runs in its own process)."""
 
 import json
 import subprocess
@@ -20,8 +21,9 @@ def cli(*args, check=True):
     return r
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["centralized", "ctde", "ippo"])
-def test_smoke_run_writes_a_complete_run_folder(tmp_path, mode):
+def test_smoke_run_writes_a_complete_run_folder(tmp_path, mode, run_main):
     out = tmp_path / mode
     r = cli("marl.train", "--mode", mode, "--total-steps", "2048", "--out", str(out), *TINY)
     last = json.loads(r.stdout.strip().splitlines()[-1])
@@ -34,20 +36,20 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, mode):
                 "losses/explained_variance", "losses/entropy", "perf/env_steps_per_s"):
         assert key in header, key
     assert json.loads((out / "config.json").read_text())["mode"] == mode
-    ev = json.loads(cli("marl.evaluate", str(out), "--deterministic", "--steps", "200").stdout)
+    ev = json.loads(run_main("marl.evaluate", str(out), "--deterministic", "--steps", "200").stdout)
     for key in ("mean_displacement_per_step", "ratio_to_single", "gap_min", "gap_max", "stages", "switch_step", "lag"):
         assert key in ev, key
     assert ev["mode"] == mode and ev["steps"] <= 200
     assert ev["ratio_to_single"] == pytest.approx(ev["mean_displacement_per_step"] / ev["single_displacement_per_step"])
 
 
-def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path):
+def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path, run_main):
     straight, split = tmp_path / "straight", tmp_path / "split"
     const = ["--lr-schedule", "constant"]  # a changed --total-steps would move the linear one
-    cli("marl.train", "--total-steps", "4096", "--seed", "3", "--out", str(straight), *TINY, *const)
-    cli("marl.train", "--total-steps", "2048", "--seed", "3", "--out", str(split), *TINY, *const)
+    run_main("marl.train", "--total-steps", "4096", "--seed", "3", "--out", str(straight), *TINY, *const)
+    run_main("marl.train", "--total-steps", "2048", "--seed", "3", "--out", str(split), *TINY, *const)
     half = torch.load(split / "last.pt", weights_only=False)
-    cli("marl.train", "--resume", str(split), "--total-steps", "4096")
+    run_main("marl.train", "--resume", str(split), "--total-steps", "4096")
     a = torch.load(straight / "last.pt", weights_only=False)
     b = torch.load(split / "last.pt", weights_only=False)
     assert a["frames"] == b["frames"] == 4096
@@ -58,16 +60,16 @@ def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path):
     assert [e["det_return"] for e in a["evals"]] == [e["det_return"] for e in b["evals"]]
 
 
-def test_a_run_resumes_across_compiled_and_eager_steps(tmp_path):
+def test_a_run_resumes_across_compiled_and_eager_steps(tmp_path, run_main):
     """--compile may change on resume: Adam's state (moments, step counts) carries over into
     the other kind of update, eager to compiled and back."""
     out = tmp_path / "run"
     tiny = [a for a in TINY if a not in ("--compile", "false")]
-    cli("marl.train", "--total-steps", "1024", "--out", str(out), *tiny, "--compile", "false")
+    run_main("marl.train", "--total-steps", "1024", "--out", str(out), *tiny, "--compile", "false")
     steps = 2 * 1024 // 256  # gradient steps per update
     for total, compiled in ((2048, "true"), (3072, "false")):
         before = torch.load(out / "last.pt", weights_only=False)
-        r = cli("marl.train", "--resume", str(out), "--total-steps", str(total), "--compile", compiled)
+        r = run_main("marl.train", "--resume", str(out), "--total-steps", str(total), "--compile", compiled)
         # torch.compile's note on TorchRL's profiler marks no longer lands in the progress bar.
         assert "will be ignored" not in r.stderr
         after = torch.load(out / "last.pt", weights_only=False)
@@ -79,8 +81,9 @@ def test_a_run_resumes_across_compiled_and_eager_steps(tmp_path):
         assert any(not torch.equal(before["actor"][k], after["actor"][k]) for k in after["actor"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
-def test_an_interrupted_run_resumes_exactly(tmp_path, sig):
+def test_an_interrupted_run_resumes_exactly(tmp_path, sig, run_main):
     """Ctrl-C (SIGINT) or SIGTERM in the middle of a run with the linear schedule, then
     --resume: the same parameters and learning rates as a run that was never stopped."""
     import signal
@@ -88,7 +91,7 @@ def test_an_interrupted_run_resumes_exactly(tmp_path, sig):
 
     straight, cut = tmp_path / "straight", tmp_path / "cut"
     args = ["--total-steps", "8192", "--seed", "4", *TINY, "--lr-schedule", "linear"]
-    cli("marl.train", *args, "--out", str(straight))
+    run_main("marl.train", *args, "--out", str(straight))
     p = subprocess.Popen([sys.executable, "-m", "marl.train", *args, "--out", str(cut)], cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
@@ -100,7 +103,7 @@ def test_an_interrupted_run_resumes_exactly(tmp_path, sig):
     assert half["frames"] < 8192, "the run was not interrupted"
     assert "--resume" in err
     assert p.returncode == 128 + getattr(signal, sig), "a stopped run exits as stopped by its signal"
-    cli("marl.train", "--resume", str(cut))
+    run_main("marl.train", "--resume", str(cut))
     a = torch.load(straight / "last.pt", weights_only=False)
     b = torch.load(cut / "last.pt", weights_only=False)
     assert b["frames"] == 8192
@@ -118,6 +121,7 @@ def test_an_interrupted_run_resumes_exactly(tmp_path, sig):
     assert steps == [m["frames"] for m in b["metrics"]], steps
 
 
+@pytest.mark.slow
 def test_a_run_stopped_before_its_first_update_says_there_is_nothing_to_resume(tmp_path):
     import signal
     import time
@@ -135,16 +139,16 @@ def test_a_run_stopped_before_its_first_update_says_there_is_nothing_to_resume(t
     assert p.returncode == 143 and "nothing was saved to resume" in err and "--resume" not in err, err
 
 
-def test_evaluation_before_the_first_evaluation_uses_last_pt_and_a_finished_run_says_so(tmp_path):
+def test_evaluation_before_the_first_evaluation_uses_last_pt_and_a_finished_run_says_so(tmp_path, run_main):
     out = tmp_path / "run"
-    r = cli("marl.train", "--total-steps", "1500", *TINY, "--eval-every", str(10**9), "--out", str(out))
+    r = run_main("marl.train", "--total-steps", "1500", *TINY, "--eval-every", str(10**9), "--out", str(out))
     assert "stops at 2048 steps, not 1500" in r.stderr
     # A finished run has evaluated at its end; one stopped before its first evaluation has
     # only last.pt, as this folder now does.
     (out / "best.pt").unlink()
-    r = cli("marl.evaluate", str(out), "--steps", "16")
+    r = run_main("marl.evaluate", str(out), "--steps", "16")
     assert json.loads(r.stdout)["checkpoint"] == "last.pt" and "last.pt" in r.stderr
-    r = cli("marl.train", "--resume", str(out))
+    r = run_main("marl.train", "--resume", str(out))
     assert "is complete at 2048 steps" in r.stderr
 
 
@@ -240,16 +244,16 @@ def test_value_targets_and_advantages_can_use_their_own_lambdas():
         (["--value-lambda", "0"], "value-lambda"),
     ],
 )
-def test_bad_arguments_are_refused_clearly(tmp_path, args, needle):
-    r = cli("marl.train", "--out", str(tmp_path / "x"), *args, check=False)
+def test_bad_arguments_are_refused_clearly(tmp_path, args, needle, run_main):
+    r = run_main("marl.train", "--out", str(tmp_path / "x"), *args, check=False)
     assert r.returncode == 2 and needle in r.stderr, r.stderr
     assert not (tmp_path / "x").exists()
 
 
-def test_evaluate_and_resume_refuse_missing_runs(tmp_path):
-    r = cli("marl.evaluate", str(tmp_path), check=False)
+def test_evaluate_and_resume_refuse_missing_runs(tmp_path, run_main):
+    r = run_main("marl.evaluate", str(tmp_path), check=False)
     assert r.returncode == 2 and "no checkpoint" in r.stderr and "nor last.pt" in r.stderr
-    r = cli("marl.train", "--resume", str(tmp_path), check=False)
+    r = run_main("marl.train", "--resume", str(tmp_path), check=False)
     assert r.returncode == 2 and "config.json" in r.stderr
 
 
