@@ -48,7 +48,11 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
     over time: reward (T, B), displacement (T, B, N), gaps (T+1, B, N-1), arms (T+1, B, N, 2),
     alive (T, B) (False after an episode's end), ended (B,): the episode ended (terminated or
     truncated) within the budget, and terminated (B,): it ended at a bound or in contact.
-    `progress` shows a bar on stderr."""
+    `progress` shows a bar on stderr.
+
+    A loop of its own rather than `EnvBase.rollout`: it records the kernel's float64 gaps
+    (the TensorDict holds them scaled, in float32) and restarts a finished system from the
+    paper's start, where rollout's partial reset would draw a random one."""
     env = SwimmerEnv(batch_size=batch, seed=seed, joint_action=(mode == "centralized"), **dataclasses.asdict(config))
     n = config.n_swimmers
     start = paper_start(n)

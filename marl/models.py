@@ -53,7 +53,11 @@ class GapFeatures(nn.Module):
 
 
 class _SharedValue(nn.Module):
-    """A value of the joint state handed to every swimmer: (..., S) -> (..., N, 1)."""
+    """A value of the joint state handed to every swimmer: (..., S) -> (..., N, 1).
+
+    Not `MultiAgentMLP(centralized=True)`: that critic reads the swimmers' observations
+    concatenated (each gap twice, 4N or 8N inputs), this one the env's joint state (3N - 1,
+    the centralized agent's input), so that ctde's critic is the centralized agent's."""
 
     def __init__(self, net: nn.Module, n_agents: int):
         super().__init__()

@@ -7,6 +7,7 @@ from collections import deque
 
 import numpy as np
 import torch
+from torch.optim.lr_scheduler import LambdaLR
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
@@ -70,11 +71,17 @@ def make_estimator(loss, cfg: TrainConfig):
     return estimate
 
 
-def learning_rate(cfg: TrainConfig, frames: int) -> float:
-    """Adam's step size for the update that starts after `frames` environment steps."""
+def make_schedule(optim: torch.optim.Optimizer, cfg: TrainConfig, frames: int) -> LambdaLR:
+    """Adam's step size over the run as torch's `LambdaLR`, stepped once after each update:
+    `cfg.learning_rate` held (constant) or falling linearly to 0 at `cfg.total_steps`
+    (linear), the update after `f` environment steps using ``learning_rate * (1 - f /
+    total_steps)``. `frames` is where the run stands (a resumed run with a new total_steps
+    follows the new line from there). Build it after restoring the optimizer's state."""
+    for group in optim.param_groups:
+        group["initial_lr"] = cfg.learning_rate
     if cfg.lr_schedule == "constant":
-        return cfg.learning_rate
-    return cfg.learning_rate * max(0.0, 1.0 - frames / cfg.total_steps)
+        return LambdaLR(optim, lambda k: 1.0)
+    return LambdaLR(optim, lambda k: max(0.0, 1.0 - (frames + k * cfg.steps_per_update) / cfg.total_steps))
 
 
 def _adam_flags(compile: bool) -> dict:
@@ -148,7 +155,12 @@ def policy_entropy(actor, data) -> float:
 class EpisodeTracker:
     """Returns (in the paper's units) of finished training episodes; the moving average of
     the last 100 is the paper's learning curve (Fig. S1). Also counts terminations (episodes
-    ended at a gap bound or in contact)."""
+    ended at a gap bound or in contact).
+
+    Hand-written rather than TorchRL's `RewardSum` transform: RewardSum keeps its running
+    sums in the collector's carried TensorDict, which a resumed run cannot restore, so the
+    episodes in flight at a stop would be counted from the resume on; these sums are saved in
+    last.pt and a resumed run's curve is the straight run's."""
 
     def __init__(self, n_envs: int, reward_scale: float):
         self.scale = reward_scale

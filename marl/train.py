@@ -39,7 +39,7 @@ from torchrl.envs import RewardScaling, TransformedEnv
 from marl import models
 from marl.evaluate import evaluate_policy
 from marl.io import atomic_write_text, remove_stale_temps
-from marl.ppo import EpisodeTracker, build_loss, learning_rate, load_optimizer_state, make_estimator, make_gradient_step, make_optimizer, policy_entropy
+from marl.ppo import EpisodeTracker, build_loss, load_optimizer_state, make_estimator, make_gradient_step, make_optimizer, make_schedule, policy_entropy
 from marl.run_folder import load_checkpoint, save_checkpoint, write_csv
 from marl.shaping import PotentialShaping
 from marl.torchrl_env import SwimmerEnv
@@ -103,6 +103,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         base_env.restore_on_next_reset(ck["env"])
     else:
         atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+    schedule = make_schedule(optim, cfg, frames)
     remaining = cfg.total_steps - frames
     if remaining <= 0:
         print(f"{run_dir} is complete at {frames} steps (--total-steps {cfg.total_steps}); "
@@ -129,9 +130,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             t_collect = time.perf_counter() - t_batch
             t0 = time.perf_counter()
             tracker.update(data, cfg.mode)
-            lr = learning_rate(cfg, frames)
-            for group in optim.param_groups:
-                group["lr"].fill_(lr)
+            # The schedule's value itself (Adam holds it as a float32 tensor).
+            lr = schedule.base_lrs[0] * schedule.lr_lambdas[0](schedule.last_epoch)
             with torch.no_grad():
                 estimate(data)
             # Only what the loss reads travels into the minibatches.
@@ -142,6 +142,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                 shuffled = flat[torch.randperm(flat.shape[0], device=device)]
                 for start in range(0, flat.shape[0] - cfg.minibatch_size + 1, cfg.minibatch_size):
                     stats.append(gradient_step(shuffled[start : start + cfg.minibatch_size]))
+            schedule.step()
             frames += flat.shape[0]
             updates += 1
             t_train = time.perf_counter() - t0

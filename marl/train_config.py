@@ -1,7 +1,10 @@
 """A training run's settings: `TrainConfig` (every field a flag of ``python -m marl.train``), the
 presets, their validation, and the command line that builds them.
 
-Each field's docstring is its ``--help`` text. `swimmer_config` gives the environment a run
+Each field's docstring is its ``--help`` text. The command line is argparse over the
+dataclass rather than tyro: tyro's error panels run to a dozen lines, where a mistake here
+prints one line naming it (`marl.cli`), and its flags would change the documented syntax
+(``--hidden 128,128,64``, ``--compile false``). `swimmer_config` gives the environment a run
 trains on (the paper's task with the run's reset range).
 """
 
