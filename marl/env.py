@@ -19,7 +19,10 @@ What each swimmer senses, by variant: by default its own two arm states and the 
 its neighbours, nothing else (no trace of a neighbour's stroke phase but what the gaps
 show). With ``sense_neighbour_arms=True`` also its neighbours' arm states (``[arm 1, arm 2]``
 of the swimmer behind, then of the one ahead; ``0, 0`` on a side without a neighbour), as a
-swimmer could sense a neighbour's shape through the flow it makes.
+swimmer could sense a neighbour's shape through the flow it makes. The env's default is the
+paper's observation (off); `marl.train` trains its decentralized modes (ctde, ippo) with it on
+(``--sense-neighbour-arms``, default true), the variant in which ctde learns the
+centralized agent's gait.
 
 Reset: ``reset(seed, options)``; without options the arm states are uniformly random and each
 gap uniform in ``[reset_gap_low, reset_gap_high)`` (default [6, 30)). ``options={"gaps":

@@ -89,9 +89,13 @@ class TrainConfig:
     """Random resets draw gaps from [reset_gap_low, reset_gap_high)."""
     reset_gap_high: float = 30.0
     """Upper end of the reset gaps."""
-    sense_neighbour_arms: bool = False
+    sense_neighbour_arms: bool = True
     """ctde / ippo: each swimmer's actor (and ippo critic) also senses its neighbours' arm
-    states (`SwimmerConfig.sense_neighbour_arms`)."""
+    states (`SwimmerConfig.sense_neighbour_arms`; the env's own default is off). On by
+    default: with it ctde reaches the centralized agent's lag-3 gait (ratio >= 1.2 in 4 of 5
+    seeds), without it ctde stays on the plateau or swims in phase (results in README). The
+    centralized agent reads the joint state, which holds every arm anyway: it learns the same
+    either way."""
     eval_every: int = 200_000
     """Environment steps between evaluations (the paper: 2e5)."""
     eval_steps: int = 4096
