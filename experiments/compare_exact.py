@@ -33,10 +33,9 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from exact_solution import arms_of, config_of  # noqa: E402
 from marl import joint, models  # noqa: E402
+from marl.joint import arm_config, config_arms  # noqa: E402
 from marl.evaluate import detect_stages, paper_start  # noqa: E402
 from marl.torchrl_env import GROUP, SwimmerEnv  # noqa: E402
 from marl.run_folder import load_checkpoint  # noqa: E402
@@ -68,9 +67,9 @@ def lookahead(sc, V, grid, gamma, configs: np.ndarray, gaps: np.ndarray, codes: 
     tb = sc.task_batch(T * n_act, 0)
     for i in range(T):
         for a in range(n_act):
-            tb.reset_one(i * n_act + a, gaps=[float(gaps[i])], extended=arms_of(int(configs[i])))
+            tb.reset_one(i * n_act + a, gaps=[float(gaps[i])], extended=config_arms(int(configs[i]), 2))
     res = tb.step(np.tile(codes, (T, 1)))
-    nxt_c = config_of((res.state[:, :4] > 0.5).reshape(-1, 2, 2))
+    nxt_c = arm_config((res.state[:, :4] > 0.5).reshape(-1, 2, 2))
     nxt_d = tb.gaps()[:, 0]
     q = res.reward + gamma * (~res.terminated) * interp_v(V, grid, nxt_c, nxt_d)
     return q.reshape(T, n_act)
@@ -112,7 +111,7 @@ def replay(actor, mode: str, sc, steps: int):
                 break
             td = out
     states = torch.stack(states)
-    configs = config_of((states[:, :4].numpy() > 0.5).reshape(-1, 2, 2))
+    configs = arm_config((states[:, :4].numpy() > 0.5).reshape(-1, 2, 2))
     return configs, np.array(gaps), states, np.array(actions), np.array(rewards)
 
 

@@ -22,22 +22,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from marl import joint  # noqa: E402
+from marl.joint import arm_config, config_arms  # noqa: E402
 from marl.config import SwimmerConfig  # noqa: E402
 from marl.evaluate import detect_stages, paper_start  # noqa: E402
 from marl.io import atomic_write_bytes  # noqa: E402
 from marl.strokes import lag_between, single_swimmer_speed  # noqa: E402
 
 CONFIGS = 16  # arm states of a pair: bit 0 swimmer 0 arm 1, bit 1 arm 2, bit 2 swimmer 1 arm 1, bit 3 arm 2
-
-
-def arms_of(config: int) -> list[list[bool]]:
-    return [[bool(config & 1), bool(config & 2)], [bool(config & 4), bool(config & 8)]]
-
-
-def config_of(arms: np.ndarray) -> np.ndarray:
-    """(..., 2, 2) bool -> (...,) int."""
-    a = arms.reshape(*arms.shape[:-2], 4).astype(int)
-    return a[..., 0] + 2 * a[..., 1] + 4 * a[..., 2] + 8 * a[..., 3]
 
 
 def step_map(sc: SwimmerConfig, grid: np.ndarray):
@@ -51,11 +42,11 @@ def step_map(sc: SwimmerConfig, grid: np.ndarray):
     for c in range(CONFIGS):
         for a in range(n_act):
             for i, d in enumerate(grid):
-                tb.reset_one(i, gaps=[float(d)], extended=arms_of(c))
+                tb.reset_one(i, gaps=[float(d)], extended=config_arms(c, 2))
             res = tb.step(np.tile(codes[a], (len(grid), 1)))
             reward[c, a], term[c, a] = res.reward, res.terminated
             arms = res.state[:, :4] > 0.5
-            nxt_c[c, a] = config_of(arms.reshape(-1, 2, 2))
+            nxt_c[c, a] = arm_config(arms.reshape(-1, 2, 2))
             nxt_d[c, a] = tb.gaps()[:, 0]
     return reward, term, nxt_c, nxt_d
 
@@ -86,7 +77,7 @@ def replay(sc: SwimmerConfig, policy, grid, steps: int) -> dict:
     state, info = env.reset(seed=0, options=paper_start(2))
     gaps, arms, disp = [info["swimmer_0"]["gaps"][0]], [state[:4].reshape(2, 2) > 0.5], []
     for _ in range(steps):
-        c = int(config_of(arms[-1]))
+        c = int(arm_config(arms[-1]))
         i = int(np.clip(round((gaps[-1] - grid[0]) / (grid[1] - grid[0])), 0, len(grid) - 1))
         state, r, te, tr, info = env.step(int(policy[c, i]))
         disp.append(np.mean([info[a]["displacement"] for a in info]))

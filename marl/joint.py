@@ -8,6 +8,9 @@ Joint action index j in 0 .. 3^N - 2 encodes the per-swimmer codes (a_0, ..., a_
 so "all idle" (code 0) is excluded and j = 0 is (1, 0, ...): swimmer 0 toggles arm 1. For two
 swimmers the 8 joint actions are, in order,
 (1,0) (2,0) (0,1) (1,1) (2,1) (0,2) (1,2) (2,2).
+
+The arm configuration of N swimmers is numbered the same way as the kernel's step table:
+bit 2k + j is arm j + 1 of swimmer k, 1 when extended (a pair has 16 configurations).
 """
 
 from __future__ import annotations
@@ -46,3 +49,19 @@ def encode(actions) -> np.ndarray:
     if np.any(code == 0):
         raise ValueError("the joint action 'all idle' is excluded from the centralized action set")
     return code - 1
+
+
+def arm_config(arms) -> np.ndarray:
+    """Configuration index of arm states (..., N, 2) (True = extended): (...,) int64."""
+    a = np.asarray(arms).astype(bool)
+    if a.ndim < 2 or a.shape[-1] != 2:
+        raise ValueError(f"arm states must have shape (..., N, 2), got {a.shape}")
+    flat = a.reshape(*a.shape[:-2], -1).astype(np.int64)
+    return (flat << np.arange(flat.shape[-1])).sum(-1)
+
+
+def config_arms(config: int, n_swimmers: int) -> list[list[bool]]:
+    """Arm states [[arm 1, arm 2], ...] of configuration index `config`."""
+    if not 0 <= int(config) < 4**n_swimmers:
+        raise ValueError(f"arm configuration {config} is out of range: expected 0 <= c < {4**n_swimmers}")
+    return [[bool(int(config) >> (2 * k) & 1), bool(int(config) >> (2 * k + 1) & 1)] for k in range(n_swimmers)]

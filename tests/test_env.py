@@ -171,3 +171,16 @@ def test_joint_action_env_is_a_valid_gymnasium_env_on_the_same_task():
         _, rew, *_ = pe.step({"swimmer_0": int(a[0]), "swimmer_1": int(a[1])})
         np.testing.assert_array_equal(s, pe.state())
         assert r == rew["swimmer_0"]
+
+
+def test_arm_configurations_round_trip_and_follow_the_kernel_bits():
+    """arm_config numbers arm states as the kernel's step table (bit 2k + j: swimmer k, arm
+    j + 1); config_arms inverts it, for pairs and chains, and refuses what is out of range."""
+    for n in (2, 3):
+        for c in range(4**n):
+            arms = joint.config_arms(c, n)
+            assert int(joint.arm_config(np.array(arms))) == c
+    assert joint.config_arms(1, 2) == [[True, False], [False, False]]
+    assert joint.config_arms(4, 2) == [[False, False], [True, False]]
+    with pytest.raises(ValueError, match="16"):
+        joint.config_arms(16, 2)
