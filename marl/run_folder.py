@@ -2,7 +2,8 @@
 
 A run folder holds config.json (the `TrainConfig`), metrics.csv (a row per update), eval.csv
 (a row per evaluation), TensorBoard events under tb/, last.pt and best.pt, each written
-atomically (`marl.io`). A checkpoint is a dict of plain data read with
+atomically (`marl.io`). provenance.json records the code of each stretch of the run (`record_provenance`). A
+checkpoint is a dict of plain data read with
 ``torch.load(weights_only=True)``: ``config`` (the TrainConfig as a dict), ``actor`` (its
 state_dict), ``frames``; best.pt adds ``eval`` (the evaluation that made it best); last.pt adds
 ``critic``, ``optim``, ``tracker``, ``env`` (the kernel's state: arrays), ``torch_rng``,
@@ -13,6 +14,9 @@ from __future__ import annotations
 
 import csv
 import io
+import json
+import subprocess
+import time
 from collections import deque
 from pathlib import Path
 
@@ -99,3 +103,34 @@ def load_policy(path: Path):
     actor.load_state_dict(ck["actor"])
     actor.eval()
     return actor, cfg.mode, sc
+
+
+def code_version() -> dict:
+    """The commit of the code that runs (``git rev-parse HEAD`` of this package's checkout)
+    and whether tracked files differ from it; "unknown" outside a git checkout."""
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args):
+        r = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=30)
+        return r.stdout.strip() if r.returncode == 0 else None
+
+    try:
+        commit = git("rev-parse", "HEAD")
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no")) if commit else None
+    except (OSError, subprocess.TimeoutExpired):
+        commit, dirty = None, None
+    return {"commit": commit or "unknown", "dirty": dirty}
+
+
+def record_provenance(run_dir: Path, frames: int) -> dict:
+    """Appends this process's stretch of a run to run_dir/provenance.json: the commit, whether
+    the checkout was modified, torch's and TorchRL's versions, the step it starts from and the
+    time. A run resumed under other code has two stretches with different commits."""
+    import torchrl
+
+    path = Path(run_dir) / "provenance.json"
+    record = json.loads(path.read_text()) if path.is_file() else {"stretches": []}
+    record["stretches"].append({**code_version(), "torch": torch.__version__, "torchrl": torchrl.__version__,
+                                "from_frames": int(frames), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+    atomic_write_text(path, json.dumps(record, indent=2) + "\n")
+    return record

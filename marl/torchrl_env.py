@@ -9,7 +9,7 @@ Keys (TorchRL's multi-agent convention, group ``"swimmer"`` of N agents):
 
 | key | shape | |
 |---|---|---|
-| ``("swimmer", "observation")`` | [B, N, 4] float32 | per-swimmer observation (see `marl.env`) |
+| ``("swimmer", "observation")`` | [B, N, 4] float32 ([B, N, 8] with ``sense_neighbour_arms``) | per-swimmer observation (see `marl.env`) |
 | ``("swimmer", "action")`` | [B, N] int64 | per-swimmer action 0/1/2 (``joint_action=False``) |
 | ``"action"`` | [B] int64 | joint action index, `marl.joint` order (``joint_action=True``) |
 | ``("swimmer", "reward")`` | [B, N, 1] float32 | the team reward, for every swimmer |

@@ -40,7 +40,7 @@ from marl import models
 from marl.evaluate import evaluate_policy
 from marl.io import atomic_write_text, remove_stale_temps
 from marl.ppo import EpisodeTracker, build_loss, load_optimizer_state, make_estimator, make_gradient_step, make_optimizer, make_schedule, policy_entropy
-from marl.run_folder import load_checkpoint, save_checkpoint, write_csv
+from marl.run_folder import load_checkpoint, record_provenance, save_checkpoint, write_csv
 from marl.shaping import PotentialShaping
 from marl.torchrl_env import SwimmerEnv
 from marl.train_config import TrainConfig, parse_args, swimmer_config
@@ -109,6 +109,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         print(f"{run_dir} is complete at {frames} steps (--total-steps {cfg.total_steps}); "
               f"resume with a larger --total-steps to continue", file=sys.stderr)
         return metrics[-1] if metrics else {}
+    record_provenance(run_dir, frames)
     if remaining % cfg.steps_per_update:
         end = frames + math.ceil(remaining / cfg.steps_per_update) * cfg.steps_per_update
         print(f"note: updates are whole ({cfg.steps_per_update} steps): the run stops at {end} steps, "

@@ -93,7 +93,7 @@ class TrainConfig:
     """ctde / ippo: each swimmer's actor (and ippo critic) also senses its neighbours' arm
     states (`SwimmerConfig.sense_neighbour_arms`; the env's own default is off). On by
     default: with it ctde reaches the centralized agent's lag-3 gait (ratio >= 1.2 in 4 of 5
-    seeds), without it ctde stays on the plateau or swims in phase (results in README). The
+    seeds), without it ctde stays on the plateau or swims in phase (docs/RESULTS.md). The
     centralized agent reads the joint state, which holds every arm anyway: it learns the same
     either way."""
     eval_every: int = 200_000

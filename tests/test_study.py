@@ -1,0 +1,72 @@
+"""`marl.study`: a tiny grid on a local Ray instance, its folder, resumption and failures."""
+
+import csv
+import json
+
+import pytest
+
+TINY = ["--total-steps", "2048", "--steps-per-update", "1024", "--n-envs", "16", "--epochs", "1", "--eval-every", "1024",
+        "--eval-steps", "64", "--eval-episodes", "1", "--compile", "false", "--final-eval-steps", "100"]
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.slow
+def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, run_main):
+    pytest.importorskip("ray")  # the study extra; .ci/run installs it
+    out = tmp_path / "study"
+    args = ["--modes", "centralized", "ctde", "--seeds", "0-1", "--cpus", "2", "--out", out, *TINY]
+    r = run_main("marl.study", *args)
+    rows = _rows(out / "study.csv")
+    assert [(x["mode"], x["seed"]) for x in rows] == [("centralized", "0"), ("centralized", "1"), ("ctde", "0"), ("ctde", "1")]
+    for x in rows:
+        assert x["status"] == "done" and x["frames"] == "2048", x
+        assert 0 < float(x["best_ratio"]) < 2 and 0 < float(x["final_ratio"]) < 2
+        run = out / "runs" / x["run"]
+        for f in ("config.json", "provenance.json", "metrics.csv", "eval.csv", "best.pt", "last.pt", "evaluation.json"):
+            assert (run / f).is_file(), f
+        cfg = json.loads((run / "config.json").read_text())
+        assert (cfg["mode"], cfg["seed"], cfg["total_steps"]) == (x["mode"], int(x["seed"]), 2048)
+        ev = json.loads((run / "evaluation.json").read_text())
+        assert ev["best"]["checkpoint"] == "best.pt" and ev["final"]["checkpoint"] == "last.pt"
+        assert float(x["best_ratio"]) == pytest.approx(ev["best"]["ratio_to_single"])
+        assert x["commit"] == json.loads((run / "provenance.json").read_text())["stretches"][0]["commit"]
+    summary = _rows(out / "summary.csv")
+    assert [(s["mode"], s["runs"], s["done"]) for s in summary] == [("centralized", "2", "2"), ("ctde", "2", "2")]
+    for s in summary:
+        ratios = [float(x["best_ratio"]) for x in rows if x["mode"] == s["mode"]]
+        assert float(s["ratio_min"]) == min(ratios) and float(s["ratio_max"]) == max(ratios)
+        assert float(s["ratio_median"]) == pytest.approx(sum(ratios) / 2)
+    assert "commit" in (out / "summary.md").read_text()
+    assert (out / "ratio_n2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "centralized" in r.stdout
+
+    # Again: finished runs are kept as they are; a run whose last.pt is damaged fails its
+    # resume, is retried once and reported, and the others stay done.
+    kept = {x["run"]: (out / "runs" / x["run"] / "last.pt").stat().st_mtime_ns for x in rows}
+    broken = out / "runs" / "ctde-n2-s1"
+    (broken / "evaluation.json").unlink()
+    (broken / "last.pt").write_bytes(b"not a checkpoint")
+    r = run_main("marl.study", *args, check=False)
+    assert r.returncode == 1
+    again = {x["run"]: x for x in _rows(out / "study.csv")}
+    assert again["ctde-n2-s1"]["status"] == "failed" and "status" in again["ctde-n2-s1"]["error"]
+    assert (broken / "train.log").read_text().count("--resume") == 2, "tried twice"
+    for name, mtime in kept.items():
+        if name != "ctde-n2-s1":
+            assert again[name]["status"] == "done"
+            assert (out / "runs" / name / "last.pt").stat().st_mtime_ns == mtime, f"{name} was trained again"
+
+
+def test_study_arguments_are_checked_before_anything_runs(tmp_path, run_main):
+    from marl.study import parse_seeds
+
+    assert parse_seeds(["0-2", "5,1"]) == [0, 1, 2, 5]
+    for bad, needle in ((["--seeds", "a-b"], "a-b"), (["--modes", "qmix"], "qmix"), (["--seed", "3"], "--seed"),
+                        (["--learning-rate", "-1"], "-1"), (["--seeds", "4-2"], "4-2")):
+        r = run_main("marl.study", "--out", tmp_path / "s", *bad, check=False)
+        assert r.returncode == 2 and needle in r.stderr, (bad, r.stderr)
+    assert not (tmp_path / "s").exists()
