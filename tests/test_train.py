@@ -28,7 +28,7 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, mode, run_main):
     r = cli("marl.train", "--mode", mode, "--total-steps", "2048", "--out", str(out), *TINY)
     last = json.loads(r.stdout.strip().splitlines()[-1])
     assert last["frames"] == 2048 and last["updates"] == 2
-    for name in ("config.json", "metrics.csv", "eval.csv", "last.pt", "best.pt"):
+    for name in ("config.json", "provenance.json", "metrics.csv", "eval.csv", "last.pt", "best.pt"):
         assert (out / name).is_file(), name
     assert any((out / "tb").iterdir()), "TensorBoard events"
     header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
@@ -36,6 +36,10 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, mode, run_main):
                 "losses/explained_variance", "losses/entropy", "perf/env_steps_per_s"):
         assert key in header, key
     assert json.loads((out / "config.json").read_text())["mode"] == mode
+    from marl.run_folder import code_version
+
+    stretch = json.loads((out / "provenance.json").read_text())["stretches"]
+    assert len(stretch) == 1 and stretch[0]["from_frames"] == 0 and stretch[0]["commit"] == code_version()["commit"]
     ev = json.loads(run_main("marl.evaluate", str(out), "--deterministic", "--steps", "200").stdout)
     for key in ("mean_displacement_per_step", "ratio_to_single", "gap_min", "gap_max", "stages", "switch_step", "lag"):
         assert key in ev, key
@@ -54,6 +58,7 @@ def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path, run_main):
     b = torch.load(split / "last.pt", weights_only=False)
     assert a["frames"] == b["frames"] == 4096
     assert any(not torch.equal(half["actor"][k], b["actor"][k]) for k in b["actor"]), "the resumed half trained"
+    assert [x["from_frames"] for x in json.loads((split / "provenance.json").read_text())["stretches"]] == [0, 2048]
     for part in ("actor", "critic"):
         for k in a[part]:
             assert torch.equal(a[part][k], b[part][k]), f"{part}.{k}"
