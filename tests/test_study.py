@@ -24,7 +24,7 @@ def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, r
     assert [(x["mode"], x["seed"]) for x in rows] == [("centralized", "0"), ("centralized", "1"), ("ctde", "0"), ("ctde", "1")]
     for x in rows:
         assert x["status"] == "done" and x["frames"] == "2048", x
-        assert 0 < float(x["best_ratio"]) < 2 and 0 < float(x["final_ratio"]) < 2
+        assert 0 <= float(x["best_ratio"]) < 2 and 0 <= float(x["final_ratio"]) < 2  # an untrained actor may idle
         run = out / "runs" / x["run"]
         for f in ("config.json", "provenance.json", "metrics.csv", "eval.csv", "best.pt", "last.pt", "evaluation.json"):
             assert (run / f).is_file(), f
