@@ -1,6 +1,6 @@
 """The paper's Fig. 4: two swimmers on prescribed N-G strokes with a phase lag, and a lone one.
 
-The front swimmer lags the back one by k = 0, 1, 2, 3 steps (SPEC.md's convention:
+The front swimmer lags the back one by k = 0, 1, 2, 3 steps (the lag convention of `marl.strokes`:
 a_front(t) = a_back(t - k)). Each pair starts at the gap for which its smallest gap at step
 boundaries over the run is `--gap-min` (default 6), found by a secant search on the start gap.
 

@@ -1,7 +1,8 @@
 """Prescribed gaits: the Najafi-Golestanian stroke and phase-shifted pairs of it.
 
 The N-G stroke from both arms extended toggles arm 1, arm 2, arm 1, arm 2. The phase
-convention of SPEC.md: "the front swimmer lags the back one by k steps" when
+convention (this project's, used by every lag it reports): "the front swimmer lags the back
+one by k steps" when
 a_front(t) = a_back(t - k) for the same stroke (k mod 4), i.e. the front swimmer starts at
 phase -k of the cycle, with the arm states the back swimmer had k steps before the cycle's end.
 """

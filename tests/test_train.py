@@ -193,7 +193,10 @@ def test_compiled_gradient_steps_match_eager_ones():
 
 
 def test_the_paper_preset_is_table_1():
-    """--preset paper resolves to Table 1 of ../shared/SPEC.md (and one plain environment)."""
+    """--preset paper resolves to the paper's Table 1 (Liu et al. 2023), written out here: step
+    size 1e-4 held constant, 16,384 steps per update, minibatches of 256, 10 epochs, discount
+    0.9997, clip 0.2, hidden layers 128-128-64, no entropy bonus, no shaping; and one plain
+    environment (raw observations, unscaled rewards, whole 16,384-step episodes)."""
     from marl.train_config import parse_args
 
     cfg, _, _ = parse_args(["--preset", "paper"])

@@ -1,4 +1,5 @@
-//! The physical facts of ../shared/SPEC.md, checked on the core.
+//! The physical facts the core must obey, checked on it: symmetries, the scallop theorem, the
+//! small-amplitude limit, convergence of the integrators, agreement with the 3-D mobility.
 
 use glam::{DMat3, DVec3};
 use swimmers::mobility3d::solve_swimmers;
