@@ -61,7 +61,7 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict:
     except Exception as e:  # torch raises UnpicklingError (or others) for what it refuses
         raise ValueError(
             f"{path} is not a checkpoint this version reads safely (tensors, numbers, strings, lists "
-            f"and dicts only; checkpoints from before this rule held pickled numpy arrays): {e}"
+            f"and dicts only; checkpoints from before this rule held pickled numpy arrays): {str(e).strip().splitlines()[0]}"
         ) from None
     if "env" in ck:
         ck["env"] = {k: v.numpy() for k, v in ck["env"].items()}

@@ -17,7 +17,7 @@ The study folder (``--out``, default ``studies/<timestamp>``):
 - ``runs/<mode>-n<N>-s<seed>/``: each run folder as `marl.train` writes it (config.json and
   provenance.json give its full config and commit), plus ``evaluation.json``: the
   deterministic whole-episode replay from the paper's start (`marl.evaluate`) of best.pt
-  (``best``) and of last.pt (``final``), and ``train.log``;
+  (``best``) and of last.pt (``final``), and ``train.log`` (marl.train's output, as it runs);
 - ``study.csv``: a row per run: status, best and final ratio to a lone swimmer, lag, gaps,
   steps to the first 4096-step evaluation with ratio >= 1.05 and >= 1.2, steps, wall time,
   commit;
@@ -105,14 +105,23 @@ def _die_with_parent():
     libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
-def _python(args: list[str], log: Path) -> subprocess.CompletedProcess:
+def _train(args: list[str], log: Path) -> tuple[int, str]:
+    """``python -m marl.train args`` with one thread, its output streamed into `log` (the
+    progress bar shows how far a run is); returns the exit status and its first error line (or its
+    last line)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "RAYON_NUM_THREADS": "1",
            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
-    r = subprocess.run([sys.executable, "-m", *args], cwd=ROOT, env=env, capture_output=True, text=True,
-                       preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
     with open(log, "a") as f:
-        f.write(f"$ python -m {' '.join(args)}\n{r.stderr.replace(chr(13), chr(10))[-20000:]}\n")
-    return r
+        f.write(f"$ python -m marl.train {' '.join(args)}\n")
+        f.flush()
+        start = f.tell()
+        code = subprocess.run([sys.executable, "-m", "marl.train", *args], cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT,
+                              preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None).returncode
+    with open(log, "rb") as f:
+        f.seek(start)
+        lines = [x for x in f.read()[-20000:].decode("utf-8", "replace").replace("\r", "\n").splitlines() if x.strip()]
+    errors = [x for x in lines if x.startswith("error:") or ": error: " in x]
+    return code, (errors[:1] or lines[-1:] or ["(no output)"])[0]
 
 
 def run_one(run_dir: str, train_flags: list[str], total_steps: int, eval_steps: int) -> dict:
@@ -122,13 +131,12 @@ def run_one(run_dir: str, train_flags: list[str], total_steps: int, eval_steps: 
     run_dir.mkdir(parents=True, exist_ok=True)
     log = run_dir / "train.log"
     if (run_dir / "last.pt").exists():
-        cmd = ["marl.train", "--resume", str(run_dir), "--total-steps", str(total_steps)]
+        cmd = ["--resume", str(run_dir), "--total-steps", str(total_steps)]
     else:
-        cmd = ["marl.train", *train_flags, "--out", str(run_dir)]
-    r = _python(cmd, log)
-    if r.returncode != 0:
-        last = [line for line in r.stderr.replace("\r", "\n").splitlines() if line.strip()][-1:] or ["(no output)"]
-        raise RuntimeError(f"marl.train exited with status {r.returncode}: {last[0][-300:]}")
+        cmd = [*train_flags, "--out", str(run_dir)]
+    code, last = _train(cmd, log)
+    if code != 0:
+        raise RuntimeError(f"marl.train exited with status {code}: {last[:300]}")
     import torch
 
     from marl.evaluate import rollout
@@ -288,6 +296,9 @@ def main(argv: list[str] | None = None) -> int:
     atomic_write_text(folder / "study.json", json.dumps({"argv": sys.argv[1:] if argv is None else argv, "modes": args.modes,
                                                         "n_swimmers": args.n_swimmers, "seeds": args.seeds, "train_flags": train_flags}, indent=2) + "\n")
     print(f"study folder: {folder} ({len(grid)} runs)", file=sys.stderr)
+    # SIGTERM (kill, a scheduler; background jobs of a script ignore SIGINT) stops the study
+    # as Ctrl-C does: the runs stop after their last complete update, resumable.
+    previous = signal.signal(signal.SIGTERM, _stop)
     if args.address:
         ray.init(address=args.address, log_to_driver=False)
     else:
@@ -316,16 +327,21 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"FAILED {name}: {rows[name]['error']}", file=sys.stderr)
             write_csv(folder / "study.csv", [rows[n] for n, _, _ in grid if n in rows])
     except KeyboardInterrupt:
-        print(f"\ninterrupted: run the same command again to resume the study in {folder}", file=sys.stderr)
+        print(f"\nstopped: run the same command again to resume the study in {folder}", file=sys.stderr)
         return 130
     finally:
         ray.shutdown()
+        signal.signal(signal.SIGTERM, previous)
     ordered = [rows[n] for n, _, _ in grid]
     write_csv(folder / "study.csv", ordered)
     write_summary(folder, ordered)
     plot_bands(folder, [(n, c) for n, c, _ in grid])
     print((folder / "summary.md").read_text())
     return 0 if all(r["status"] == "done" for r in ordered) else 1
+
+
+def _stop(signum, frame):
+    raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 def _complete(run_dir: Path, cfg: TrainConfig) -> bool:

@@ -237,6 +237,11 @@ def main(argv: list[str] | None = None) -> int:
         if not (run_dir / "last.pt").is_file():
             print(f"error: {run_dir} has no last.pt to resume from", file=sys.stderr)
             return 2
+        try:
+            load_checkpoint(run_dir / "last.pt")
+        except ValueError as e:
+            print(f"error: cannot resume {run_dir}: {e}", file=sys.stderr)
+            return 2
     else:
         run_dir = out or Path("runs") / f"{cfg.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
         if (run_dir / "last.pt").exists():

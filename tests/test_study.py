@@ -54,7 +54,9 @@ def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, r
     assert r.returncode == 1
     again = {x["run"]: x for x in _rows(out / "study.csv")}
     assert again["ctde-n2-s1"]["status"] == "failed" and "status" in again["ctde-n2-s1"]["error"]
-    assert (broken / "train.log").read_text().count("--resume") == 2, "tried twice"
+    log = (broken / "train.log").read_text()
+    assert log.count("$ python -m marl.train --resume") == 2, "tried twice"
+    assert "cannot resume" in again["ctde-n2-s1"]["error"] and "status 2" in again["ctde-n2-s1"]["error"]
     for name, mtime in kept.items():
         if name != "ctde-n2-s1":
             assert again[name]["status"] == "done"
