@@ -1,0 +1,220 @@
+"""The paper's figures from a trained run, and an animation of its gait.
+
+    python -m marl.figures RUN_DIR --out DIR [--steps 2000] [--episodes 8] [--gif-steps 120]
+
+From the run's best.pt (last.pt before its first evaluation), replayed from the paper's start
+(every arm extended, gap 20), and from its metrics.csv / eval.csv, writes to DIR:
+
+- ``fig2_gait.png`` (the paper's Fig. 2): the gap and each swimmer's displacement per step
+  (back D_B, front D_F, averaged over each 4-step stroke) against steps of the deterministic policy, the stages (approach,
+  synchronized gait) of `marl.evaluate`'s stage detection shaded, and a gait diagram of both
+  swimmers' arm states over 12 steps of each stage;
+- ``fig3_det_vs_stoch.png`` (Fig. 3): the running mean displacement per step of the
+  deterministic policy and of `--episodes` stochastic replays (median and range), against a
+  lone swimmer's;
+- ``figS1_training.png`` (Fig. S1): the moving average of the last 100 training episodes'
+  return against environment steps;
+- ``figS2_evaluation.png`` (Fig. S2): the evaluation return (deterministic, and the mean of the
+  stochastic replays) and the deterministic ratio to a lone swimmer against steps;
+- ``gait.gif``: the swimmers (rendered by the env, in a frame that follows them) over
+  `--gif-steps` steps around the switch from approach to the synchronized gait.
+
+Lengths are in sphere radii, time in learning steps. Prints the files written as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from marl.cli import ArgumentParser
+from marl.evaluate import paper_start, rollout, summarize
+from marl.io import atomic_write_bytes
+from marl.run_folder import find_checkpoint, load_policy
+
+STAGE_COLOURS = {"approach": "#fde2c8", "synchronization": "#d4ecd4"}
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def _shade(ax, stages, label=True):
+    for st in stages:
+        ax.axvspan(st["start"], st["end"], color=STAGE_COLOURS.get(st["name"], "#eeeeee"), zorder=0, label=st["name"] if label else None)
+
+
+def fig2(trace: dict, summary: dict, out: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    steps = int(trace["alive"][:, 0].sum())
+    gaps, disp, arms = trace["gaps"][: steps + 1, 0], trace["displacement"][:steps, 0], trace["arms"][: steps + 1, 0]
+    n = arms.shape[1]
+    stages = summary["stages"]
+    fig = plt.figure(figsize=(10, 7))
+    grid = fig.add_gridspec(3, len(stages), height_ratios=[1.2, 1.2, 1])
+    ax = fig.add_subplot(grid[0, :])
+    _shade(ax, stages)
+    for k in range(n - 1):
+        ax.plot(gaps[:, k], color="k", linewidth=0.8, label=f"gap {k}" if n > 2 else "gap d")
+    ax.set_ylabel("gap d (radii)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(f"deterministic policy from the paper's start: ratio {summary['ratio_to_single']:.3f}, lag {summary.get('lag')}")
+    ax2 = fig.add_subplot(grid[1, :], sharex=ax)
+    _shade(ax2, stages, label=False)
+    cycle = lambda d: np.convolve(d, np.ones(4) / 4, "valid")  # a stroke is 4 steps
+    t = np.arange(2, 2 + len(disp) - 3)
+    ax2.plot(t, cycle(disp[:, 0]), linewidth=1.0, label="back swimmer D_B")
+    ax2.plot(t, cycle(disp[:, n - 1]), linewidth=1.0, label="front swimmer D_F")
+    ax2.set_ylabel("displacement per step (radii),\nmean over each 4-step stroke")
+    ax2.set_xlabel("step")
+    ax2.legend(loc="upper right", fontsize=8)
+    for i, st in enumerate(stages):
+        a = fig.add_subplot(grid[2, i])
+        lo = st["start"] if st["name"] == "approach" else max(st["start"], st["end"] - 12)
+        window = arms[lo : lo + 12].reshape(-1, 2 * n).T.astype(float)  # rows: swimmer 0 arm 1, arm 2, ...
+        a.imshow(window, aspect="auto", cmap="Greys", vmin=0, vmax=1, interpolation="nearest", extent=(lo - 0.5, lo + len(window[0]) - 0.5, 2 * n - 0.5, -0.5))
+        a.set_yticks(range(2 * n), [f"{'B' if k == 0 else 'F' if k == n - 1 else k} arm {j + 1}" for k in range(n) for j in range(2)], fontsize=7)
+        a.set_xlabel("step")
+        a.set_title(f"{st['name']}: arm states (black = extended)", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, out / "fig2_gait.png")
+
+
+def fig3(det: dict, sto: dict, v_single: float, out: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    def running(disp, alive):
+        d = disp.mean(-1) * alive  # (T, B): the pair's mean displacement
+        return np.cumsum(d, 0) / np.maximum(np.cumsum(alive, 0), 1)
+
+    r_det = running(det["displacement"], det["alive"])[:, 0]
+    r_sto = running(sto["displacement"], sto["alive"])
+    fig, ax = plt.subplots(figsize=(8, 4))
+    t = np.arange(1, len(r_det) + 1)
+    ax.plot(t, r_det, label="deterministic")
+    ts = np.arange(1, len(r_sto) + 1)
+    ax.plot(ts, np.median(r_sto, 1), label=f"stochastic, median of {r_sto.shape[1]}")
+    ax.fill_between(ts, r_sto.min(1), r_sto.max(1), alpha=0.25, linewidth=0)
+    ax.axhline(v_single, color="grey", linestyle=":", label="lone swimmer")
+    ax.set_xlabel("step")
+    ax.set_ylabel("mean displacement per step so far (radii)")
+    ax.legend()
+    return _save(fig, out / "fig3_det_vs_stoch.png")
+
+
+def _rows(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def fig_s1(run_dir: Path, out: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in _rows(run_dir / "metrics.csv") if r["charts/episodic_reward_ma100"] not in ("", "nan")]
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot([int(r["frames"]) for r in rows], [float(r["charts/episodic_reward_ma100"]) for r in rows])
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("episodic return, mean of the last 100\n(training episodes, the paper's reward)")
+    return _save(fig, out / "figS1_training.png")
+
+
+def fig_s2(run_dir: Path, out: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    rows = _rows(run_dir / "eval.csv")
+    f = [int(r["frames"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(f, [float(r["det_return"]) for r in rows], marker=".", label="deterministic return")
+    ax.plot(f, [float(r["stoch_return_mean"]) for r in rows], marker=".", label="stochastic return (mean)")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation return from the paper's start")
+    ax.legend(loc="upper left")
+    right = ax.twinx()
+    right.plot(f, [float(r["det_ratio_to_single"]) for r in rows], color="k", linewidth=0.8, linestyle="--", label="ratio (deterministic)")
+    right.set_ylabel("ratio to a lone swimmer (dashed)")
+    return _save(fig, out / "figS2_evaluation.png")
+
+
+def gait_gif(actor, mode: str, config, switch: int | None, steps: int, out: Path) -> Path:
+    """The swimmers through the PettingZoo env, `steps` steps centred on the switch."""
+    from PIL import Image, ImageDraw
+
+    from marl.env import parallel_env
+    from marl.policy import Policy
+
+    policy = Policy(actor, mode, config, deterministic=True)
+    env = parallel_env(**policy.env_config(), render_mode="rgb_array")
+    obs, infos = env.reset(options=paper_start(policy.n_swimmers))
+    policy.reset()
+    first = max(0, (switch or 0) - steps // 2)
+    frames = []
+    for t in range(first + steps):
+        if not env.agents:
+            break
+        if t >= first:
+            img = Image.fromarray(env.render()[::2, ::2])
+            ImageDraw.Draw(img).text((4, 2), f"step {t}  gap {infos[policy.agents[0]]['gaps'][0]:.2f}", fill=(0, 0, 0))
+            frames.append(img.convert("P", palette=Image.ADAPTIVE, colors=16))
+        state = env.state() if mode == "centralized" else None
+        obs, _, _, _, infos = env.step(policy.act(obs, state=state))
+    if not frames:
+        raise ValueError(f"the episode ended before step {first}, where the animation would start")
+    buf = io.BytesIO()
+    frames[0].save(buf, format="GIF", save_all=True, append_images=frames[1:], duration=80, loop=0, optimize=True)
+    atomic_write_bytes(out / "gait.gif", buf.getvalue())
+    return out / "gait.gif"
+
+
+def main(argv: list[str] | None = None) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    ap = ArgumentParser(prog="python -m marl.figures", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--out", type=Path, required=True, help="folder for the figures")
+    ap.add_argument("--steps", type=int, default=2000, help="steps of the replays (default 2000)")
+    ap.add_argument("--episodes", type=int, default=8, help="stochastic replays (default 8)")
+    ap.add_argument("--gif-steps", type=int, default=120, help="frames of the animation (default 120)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the stochastic replays")
+    args = ap.parse_args(argv)
+    if args.steps < 16 or args.episodes < 1 or args.gif_steps < 2:
+        ap.error(f"--steps must be >= 16, --episodes >= 1, --gif-steps >= 2; got {args.steps}, {args.episodes}, {args.gif_steps}")
+    try:
+        actor, mode, config = load_policy(find_checkpoint(args.run_dir))
+    except (FileNotFoundError, ValueError) as e:
+        ap.error(str(e))
+    args.out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(args.seed)
+    det = rollout(actor, mode, config, args.steps, True)
+    sto = rollout(actor, mode, config, args.steps, False, batch=args.episodes, seed=args.seed)
+    summary = summarize(det, config)
+    files = [
+        fig2(det, summary, args.out),
+        fig3(det, sto, summary["single_displacement_per_step"], args.out),
+        fig_s1(args.run_dir, args.out),
+        fig_s2(args.run_dir, args.out),
+        gait_gif(actor, mode, config, summary["switch_step"], args.gif_steps, args.out),
+    ]
+    json.dump({"run": str(args.run_dir), "files": [str(p) for p in files]}, sys.stdout, indent=2)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
