@@ -80,3 +80,19 @@ def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path, run_m
     np.savez(tmp_path / "other.npz", grid=grid, V=V, policy=ex["policy"], gamma=0.5)
     bad = run("experiments/compare_exact.py", str(out), "--exact", str(tmp_path / "other.npz"), check=False)
     assert bad.returncode != 0 and "0.5" in bad.stderr and "0.9" in bad.stderr
+
+
+# The Fig. 4 numbers that docs/RESULTS.md quotes (400 steps, smallest gap 6): a documentation
+# pin, on top of the physics tests. The gap pattern repeats every 4-step cycle, so 40 steps
+# give the same ratios. Tolerances: half a unit of the last quoted digit.
+QUOTED_LONE_SPEED, LONE_SPEED_TOL = 0.04302, 0.5e-5
+QUOTED_RATIOS, RATIO_TOL = {0: 1.144, 1: 0.852, 2: 0.861, 3: 1.300}, 0.5e-3
+
+
+def test_the_quoted_fig4_numbers_still_hold(tmp_path):
+    run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--steps", "40")
+    with open(tmp_path / "phase_mismatch.csv") as f:
+        rows = {int(r["lag_steps"]): r for r in csv.DictReader(f)}
+    assert float(rows[-1]["mean_displacement_per_step"]) == pytest.approx(QUOTED_LONE_SPEED, abs=LONE_SPEED_TOL)
+    for lag, ratio in QUOTED_RATIOS.items():
+        assert float(rows[lag]["ratio_to_single"]) == pytest.approx(ratio, abs=RATIO_TOL), lag
