@@ -89,6 +89,9 @@ class TrainConfig:
     """Random resets draw gaps from [reset_gap_low, reset_gap_high)."""
     reset_gap_high: float = 30.0
     """Upper end of the reset gaps."""
+    d_soft: float = SwimmerConfig.d_soft
+    """The task's soft bound (`SwimmerConfig.d_soft`): below this gap the reward is r_soft
+    instead of the displacement. --d-soft 5 (= d_lower) removes it, the paper's ablation."""
     sense_neighbour_arms: bool = True
     """ctde / ippo: each swimmer's actor (and ippo critic) also senses its neighbours' arm
     states (`SwimmerConfig.sense_neighbour_arms`; the env's own default is off). On by
@@ -126,6 +129,8 @@ def config_from_dict(saved: dict) -> TrainConfig:
     """The TrainConfig of a saved run (config.json or a checkpoint's "config")."""
     saved = dict(saved)
     saved.setdefault("value_lambda", saved.get("gae_lambda", TrainConfig.gae_lambda))  # runs from before the field
+    saved.setdefault("sense_neighbour_arms", False)  # runs from before the field: the paper's observation
+    saved.setdefault("d_soft", SwimmerConfig.d_soft)
     return TrainConfig(**{k: (tuple(v) if k == "hidden" else v) for k, v in saved.items()})
 
 
@@ -251,8 +256,9 @@ def validate(cfg: TrainConfig) -> None:
 
 
 def swimmer_config(cfg: TrainConfig) -> SwimmerConfig:
-    """The environment of a run: the paper's task, with the run's reset range."""
+    """The environment of a run: the paper's task, with the run's reset range, soft bound and
+    sensing."""
     sc = SwimmerConfig(n_swimmers=cfg.n_swimmers, reset_gap_low=cfg.reset_gap_low, reset_gap_high=cfg.reset_gap_high,
-                       sense_neighbour_arms=cfg.sense_neighbour_arms)
+                       d_soft=cfg.d_soft, sense_neighbour_arms=cfg.sense_neighbour_arms)
     sc.task_batch(1, 0)  # raises ValueError on inconsistent settings
     return sc

@@ -85,8 +85,8 @@ def test_bad_inputs_raise_value_error():
     with pytest.raises(ValueError):
         sw.step([[0, 1]])
     assert sw.gaps()[0, 0] == 10.0, "nothing moved"
-    with pytest.raises(ValueError, match="d_lower = 6 must be smaller than d_soft = 6"):
-        _kernel.TaskBatch(1, d_lower=6.0)
+    with pytest.raises(ValueError, match="d_soft = 6 must be >= d_lower = 6.5"):
+        _kernel.TaskBatch(1, d_lower=6.5, reset_gap_low=7.0)
     with pytest.raises(ValueError, match="batch"):
         _kernel.TaskBatch(0)
     with pytest.raises(ValueError, match="n_swimmers"):

@@ -21,7 +21,8 @@ pub const fn state_dim(n: usize) -> usize {
 pub struct TaskParams {
     /// Gap at or below which the episode terminates (collision). Default 5.
     pub d_lower: f64,
-    /// Gap below which the reward is `r_soft` instead of the displacement. Default 6.
+    /// Gap below which the reward is `r_soft` instead of the displacement. Default 6;
+    /// `d_soft = d_lower` removes the soft bound (the paper's ablation).
     pub d_soft: f64,
     /// Gap at or above which the episode terminates (separation). Default 70.
     pub d_upper: f64,
@@ -56,7 +57,7 @@ impl Default for TaskParams {
 
 impl TaskParams {
     /// Checks that every value is finite and the bounds are ordered
-    /// `0 < d_lower < d_soft < d_upper` and `d_lower < reset_gap_low <= reset_gap_high < d_upper`.
+    /// `0 < d_lower <= d_soft < d_upper` (`d_soft = d_lower`: no soft bound) and `d_lower < reset_gap_low <= reset_gap_high < d_upper`.
     pub fn validate(&self) -> Result<(), SwimmerError> {
         let bad = |msg: String| Err(SwimmerError::Task(msg));
         for (name, v) in [
@@ -75,10 +76,10 @@ impl TaskParams {
         if !(self.d_lower > 0.0) {
             return bad(format!("d_lower = {}, expected > 0", self.d_lower));
         }
-        if !(self.d_lower < self.d_soft) {
+        if !(self.d_lower <= self.d_soft) {
             return bad(format!(
-                "d_lower = {} must be smaller than d_soft = {}",
-                self.d_lower, self.d_soft
+                "d_soft = {} must be >= d_lower = {} (equal: no soft bound)",
+                self.d_soft, self.d_lower
             ));
         }
         if !(self.d_soft < self.d_upper) {

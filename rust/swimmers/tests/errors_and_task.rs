@@ -177,3 +177,16 @@ fn a_restored_snapshot_replays_steps_and_resets() {
         assert_eq!(a.chain().rear_positions(), b.chain().rear_positions());
     }
 }
+
+#[test]
+fn a_soft_bound_equal_to_the_lower_one_removes_the_soft_band() {
+    // The paper's ablation: d_soft = d_lower. Between the bounds every reward is the
+    // displacement, never r_soft; at d_lower the episode still terminates.
+    let p = TaskParams { d_soft: 5.0, ..TaskParams::default() };
+    p.validate().unwrap();
+    let (r, done) = p.reward(5.2, 5.2, 0.01);
+    assert_eq!((r, done), (0.01, false));
+    assert_eq!(p.reward(5.0, 5.0, 0.01), (p.r_terminate, true));
+    let soft = TaskParams::default();
+    assert_eq!(soft.reward(5.2, 5.2, 0.01), (soft.r_soft, false));
+}
