@@ -1,7 +1,9 @@
-"""Atomic writes: a run folder never holds a half-written file."""
+"""Atomic writes: a run folder never holds a half-written file (text, bytes, CSV rows)."""
 
 from __future__ import annotations
 
+import csv
+import io
 import os
 import tempfile
 from pathlib import Path
@@ -53,3 +55,17 @@ def remove_stale_temps(folder: str | os.PathLike) -> list[Path]:
     for p in stale:
         p.unlink(missing_ok=True)
     return stale
+
+
+def write_csv(path: str | os.PathLike, rows: list[dict]) -> None:
+    """Writes rows (dicts; keys in order of first appearance) as one CSV, atomically."""
+    if not rows:
+        return
+    keys = list(rows[0])
+    for r in rows[1:]:
+        keys += [k for k in r if k not in keys]
+    out = io.StringIO()
+    w = csv.DictWriter(out, fieldnames=keys)
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(path, out.getvalue())

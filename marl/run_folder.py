@@ -12,7 +12,6 @@ state_dict), ``frames``; best.pt adds ``eval`` (the evaluation that made it best
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 import subprocess
@@ -24,7 +23,7 @@ import numpy as np
 import torch
 
 from marl import models
-from marl.io import atomic_write_bytes, atomic_write_text
+from marl.io import atomic_write_bytes, atomic_write_text, write_csv  # noqa: F401 (write_csv: part of the run-folder API)
 from marl.train_config import config_from_dict, swimmer_config
 
 
@@ -66,20 +65,6 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict:
     if "env" in ck:
         ck["env"] = {k: v.numpy() for k, v in ck["env"].items()}
     return ck
-
-
-def write_csv(path: Path, rows: list[dict]) -> None:
-    """Writes rows (dicts; keys in order of first appearance) as one CSV, atomically."""
-    if not rows:
-        return
-    keys = list(rows[0])
-    for r in rows[1:]:
-        keys += [k for k in r if k not in keys]
-    out = io.StringIO()
-    w = csv.DictWriter(out, fieldnames=keys)
-    w.writeheader()
-    w.writerows(rows)
-    atomic_write_text(path, out.getvalue())
 
 
 def find_checkpoint(run_dir: Path, name: str | None = None) -> Path:

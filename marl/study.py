@@ -41,11 +41,16 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from marl.cli import ArgumentParser
-from marl.io import atomic_write_bytes, atomic_write_text
-from marl.run_folder import write_csv
-from marl.train_config import RESUMABLE, TrainConfig, parse_args
+from marl.io import atomic_write_bytes, atomic_write_text, write_csv
+
+if TYPE_CHECKING:
+    from marl.train_config import TrainConfig
+
+# Light at import: a Ray worker imports this module to run `run_one`, at Ray's niceness 15,
+# before `run_one` can restore the study's; torch and the training modules come in later.
 
 ROOT = Path(__file__).resolve().parents[1]
 OWN_FLAGS = ("--out", "--resume", "--mode", "--seed", "--n-swimmers")
@@ -93,6 +98,8 @@ def parse_study_args(argv: list[str] | None):
         for n in args.n_swimmers:
             for seed in args.seeds:
                 point = ["--mode", mode, "--n-swimmers", str(n), "--seed", str(seed)]
+                from marl.train_config import parse_args
+
                 cfg, _, _ = parse_args([*train_flags, *point])  # every flag checked here, errors first
                 grid.append((f"{mode}-n{n}-s{seed}", cfg, [*train_flags, *point]))
     return args, train_flags, grid
@@ -103,6 +110,16 @@ def _die_with_parent():
     that a killed study leaves no training behind (marl.train saves and stops on SIGTERM)."""
     libc = ctypes.CDLL("libc.so.6", use_errno=True)
     libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def _restore_niceness() -> None:
+    """Gives this worker (and so its runs) the study's niceness back: Ray runs its workers at
+    15, which starves a study beside any other work. Where lowering it is not allowed (not
+    root), the runs stay at 15."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, int(os.environ.get("MARL_STUDY_NICENESS", os.getpriority(os.PRIO_PROCESS, 0))))
+    except (PermissionError, ValueError):
+        pass
 
 
 def _train(args: list[str], log: Path) -> tuple[int, str]:
@@ -127,6 +144,7 @@ def _train(args: list[str], log: Path) -> tuple[int, str]:
 def run_one(run_dir: str, train_flags: list[str], total_steps: int, eval_steps: int) -> dict:
     """One run of the study (in a Ray worker): trains, or resumes from last.pt, then replays
     best.pt and last.pt from the paper's start. Raises on failure (Ray then retries)."""
+    _restore_niceness()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     log = run_dir / "train.log"
@@ -271,6 +289,8 @@ def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]
 def _check_existing(run_dir: Path, cfg: TrainConfig) -> None:
     """A run folder of an earlier invocation must hold the same settings (total_steps and the
     other resumable ones may differ)."""
+    from marl.train_config import RESUMABLE
+
     path = run_dir / "config.json"
     if not path.is_file():
         return
@@ -299,10 +319,12 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM (kill, a scheduler; background jobs of a script ignore SIGINT) stops the study
     # as Ctrl-C does: the runs stop after their last complete update, resumable.
     previous = signal.signal(signal.SIGTERM, _stop)
+    # The runs get the study's niceness back (see _die_with_parent).
+    runtime_env = {"env_vars": {"MARL_STUDY_NICENESS": str(os.getpriority(os.PRIO_PROCESS, 0))}}
     if args.address:
-        ray.init(address=args.address, log_to_driver=False)
+        ray.init(address=args.address, log_to_driver=False, runtime_env=runtime_env)
     else:
-        ray.init(num_cpus=args.cpus, include_dashboard=False, log_to_driver=False)
+        ray.init(num_cpus=args.cpus, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
     task = ray.remote(num_cpus=1, max_retries=args.retries, retry_exceptions=True)(run_one)
     rows: dict[str, dict] = {}
     pending = {}
