@@ -289,13 +289,16 @@ def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]
 def _check_existing(run_dir: Path, cfg: TrainConfig) -> None:
     """A run folder of an earlier invocation must hold the same settings (total_steps and the
     other resumable ones may differ)."""
-    from marl.train_config import RESUMABLE
+    import dataclasses
+
+    from marl.train_config import RESUMABLE, config_from_dict
 
     path = run_dir / "config.json"
     if not path.is_file():
         return
-    saved = json.loads(path.read_text())
-    wanted = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()}
+    # Read as marl.train reads it (fields added since the run get their old values).
+    saved = dataclasses.asdict(config_from_dict(json.loads(path.read_text())))
+    wanted = dataclasses.asdict(cfg)
     bad = sorted(k for k in wanted if k not in RESUMABLE and saved.get(k) != wanted[k])
     if bad:
         raise ValueError(f"{run_dir} holds a run with other settings ({', '.join(f'{k}: {saved.get(k)!r} here, {wanted[k]!r} asked' for k in bad)}); use another --out")
