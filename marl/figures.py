@@ -25,7 +25,6 @@ Lengths are in sphere radii, time in learning steps. Prints the files written as
 from __future__ import annotations
 
 import argparse
-import csv
 import io
 import json
 import sys
@@ -36,7 +35,7 @@ import torch
 
 from marl.cli import ArgumentParser
 from marl.evaluate import paper_start, rollout, summarize
-from marl.io import atomic_write_bytes
+from marl.io import atomic_write_bytes, read_csv
 from marl.run_folder import find_checkpoint, load_policy
 
 STAGE_COLOURS = {"approach": "#fde2c8", "synchronization": "#d4ecd4"}
@@ -116,17 +115,10 @@ def fig3(det: dict, sto: dict, v_single: float, out: Path) -> Path:
     return _save(fig, out / "fig3_det_vs_stoch.png")
 
 
-def _rows(path: Path) -> list[dict]:
-    if not path.is_file():
-        return []
-    with open(path) as f:
-        return list(csv.DictReader(f))
-
-
 def fig_s1(run_dir: Path, out: Path) -> Path:
     import matplotlib.pyplot as plt
 
-    rows = [r for r in _rows(run_dir / "metrics.csv") if r["charts/episodic_reward_ma100"] not in ("", "nan")]
+    rows = [r for r in read_csv(run_dir / "metrics.csv") if r["charts/episodic_reward_ma100"] not in ("", "nan")]
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot([int(r["frames"]) for r in rows], [float(r["charts/episodic_reward_ma100"]) for r in rows])
     ax.set_xlabel("environment steps")
@@ -137,7 +129,7 @@ def fig_s1(run_dir: Path, out: Path) -> Path:
 def fig_s2(run_dir: Path, out: Path) -> Path:
     import matplotlib.pyplot as plt
 
-    rows = _rows(run_dir / "eval.csv")
+    rows = read_csv(run_dir / "eval.csv")
     f = [int(r["frames"]) for r in rows]
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(f, [float(r["det_return"]) for r in rows], marker=".", label="deterministic return")

@@ -69,3 +69,12 @@ def write_csv(path: str | os.PathLike, rows: list[dict]) -> None:
     w.writeheader()
     w.writerows(rows)
     atomic_write_text(path, out.getvalue())
+
+
+def read_csv(path: str | os.PathLike) -> list[dict]:
+    """The rows of a CSV that `write_csv` wrote, as dicts of strings; [] when there is none."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))

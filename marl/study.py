@@ -30,7 +30,6 @@ The study folder (``--out``, default ``studies/<timestamp>``):
 from __future__ import annotations
 
 import argparse
-import csv
 import ctypes
 import io
 import json
@@ -40,11 +39,12 @@ import statistics
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from marl.cli import ArgumentParser
-from marl.io import atomic_write_bytes, atomic_write_text, write_csv
+from marl.io import atomic_write_bytes, atomic_write_text, read_csv, write_csv
 
 if TYPE_CHECKING:
     from marl.train_config import TrainConfig
@@ -176,13 +176,6 @@ def _first(evals: list[dict], level: float):
     return next((int(e["frames"]) for e in evals if float(e["det_ratio_to_single"]) >= level), None)
 
 
-def _read_csv(path: Path) -> list[dict]:
-    if not path.is_file():
-        return []
-    with open(path) as f:
-        return list(csv.DictReader(f))
-
-
 def _lag(v):
     return ";".join(map(str, v)) if isinstance(v, list) else v
 
@@ -190,7 +183,7 @@ def _lag(v):
 def run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str = "") -> dict:
     """The study.csv row of one run, from what its folder holds."""
     ev = json.loads((run_dir / "evaluation.json").read_text()) if (run_dir / "evaluation.json").is_file() else {}
-    evals, metrics = _read_csv(run_dir / "eval.csv"), _read_csv(run_dir / "metrics.csv")
+    evals, metrics = read_csv(run_dir / "eval.csv"), read_csv(run_dir / "metrics.csv")
     prov = json.loads((run_dir / "provenance.json").read_text())["stretches"] if (run_dir / "provenance.json").is_file() else []
     best, final = ev.get("best", {}), ev.get("final", {})
     return {
@@ -215,17 +208,10 @@ def summarize(rows: list[dict]) -> list[dict]:
             "mode": key[0], "n_swimmers": key[1], "runs": len(group), "done": sum(r["status"] == "done" for r in group),
             "ratio_median": statistics.median(ratios) if ratios else None, "ratio_min": min(ratios, default=None),
             "ratio_max": max(ratios, default=None), "seeds_at_1.2": sum(x >= 1.2 for x in ratios),
-            "lags": " ".join(f"{lag}:{n}" for lag, n in sorted(_count(r["best_lag"] for r in group).items(), key=str)),
+            "lags": " ".join(f"{lag}:{n}" for lag, n in sorted(Counter(r["best_lag"] for r in group).items(), key=str)),
             "first_1.05_median": statistics.median(firsts) if firsts else None,
         })
     return out
-
-
-def _count(values) -> dict:
-    c: dict = {}
-    for v in values:
-        c[v] = c.get(v, 0) + 1
-    return c
 
 
 def provenance_note(rows: list[dict]) -> str:
@@ -263,7 +249,7 @@ def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]
             curves = []
             for name, cfg in names:
                 if (cfg.mode, cfg.n_swimmers) == (mode, n):
-                    ev = _read_csv(folder / "runs" / name / "eval.csv")
+                    ev = read_csv(folder / "runs" / name / "eval.csv")
                     if ev:
                         curves.append({int(e["frames"]): float(e["det_ratio_to_single"]) for e in ev})
             frames = sorted(set.intersection(*(set(c) for c in curves))) if curves else []
@@ -370,7 +356,7 @@ def _stop(signum, frame):
 
 
 def _complete(run_dir: Path, cfg: TrainConfig) -> bool:
-    metrics = _read_csv(run_dir / "metrics.csv")
+    metrics = read_csv(run_dir / "metrics.csv")
     return bool(metrics) and int(metrics[-1]["frames"]) >= cfg.total_steps
 
 
