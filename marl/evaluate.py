@@ -33,7 +33,7 @@ from marl.config import SwimmerConfig
 from marl.env import state_arms
 from marl.run_folder import find_checkpoint, load_policy
 from marl.strokes import lag_between, single_swimmer_speed
-from marl.torchrl_env import SwimmerEnv
+from marl.torchrl_env import SwimmerEnv, restart_history, stack_observations
 
 PAPER_GAP = 20.0
 
@@ -53,12 +53,14 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
     A loop of its own rather than `EnvBase.rollout`: it records the kernel's float64 gaps
     (the TensorDict holds them scaled, in float32) and restarts a finished system from the
     paper's start, where rollout's partial reset would draw a random one."""
-    env = SwimmerEnv(batch_size=batch, seed=seed, joint_action=(mode == "centralized"), **dataclasses.asdict(config))
+    base = SwimmerEnv(batch_size=batch, seed=seed, joint_action=(mode == "centralized"), **dataclasses.asdict(config))
+    # An actor with memory reads its swimmers' last observations (`marl.models.build`).
+    env = stack_observations(base, getattr(actor, "obs_frames", 1))
     n = config.n_swimmers
     start = paper_start(n)
-    td = env.reset_to(**start)
+    td = restart_history(env, base.reset_to(**start), None)
     rewards, disps, alive = [], [], []
-    gaps, arms = [env.gaps().copy()], [_arms(td, n)]
+    gaps, arms = [base.gaps().copy()], [_arms(td, n)]
     live = np.ones(batch, bool)
     ended = np.zeros(batch, bool)
     terminated = np.zeros(batch, bool)
@@ -72,7 +74,7 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
             rewards.append(np.where(live, out["reward"][:, 0].numpy(), 0.0))
             disps.append(out["displacement"].numpy() * live[:, None])
             alive.append(live.copy())
-            gaps.append(env.gaps().copy())
+            gaps.append(base.gaps().copy())
             arms.append(_arms(out, n))
             done = out["done"][:, 0].numpy()
             ended |= done & live
@@ -82,7 +84,8 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
                 break
             if done.any():
                 # Finished systems start over so the others can go on; `alive` masks them.
-                out = env.reset_to(**start, indices=np.flatnonzero(done))
+                idx = np.flatnonzero(done)
+                out = restart_history(env, base.reset_to(**start, indices=idx), idx)
             td = out
     return {
         "reward": np.array(rewards),

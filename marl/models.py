@@ -8,6 +8,13 @@
 - ``ippo``: per-swimmer actors as in ctde and per-swimmer critics on their own observation.
 
 Hidden layers are the paper's 128, 128, 64 with tanh unless the config says otherwise.
+Options of the decentralized modes, the pieces of the MAPPO recipe (Yu et al. 2022):
+``share_actor`` (one actor network for every swimmer, a one-hot swimmer index appended to
+its observation), ``critic_input="state+obs"`` (ctde: the agent-specific global state, the
+joint state with the swimmer's own observation and index, through one critic network) and
+``value_norm`` (any mode: the critic predicts returns normalized by their running mean and
+standard deviation, `ValueNorm`). ``obs_frames`` > 1 is the length of a swimmer's stacked
+observation (its last k observations, TorchRL's `CatFrames`; the newest last).
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ from marl.env import AGENT_OBS_DIM, OBS_GAP_COLUMNS, state_dim, state_gap_column
 from marl.torchrl_env import GROUP
 
 MODES = ("centralized", "ctde", "ippo")
+CRITIC_INPUTS = ("state", "state+obs")
 
 
 class GapFeatures(nn.Module):
@@ -52,6 +60,68 @@ class GapFeatures(nn.Module):
         return torch.cat([x, rbf.flatten(-2)], dim=-1)
 
 
+class SwimmerIndex(nn.Module):
+    """Appends a one-hot swimmer index to per-swimmer inputs: (..., N, D) -> (..., N, D + N),
+    so that one shared network can still act differently for the front and the rear swimmer."""
+
+    def __init__(self, n_agents: int):
+        super().__init__()
+        self.register_buffer("eye", torch.eye(n_agents))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([x, self.eye.expand(*x.shape[:-1], self.eye.shape[0])], dim=-1)
+
+
+class ValueNorm(nn.Module):
+    """MAPPO's value normalization (Yu et al. 2022, their ``ValueNorm``): the wrapped network
+    predicts returns in units of their running standard deviation about their running mean,
+    and this module hands out ``mean + std * net(x)``, the value in the reward's units, to
+    the advantage estimates and the loss. `update` moves the statistics toward a batch of
+    value targets (a debiased exponential average, beta = 0.99999 per update as theirs);
+    the trainer then weighs the critic loss by 1 / var, so that the loss is theirs: the
+    squared error of the normalized prediction against the normalized target."""
+
+    def __init__(self, net: nn.Module, beta: float = 0.99999, var_floor: float = 1e-2):
+        super().__init__()
+        self.net, self.beta, self.var_floor = net, beta, var_floor
+        self.register_buffer("running_mean", torch.zeros(()))
+        self.register_buffer("running_mean_sq", torch.zeros(()))
+        self.register_buffer("debiasing", torch.zeros(()))
+        self.register_buffer("mean", torch.zeros(()))
+        self.register_buffer("std", torch.ones(()))
+
+    @torch.no_grad()
+    def update(self, targets: torch.Tensor) -> None:
+        t = targets.detach().double()
+        b = self.beta
+        self.running_mean.mul_(b).add_((1 - b) * t.mean().float())
+        self.running_mean_sq.mul_(b).add_((1 - b) * (t * t).mean().float())
+        self.debiasing.mul_(b).add_(1 - b)
+        mean = self.running_mean / self.debiasing
+        var = (self.running_mean_sq / self.debiasing - mean * mean).clamp(min=self.var_floor)
+        self.mean.copy_(mean)
+        self.std.copy_(var.sqrt())
+
+    def forward(self, *x: torch.Tensor) -> torch.Tensor:
+        return self.mean + self.std * self.net(*x)
+
+
+class _AgentSpecificState(nn.Module):
+    """The critic input of MAPPO's agent-specific global state: swimmer k's row is the joint
+    state, k's own observation and k's one-hot index, (state (..., S), obs (..., N, D)) ->
+    (..., N, S + D + N), read by one network shared by the swimmers."""
+
+    def __init__(self, state_enc: nn.Module, obs_enc: nn.Module, net: nn.Module, n_agents: int):
+        super().__init__()
+        self.state_enc, self.obs_enc, self.index, self.net = state_enc, obs_enc, SwimmerIndex(n_agents), net
+        self.n_agents = n_agents
+
+    def forward(self, state: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        s = self.state_enc(state)
+        s = s.unsqueeze(-2).expand(*s.shape[:-1], self.n_agents, s.shape[-1])
+        return self.net(self.index(torch.cat([s, self.obs_enc(obs)], dim=-1)))
+
+
 class _SharedValue(nn.Module):
     """A value of the joint state handed to every swimmer: (..., S) -> (..., N, 1).
 
@@ -77,18 +147,24 @@ def _encoder(kind: str, gap_columns: list[int], d_lower: float, d_upper: float) 
     raise ValueError(f"obs_encoding must be 'raw' or 'rbf', got {kind!r}")
 
 
-def _per_swimmer(encoder: nn.Module, obs_dim: int, n_out: int, n: int, cells: list[int]) -> nn.Module:
-    """An encoder and a decentralized MultiAgentMLP with one set of parameters per swimmer."""
-    mlp = MultiAgentMLP(
-        n_agent_inputs=obs_dim,
+def _agents_mlp(n_in: int, n_out: int, n: int, cells: list[int], share: bool) -> MultiAgentMLP:
+    return MultiAgentMLP(
+        n_agent_inputs=n_in,
         n_agent_outputs=n_out,
         n_agents=n,
         centralized=False,
-        share_params=False,
+        share_params=share,
         num_cells=cells,
         activation_class=nn.Tanh,
     )
-    return nn.Sequential(encoder, mlp)
+
+
+def _per_swimmer(encoder: nn.Module, obs_dim: int, n_out: int, n: int, cells: list[int], share: bool = False) -> nn.Module:
+    """An encoder and a decentralized MultiAgentMLP: one set of parameters per swimmer, or
+    one set for all (`share`) reading the swimmer's one-hot index besides its observation."""
+    if share:
+        return nn.Sequential(encoder, SwimmerIndex(n), _agents_mlp(obs_dim + n, n_out, n, cells, True))
+    return nn.Sequential(encoder, _agents_mlp(obs_dim, n_out, n, cells, False))
 
 
 def _joint(encoder: nn.Module, n_in: int, n_out: int, cells: list[int]) -> nn.Module:
@@ -96,16 +172,35 @@ def _joint(encoder: nn.Module, n_in: int, n_out: int, cells: list[int]) -> nn.Mo
     return nn.Sequential(encoder, MLP(in_features=n_in, out_features=n_out, num_cells=cells, activation_class=nn.Tanh))
 
 
-def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str, d_lower: float, d_upper: float, agent_obs_dim: int = AGENT_OBS_DIM):
+def build_for(cfg, sc):
+    """`build` with the settings of a `TrainConfig` and its `SwimmerConfig`."""
+    return build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper, sc.agent_obs_dim,
+                 obs_frames=cfg.obs_frames, share_actor=cfg.share_actor, critic_input=cfg.critic_input, value_norm=cfg.value_norm)
+
+
+def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str, d_lower: float, d_upper: float, agent_obs_dim: int = AGENT_OBS_DIM,
+          obs_frames: int = 1, share_actor: bool = False, critic_input: str = "state", value_norm: bool = False):
     """Returns (actor, critic): a `ProbabilisticActor` and a value `TensorDictModule`.
-    `agent_obs_dim` is the length of a swimmer's observation (its gaps are columns 2, 3)."""
+    `agent_obs_dim` is the length of one observation of a swimmer (its gaps are columns 2,
+    3); the actors read `obs_frames` of them stacked."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if critic_input not in CRITIC_INPUTS:
+        raise ValueError(f"critic_input must be one of {CRITIC_INPUTS}, got {critic_input!r}")
+    if critic_input != "state" and mode != "ctde":
+        raise ValueError(f"critic_input={critic_input!r} is a ctde critic; mode {mode!r} has its own critic input")
+    if share_actor and mode == "centralized":
+        raise ValueError("share_actor applies to the per-swimmer actors of ctde and ippo, not to the centralized agent")
+    if obs_frames != 1 and mode == "centralized":
+        raise ValueError("obs_frames stacks the swimmers' observations of ctde and ippo; the centralized agent reads the joint state")
     n = n_swimmers
     n_state = state_dim(n)
     cells = list(hidden)
     state_gaps = state_gap_columns(n)
-    obs_gaps = OBS_GAP_COLUMNS
+    # The newest frame's gaps (CatFrames puts the newest observation last).
+    obs_gaps = [c + (obs_frames - 1) * agent_obs_dim for c in OBS_GAP_COLUMNS]
+    agent_obs_dim = agent_obs_dim * obs_frames
+    norm = ValueNorm if value_norm else (lambda net: net)
     # The agent observations of the actors (and ippo critics).
     agent_enc, agent_extra = _encoder(obs_encoding, obs_gaps, d_lower, d_upper)
     state_enc, state_extra = _encoder(obs_encoding, state_gaps, d_lower, d_upper)
@@ -120,7 +215,7 @@ def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str
             return_log_prob=True,
         )
     else:
-        net = _per_swimmer(agent_enc, agent_obs_dim + agent_extra, 3, n, cells)
+        net = _per_swimmer(agent_enc, agent_obs_dim + agent_extra, 3, n, cells, share_actor)
         actor_module = TensorDictModule(net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "logits")])
         actor = ProbabilisticActor(
             actor_module,
@@ -131,11 +226,21 @@ def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str
             log_prob_key=(GROUP, "action_log_prob"),
         )
     if mode == "centralized":
-        critic = ValueOperator(_joint(state_enc, n_state + state_extra, 1, cells), in_keys=["state"])
+        critic = ValueOperator(norm(_joint(state_enc, n_state + state_extra, 1, cells)), in_keys=["state"])
+    elif mode == "ctde" and critic_input == "state+obs":
+        mlp = _agents_mlp(n_state + state_extra + agent_obs_dim + agent_extra + n, 1, n, cells, True)
+        net = norm(_AgentSpecificState(state_enc, agent_enc, mlp, n))
+        critic = TensorDictModule(net, in_keys=["state", (GROUP, "observation")], out_keys=[(GROUP, "state_value")])
     elif mode == "ctde":
-        net = _SharedValue(_joint(state_enc, n_state + state_extra, 1, cells), n)
+        net = _SharedValue(norm(_joint(state_enc, n_state + state_extra, 1, cells)), n)
         critic = TensorDictModule(net, in_keys=["state"], out_keys=[(GROUP, "state_value")])
     else:
-        net = _per_swimmer(agent_enc, agent_obs_dim + agent_extra, 1, n, cells)
+        net = norm(_per_swimmer(agent_enc, agent_obs_dim + agent_extra, 1, n, cells))
         critic = TensorDictModule(net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")])
+    actor.obs_frames = obs_frames  # what `marl.evaluate` and `marl.policy` stack for it
     return actor, critic
+
+
+def value_norm_of(critic: nn.Module) -> ValueNorm | None:
+    """The critic's `ValueNorm`, or None when it predicts returns as they are."""
+    return next((m for m in critic.modules() if isinstance(m, ValueNorm)), None)

@@ -16,7 +16,9 @@ In the decentralized modes (ctde, ippo) swimmer k's action is computed from swim
 observation only (its actor has its own parameters and sees nothing else); the centralized
 mode (the paper's agent) needs the joint state and picks a joint action, which `act` splits
 into the swimmers' codes. ``reset()`` clears whatever the policy remembers of the episode
-(the actors trained here are memoryless, so today it has nothing to clear; call it anyway).
+(an actor trained with ``--obs-frames k`` reads each swimmer's last k observations, which
+the policy keeps per swimmer; at an episode's start they are its first observation repeated,
+as TorchRL's `CatFrames` pads them in training).
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ class Policy:
         # TensorDict wrapping: a step of a plain loop costs a tenth of the wrapped one's).
         self._logits = actor.module[0].module
         self.agents = [f"swimmer_{k}" for k in range(self.n_swimmers)]
+        self.frames = int(getattr(actor, "obs_frames", 1))
+        self._history: np.ndarray | None = None  # (N, frames, obs), the newest last
 
     def env_config(self) -> dict:
         """Keyword arguments of `marl.env.parallel_env` for the task the run trained on."""
@@ -50,6 +54,7 @@ class Policy:
 
     def reset(self) -> None:
         """Starts a new episode: forgets what the policy remembers of the last one."""
+        self._history = None
 
     def act(self, observations: dict, state=None) -> dict:
         """Each swimmer's action code (0 idle, 1 / 2 toggle arm 1 / 2) from the env's
@@ -62,8 +67,19 @@ class Policy:
             codes = joint.decode(np.int64(j), self.n_swimmers)
         else:
             # (N, obs): row k goes through swimmer k's own network only.
-            codes = self._choose(np.stack([_vector(self._get(observations, a), (self.config.agent_obs_dim,), a) for a in self.agents]))
+            obs = np.stack([_vector(self._get(observations, a), (self.config.agent_obs_dim,), a) for a in self.agents])
+            codes = self._choose(self._remember(obs))
         return {a: int(codes[k]) for k, a in enumerate(self.agents)}
+
+    def _remember(self, obs: np.ndarray) -> np.ndarray:
+        """(N, obs) -> (N, frames x obs): each swimmer's own last observations, oldest first."""
+        if self.frames == 1:
+            return obs
+        if self._history is None:
+            self._history = np.repeat(obs[:, None], self.frames, axis=1)
+        else:
+            self._history = np.concatenate([self._history[:, 1:], obs[:, None]], axis=1)
+        return self._history.reshape(len(obs), -1)
 
     @torch.no_grad()
     def _choose(self, x: np.ndarray) -> np.ndarray:

@@ -84,7 +84,7 @@ def load_policy(path: Path):
     ck = load_checkpoint(path)
     cfg = config_from_dict(ck["config"])
     sc = swimmer_config(cfg)
-    actor, _ = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper, sc.agent_obs_dim)
+    actor, _ = models.build_for(cfg, sc)
     actor.load_state_dict(ck["actor"])
     actor.eval()
     return actor, cfg.mode, sc

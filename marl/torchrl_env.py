@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
+from torchrl.envs import CatFrames, EnvBase, TransformedEnv
 
 from marl import joint
 from marl.config import SwimmerConfig
@@ -236,6 +236,30 @@ class SwimmerEnv(EnvBase):
     def positions(self) -> np.ndarray:
         """Current sphere positions (B, N, 3, 3) float64."""
         return self._kernel.positions()
+
+
+def stack_observations(env: EnvBase, frames: int) -> EnvBase:
+    """The env with each swimmer's observation replaced by its last `frames` observations
+    concatenated, oldest first (TorchRL's `CatFrames`; at an episode's start the history is
+    its first observation repeated): ``("swimmer", "observation")`` becomes [B, N, frames x
+    obs]. One frame returns `env` itself."""
+    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+        raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
+    if frames == 1:
+        return env
+    return TransformedEnv(env, CatFrames(N=frames, dim=-1, in_keys=[(GROUP, "observation")], reset_key="_reset"))
+
+
+def restart_history(env: EnvBase, td: TensorDictBase, indices) -> TensorDictBase:
+    """After `SwimmerEnv.reset_to` on the base of a `stack_observations` env, which bypasses
+    its transforms: restarts the observation history of the systems `indices` from their new
+    observation and returns `td` with the stacked observations."""
+    if not isinstance(env, TransformedEnv):
+        return td
+    B = env.batch_size[0]
+    mask = torch.zeros(B, 1, dtype=torch.bool)
+    mask[torch.as_tensor(env.base_env._indices(indices), dtype=torch.long)] = True
+    return env.transform._reset(TensorDict({"_reset": mask}, batch_size=env.batch_size), td)
 
 
 def _check_seed(seed) -> int:

@@ -42,7 +42,7 @@ from marl.io import atomic_write_text, remove_stale_temps
 from marl.ppo import EpisodeTracker, build_loss, load_optimizer_state, make_estimator, make_gradient_step, make_optimizer, make_schedule, policy_entropy
 from marl.run_folder import load_checkpoint, record_provenance, save_checkpoint, write_csv
 from marl.shaping import PotentialShaping
-from marl.torchrl_env import SwimmerEnv
+from marl.torchrl_env import SwimmerEnv, stack_observations
 from marl.train_config import TrainConfig, parse_args, swimmer_config
 
 
@@ -77,10 +77,12 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         env = TransformedEnv(env, PotentialShaping(cfg.shaping_coef, cfg.gamma, cfg.n_swimmers))
     if cfg.reward_scale != 1.0:
         env = TransformedEnv(env, RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
-    actor, critic = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper, sc.agent_obs_dim)
+    env = stack_observations(env, cfg.obs_frames)
+    actor, critic = models.build_for(cfg, sc)
     actor, critic = actor.to(device), critic.to(device)
     loss = build_loss(cfg, actor, critic).to(device)
     estimate = make_estimator(loss, cfg)
+    value_norm = models.value_norm_of(critic)
     params = list(loss.parameters())
     # The loss reads these from a minibatch once advantages are in (no "next" entries).
     ks = loss.tensor_keys
@@ -135,6 +137,11 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             lr = schedule.base_lrs[0] * schedule.lr_lambdas[0](schedule.last_epoch)
             with torch.no_grad():
                 estimate(data)
+            if value_norm is not None:
+                # MAPPO's order: the statistics move to this batch's targets, then the critic
+                # learns them in the new units (its loss weighed by 1 / var, `ValueNorm`).
+                value_norm.update(data.get(ks.value_target))
+                loss.critic_coeff.fill_(cfg.vf_coef / float(value_norm.std) ** 2)
             # Only what the loss reads travels into the minibatches.
             flat = data.reshape(-1).select(*minibatch_keys, strict=False)
             stats = []

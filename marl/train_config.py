@@ -99,6 +99,20 @@ class TrainConfig:
     seeds), without it ctde stays on the plateau or swims in phase (docs/RESULTS.md). The
     centralized agent reads the joint state, which holds every arm anyway: it learns the same
     either way."""
+    obs_frames: int = 1
+    """ctde / ippo: each swimmer's actor (and ippo critic) reads its last k observations,
+    stacked by TorchRL's CatFrames (padded at an episode's start with its first one); 1 is
+    memoryless. A resumed run restarts the histories at the resume."""
+    share_actor: bool = False
+    """ctde / ippo: one actor network for every swimmer, which also reads a one-hot swimmer
+    index (MAPPO's parameter sharing); off: each swimmer its own network."""
+    critic_input: str = "state"
+    """ctde's critic: state (the joint state, one value for the team) or state+obs (MAPPO's
+    agent-specific global state: the joint state, the swimmer's own observation and index,
+    one network shared by the swimmers)."""
+    value_norm: bool = False
+    """The critic predicts returns normalized by their running mean and standard deviation
+    (MAPPO's ValueNorm, `marl.models.ValueNorm`)."""
     eval_every: int = 200_000
     """Environment steps between evaluations (the paper: 2e5)."""
     eval_steps: int = 4096
@@ -216,7 +230,7 @@ def validate(cfg: TrainConfig) -> None:
     """Raises ValueError naming the first bad setting."""
     if cfg.mode not in models.MODES:
         raise ValueError(f"--mode must be one of {list(models.MODES)}, got {cfg.mode!r}")
-    for name in ("total_steps", "steps_per_update", "minibatch_size", "epochs", "n_envs", "n_swimmers", "eval_every", "eval_steps", "eval_episodes", "train_episode_steps", "threads"):
+    for name in ("total_steps", "steps_per_update", "minibatch_size", "epochs", "n_envs", "n_swimmers", "obs_frames", "eval_every", "eval_steps", "eval_episodes", "train_episode_steps", "threads"):
         v = getattr(cfg, name)
         if not isinstance(v, int) or v < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {v!r}")
@@ -246,6 +260,16 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"--lr-schedule must be 'constant' or 'linear', got {cfg.lr_schedule!r}")
     if not isinstance(cfg.compile, bool):
         raise ValueError(f"--compile must be true or false, got {cfg.compile!r}")
+    if cfg.critic_input not in models.CRITIC_INPUTS:
+        raise ValueError(f"--critic-input must be one of {list(models.CRITIC_INPUTS)}, got {cfg.critic_input!r}")
+    if cfg.critic_input != "state" and cfg.mode != "ctde":
+        raise ValueError(f"--critic-input {cfg.critic_input} sets ctde's critic; --mode {cfg.mode} has its own")
+    if cfg.mode == "centralized" and (cfg.share_actor or cfg.obs_frames != 1):
+        flag = "--share-actor" if cfg.share_actor else f"--obs-frames {cfg.obs_frames}"
+        raise ValueError(f"{flag} applies to the per-swimmer actors of ctde and ippo; --mode centralized reads the joint state")
+    for name in ("share_actor", "value_norm", "sense_neighbour_arms"):
+        if not isinstance(getattr(cfg, name), bool):
+            raise ValueError(f"--{name.replace('_', '-')} must be true or false, got {getattr(cfg, name)!r}")
     if cfg.obs_encoding not in ("raw", "rbf"):
         raise ValueError(f"--obs-encoding must be 'raw' or 'rbf', got {cfg.obs_encoding!r}")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
