@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import CatFrames, EnvBase, TransformedEnv
+from torchrl.envs import CatFrames, Compose, EnvBase, TransformedEnv
 
 from marl import joint
 from marl.config import SwimmerConfig
@@ -247,7 +247,11 @@ def stack_observations(env: EnvBase, frames: int) -> EnvBase:
         raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
     if frames == 1:
         return env
-    return TransformedEnv(env, CatFrames(N=frames, dim=-1, in_keys=[(GROUP, "observation")], reset_key="_reset"))
+    cat = CatFrames(N=frames, dim=-1, in_keys=[(GROUP, "observation")], reset_key="_reset")
+    if isinstance(env, TransformedEnv):  # one TransformedEnv with the transforms in turn
+        env.append_transform(cat)
+        return env
+    return TransformedEnv(env, cat)
 
 
 def restart_history(env: EnvBase, td: TensorDictBase, indices) -> TensorDictBase:
@@ -259,7 +263,12 @@ def restart_history(env: EnvBase, td: TensorDictBase, indices) -> TensorDictBase
     B = env.batch_size[0]
     mask = torch.zeros(B, 1, dtype=torch.bool)
     mask[torch.as_tensor(env.base_env._indices(indices), dtype=torch.long)] = True
-    return env.transform._reset(TensorDict({"_reset": mask}, batch_size=env.batch_size), td)
+    reset = TensorDict({"_reset": mask}, batch_size=env.batch_size)
+    transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]
+    for t in transforms:
+        if isinstance(t, CatFrames):
+            td = t._reset(reset, td)
+    return td
 
 
 def _check_seed(seed) -> int:

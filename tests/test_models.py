@@ -1,5 +1,6 @@
 """The networks' input features."""
 
+import pytest
 import torch
 
 from marl import models
@@ -29,3 +30,60 @@ def test_gap_features_are_gaussians_and_never_subnormal():
     # Without the cutoff this range of gaps does reach the subnormals: the test can fail.
     plain = torch.exp(-0.5 * z.float() ** 2)
     assert torch.any((plain != 0) & (plain < tiny))
+
+
+def test_value_norm_is_mappos_debiased_running_statistics():
+    """`ValueNorm`'s mean and std are the debiased exponential averages of the targets' first
+    two moments (beta per update), its output mean + std * net(x), and the critic loss weighed
+    by 1 / var is the squared error in normalized units (MAPPO's)."""
+    net = torch.nn.Linear(3, 1)
+    vn = models.ValueNorm(net, beta=0.9)
+    gen = torch.Generator().manual_seed(0)
+    m1 = m2 = w = 0.0
+    for i in range(5):
+        t = 4.0 + 3.0 * torch.randn(1000, generator=gen) + i
+        vn.update(t)
+        m1, m2, w = 0.9 * m1 + 0.1 * float(t.double().mean()), 0.9 * m2 + 0.1 * float((t.double() ** 2).mean()), 0.9 * w + 0.1
+    mean, var = m1 / w, m2 / w - (m1 / w) ** 2
+    assert float(vn.mean) == pytest.approx(mean, rel=1e-5) and float(vn.std) == pytest.approx(var**0.5, rel=1e-5)
+    assert 5.0 < mean < 7.0 and 2.5 < var**0.5 < 4.0  # near the draws' own (mean 6, std ~3.2)
+    x = torch.randn(7, 3, generator=gen)
+    torch.testing.assert_close(vn(x), vn.mean + vn.std * net(x))
+    target = torch.randn(7, 1, generator=gen) * 3 + 6
+    weighed = ((vn(x) - target) ** 2) / vn.std**2
+    torch.testing.assert_close(weighed, (net(x) - (target - vn.mean) / vn.std) ** 2)
+    # A constant target cannot drive the std to 0: its variance is floored.
+    flat = models.ValueNorm(net)
+    flat.update(torch.full((10,), 2.0))
+    assert float(flat.std) == pytest.approx(0.1) and float(flat.mean) == pytest.approx(2.0)
+
+
+def test_mappo_options_share_the_actor_and_give_each_swimmer_its_own_value():
+    """share_actor: one parameter set for every swimmer, told apart by the swimmer index;
+    critic_input="state+obs": one network whose value differs between the swimmers; both
+    still decentralized in execution (a row's logits read only that swimmer's observation)."""
+    kw = dict(hidden=(16, 16), obs_encoding="rbf", d_lower=5.0, d_upper=70.0, agent_obs_dim=4)
+    own, _ = models.build("ctde", 2, **kw, obs_frames=3)
+    shared, critic = models.build("ctde", 2, **kw, share_actor=True, critic_input="state+obs", value_norm=True, obs_frames=3)
+    n_own = sum(p.numel() for p in own.parameters())
+    n_shared = sum(p.numel() for p in shared.parameters())
+    assert n_shared < 0.6 * n_own  # one MLP (with 2 more inputs, the index) instead of two
+    net = shared.module[0].module
+    obs = torch.rand(5, 2, 12)
+    same = obs.clone()
+    same[:, 1] = obs[:, 0]  # both swimmers observe the same: the index still tells them apart
+    logits = net(same)
+    assert not torch.allclose(logits[:, 0], logits[:, 1])
+    other = obs.clone()
+    other[:, 1] = torch.rand(5, 12)
+    torch.testing.assert_close(net(other)[:, 0], net(obs)[:, 0])
+    from tensordict import TensorDict
+
+    td = TensorDict({"state": torch.rand(5, 5), ("swimmer", "observation"): obs}, batch_size=[5])
+    v = critic(td)["swimmer", "state_value"]
+    assert v.shape == (5, 2, 1) and not torch.allclose(v[:, 0], v[:, 1])
+    assert models.value_norm_of(critic) is not None and models.value_norm_of(own) is None
+    with pytest.raises(ValueError, match="state\\+obs"):
+        models.build("ippo", 2, **kw, critic_input="state+obs")
+    with pytest.raises(ValueError, match="centralized"):
+        models.build("centralized", 2, **kw, share_actor=True)

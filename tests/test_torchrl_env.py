@@ -9,7 +9,7 @@ from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 from torchrl.envs.utils import check_env_specs
 
 from marl.env import parallel_env
-from marl.torchrl_env import SwimmerEnv
+from marl.torchrl_env import SwimmerEnv, restart_history, stack_observations
 from test_env import closing_actions
 
 
@@ -35,6 +35,50 @@ def test_keys_and_partial_resets():
     assert not reset["done"].any()
     assert env.gaps()[1, 0] == gaps_before[1, 0], "only finished systems are reset"
     assert env.gaps()[0, 0] != gaps_before[0, 0]
+
+
+def test_stacked_observations_follow_each_system_through_partial_resets():
+    """stack_observations (TorchRL's CatFrames): each swimmer's last k observations, oldest
+    first, its first observation repeated after a reset, restarted only where a system was
+    reset, by the env's own reset or by `reset_to` with `restart_history`."""
+    k, B = 3, 3
+    base = SwimmerEnv(batch_size=B, seed=4)
+    env = stack_observations(base, k)
+    assert env.observation_spec["swimmer", "observation"].shape == (B, 2, 4 * k)
+    frames = lambda td: td["swimmer", "observation"].reshape(B, 2, k, 4)
+    f = frames(env.reset())
+    assert all(torch.equal(f[:, :, j], f[:, :, 0]) for j in range(k))
+    td = restart_history(env, base.reset_to(gaps=[20.0]), None)  # far from contact for the random strokes
+    f = frames(td)
+    assert all(torch.equal(f[:, :, j], f[:, :, 0]) for j in range(k))
+    seen = [f[:, :, -1]] * k  # the padding: the first observation
+    gen = torch.Generator().manual_seed(1)
+    for _ in range(4):
+        td["swimmer", "action"] = torch.randint(0, 3, (B, 2), generator=gen)
+        td = env.step(td)["next"]
+        seen.append(frames(td)[:, :, -1])
+        torch.testing.assert_close(frames(td), torch.stack(seen[-k:], dim=2))
+    # Systems 0 and 2 end in contact (as in test_keys_and_partial_resets), 1 goes on; the
+    # collector's step_and_maybe_reset resets the finished ones.
+    td = restart_history(env, base.reset_to(gaps=[5.2], extended=[[True, False], [True, True]]), None)
+    for _ in range(2):  # system 1 idles, its history still moves on
+        td["swimmer", "action"] = torch.zeros(B, 2, dtype=torch.long)
+        td = env.step(td)["next"]
+    before = frames(td).clone()
+    td["swimmer", "action"] = torch.tensor([[2, 0], [0, 0], [2, 0]])
+    td, after_td = env.step_and_maybe_reset(td)
+    assert td["next", "done"].squeeze(-1).tolist() == [True, False, True]
+    after = frames(after_td)
+    torch.testing.assert_close(after[1], torch.cat([before[1, :, 1:], frames(td["next"])[1, :, -1:]], dim=1))
+    for i in (0, 2):  # a new episode: its first observation, repeated
+        assert all(torch.equal(after[i, :, j], after[i, :, -1]) for j in range(k))
+        assert not torch.equal(after[i], frames(td["next"])[i])
+    out = restart_history(env, base.reset_to(gaps=[12.0], extended=[[True, True], [True, True]], indices=[1]), [1])
+    assert all(torch.equal(frames(out)[1, :, j], frames(out)[1, :, -1]) for j in range(k))
+    torch.testing.assert_close(frames(out)[0], after[0])  # untouched by the restart of system 1
+    assert stack_observations(base, 1) is base
+    with pytest.raises(ValueError, match="frames must be an integer >= 1, got 0"):
+        stack_observations(base, 0)
 
 
 def test_pettingzoo_wrapper_returns_a_changing_state():

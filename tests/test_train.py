@@ -47,9 +47,11 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, mode, run_main):
     assert ev["ratio_to_single"] == pytest.approx(ev["mean_displacement_per_step"] / ev["single_displacement_per_step"])
 
 
-def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path, run_main):
+@pytest.mark.parametrize("extra", [[], ["--mode", "ctde", "--share-actor", "true", "--critic-input", "state+obs", "--value-norm", "true"]])
+def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path, run_main, extra):
+    """Also with MAPPO's options: the value normalization's statistics resume with the critic."""
     straight, split = tmp_path / "straight", tmp_path / "split"
-    const = ["--lr-schedule", "constant"]  # a changed --total-steps would move the linear one
+    const = ["--lr-schedule", "constant", *extra]  # a changed --total-steps would move the linear one
     run_main("marl.train", "--total-steps", "4096", "--seed", "3", "--out", str(straight), *TINY, *const)
     run_main("marl.train", "--total-steps", "2048", "--seed", "3", "--out", str(split), *TINY, *const)
     half = torch.load(split / "last.pt", weights_only=False)
@@ -250,6 +252,12 @@ def test_value_targets_and_advantages_can_use_their_own_lambdas():
         (["--compile", "maybe"], "maybe"),
         (["--lr-schedule", "cosine"], "cosine"),
         (["--value-lambda", "0"], "value-lambda"),
+        (["--obs-frames", "0"], "obs-frames"),
+        (["--mode", "ctde", "--critic-input", "obs"], "'obs'"),
+        (["--mode", "ippo", "--critic-input", "state+obs"], "--mode ippo"),
+        (["--share-actor", "true"], "--mode centralized"),
+        (["--obs-frames", "4"], "--mode centralized"),
+        (["--value-norm", "perhaps"], "perhaps"),
     ],
 )
 def test_bad_arguments_are_refused_clearly(tmp_path, args, needle, run_main):
