@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from marl import joint, models  # noqa: E402
 from marl.joint import arm_config, config_arms  # noqa: E402
 from marl.evaluate import detect_stages, paper_start  # noqa: E402
-from marl.torchrl_env import GROUP, SwimmerEnv  # noqa: E402
+from marl.torchrl_env import GROUP, SwimmerEnv, restart_history, stack_observations  # noqa: E402
 from marl.run_folder import load_checkpoint  # noqa: E402
 from marl.train_config import config_from_dict, swimmer_config  # noqa: E402
 
@@ -81,7 +81,7 @@ def load(path: Path):
     if cfg.n_swimmers != 2:
         raise ValueError(f"this diagnostic is for runs of two swimmers, got n_swimmers {cfg.n_swimmers}")
     sc = swimmer_config(cfg)
-    actor, critic = models.build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper, sc.agent_obs_dim)
+    actor, critic = models.build_for(cfg, sc)
     actor.load_state_dict(ck["actor"])
     has_critic = "critic" in ck and cfg.mode != "ippo"  # ippo's critics see observations, not the state
     if has_critic:
@@ -90,12 +90,15 @@ def load(path: Path):
 
 
 def replay(actor, mode: str, sc, steps: int):
-    """Deterministic replay from the paper's start: configs, gaps, states (T+1), actions
-    (rows of `action_codes(mode)`), rewards (T)."""
-    env = SwimmerEnv(batch_size=1, seed=0, joint_action=(mode == "centralized"), **dataclasses.asdict(sc))
+    """Deterministic replay from the paper's start: configs, gaps, inputs (T+1: what the
+    critic reads, the joint state and the swimmers' observations), actions (rows of
+    `action_codes(mode)`), rewards (T)."""
+    base = SwimmerEnv(batch_size=1, seed=0, joint_action=(mode == "centralized"), **dataclasses.asdict(sc))
+    env = stack_observations(base, actor.obs_frames)
     rows = {tuple(c): i for i, c in enumerate(action_codes(mode))}
-    td = env.reset_to(**paper_start(2))
-    states, actions, rewards, gaps = [td["state"][0].clone()], [], [], [float(env.gaps()[0, 0])]
+    td = restart_history(env, base.reset_to(**paper_start(2)), None)
+    keep = lambda td: td.select("state", (GROUP, "observation"))[0].clone()
+    states, actions, rewards, gaps = [keep(td)], [], [], [float(base.gaps()[0, 0])]
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(steps):
             td = actor(td)
@@ -105,20 +108,23 @@ def replay(actor, mode: str, sc, steps: int):
                 actions.append(rows[tuple(int(a) for a in td[GROUP, "action"][0])])
             out = env.step(td)["next"]
             rewards.append(float(out["reward"][0, 0]))
-            states.append(out["state"][0].clone())
-            gaps.append(float(env.gaps()[0, 0]))
+            states.append(keep(out))
+            gaps.append(float(base.gaps()[0, 0]))
             if bool(out["done"][0, 0]):
                 break
             td = out
     states = torch.stack(states)
-    configs = arm_config((states[:, :4].numpy() > 0.5).reshape(-1, 2, 2))
+    configs = arm_config((states["state"][:, :4].numpy() > 0.5).reshape(-1, 2, 2))
     return configs, np.array(gaps), states, np.array(actions), np.array(rewards)
 
 
-def state_value(critic, states: torch.Tensor) -> np.ndarray:
-    """The critic's value of joint states (T, S) -> (T,) (ctde's is shared by both swimmers)."""
-    v = critic.module(states)
-    return (v[..., 0, 0] if v.dim() == 3 else v[..., 0]).numpy().astype(float)
+def state_value(critic, states) -> np.ndarray:
+    """The critic's value of the replay's inputs (T,) (ctde's: the front swimmer's, which
+    with the joint state alone is every swimmer's)."""
+    with torch.no_grad():
+        out = critic(states.clone())
+    v = out.get((GROUP, "state_value"), None)
+    return (out["state_value"][..., 0] if v is None else v[..., 0, 0]).numpy().astype(float)
 
 
 def main(argv=None) -> int:
@@ -150,7 +156,7 @@ def main(argv=None) -> int:
     best = Q.max(axis=1)
     regret = best - Q[np.arange(T), actions]
     greedy = regret <= 1e-9 * np.maximum(1.0, np.abs(best))
-    arms = (states[:, :4].numpy() > 0.5).reshape(-1, 2, 2)
+    arms = (states["state"][:, :4].numpy() > 0.5).reshape(-1, 2, 2)
     st = detect_stages(arms, gaps[:, None])
     switch = st["switch_step"] if st["switch_step"] is not None else T
     # The policy's own discounted return-to-go along the replay; the tail beyond the replay
@@ -181,8 +187,7 @@ def main(argv=None) -> int:
         "return_over_V_star": float(G[0] / vstar[0]),
     }
     if critic is not None:
-        with torch.no_grad():
-            v = state_value(critic, states) / cfg.reward_scale
+        v = state_value(critic, states) / cfg.reward_scale
         sl = slice(0, T - T // 4)  # return-to-go is exact enough away from the replay's end
         out["critic"] = {
             "start": float(v[0]),
@@ -190,11 +195,12 @@ def main(argv=None) -> int:
             "relative_error_vs_V_star": float(np.median(np.abs(v[sl] - vstar[sl]) / np.abs(vstar[sl]))),
         }
         # V(d) from every arm extended (config 15): the critic against V*.
-        env = SwimmerEnv(batch_size=len(PROFILE_GAPS), seed=0, joint_action=True, **dataclasses.asdict(sc))
+        # (A critic that reads observations sees each swimmer's as at an episode's start.)
+        base = SwimmerEnv(batch_size=len(PROFILE_GAPS), seed=0, joint_action=True, **dataclasses.asdict(sc))
         for i, d in enumerate(PROFILE_GAPS):
-            td = env.reset_to(gaps=[d], extended=[[True, True], [True, True]], indices=[i])  # every system's state
-        with torch.no_grad():
-            vp = state_value(critic, td["state"]) / cfg.reward_scale
+            td = base.reset_to(gaps=[d], extended=[[True, True], [True, True]], indices=[i])  # every system's state
+        td = restart_history(stack_observations(base, actor.obs_frames), td, None)
+        vp = state_value(critic, td.select("state", (GROUP, "observation"))) / cfg.reward_scale
         vs = interp_v(V, grid, np.full(len(PROFILE_GAPS), 15), np.array(PROFILE_GAPS))
         out["profile_all_extended"] = [
             {"gap": d, "critic": round(float(a), 3), "V_star": round(float(b), 3)} for d, a, b in zip(PROFILE_GAPS, vp, vs)

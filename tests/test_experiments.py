@@ -76,6 +76,13 @@ def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path, run_m
     res = json.loads(run("experiments/compare_exact.py", str(ctde), "--exact", str(npz), "--steps", "200").stdout)
     assert res["mode"] == "ctde" and 0 < res["steps"] <= 200 and res["return_over_V_star"] < 1.02
     assert {"start", "relative_error_vs_own_return", "relative_error_vs_V_star"} <= set(res["critic"])
+    # Memory and MAPPO's critic (which reads the stacked observations too).
+    mem = tmp_path / "memory"
+    run_main("marl.train", "--mode", "ctde", "--obs-frames", "3", "--critic-input", "state+obs", "--value-norm", "true",
+             "--total-steps", "1024", "--gamma", gamma, "--out", mem, *tiny)
+    res = json.loads(run("experiments/compare_exact.py", str(mem), "--exact", str(npz), "--steps", "200").stdout)
+    assert 0 < res["steps"] <= 200 and res["return_over_V_star"] < 1.02
+    assert all(np.isfinite(p["critic"]) for p in res["profile_all_extended"])
 
     np.savez(tmp_path / "other.npz", grid=grid, V=V, policy=ex["policy"], gamma=0.5)
     bad = run("experiments/compare_exact.py", str(out), "--exact", str(tmp_path / "other.npz"), check=False)
