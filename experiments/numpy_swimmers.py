@@ -18,7 +18,13 @@ step. Nothing here is shared with the Rust kernel.
 
 from __future__ import annotations
 
+import gymnasium
 import numpy as np
+from gymnasium import spaces
+
+
+class Contact(ValueError):
+    """A step that would bring two spheres within 2 radii (nothing moved)."""
 
 
 class NumpySwimmers:
@@ -89,9 +95,13 @@ class NumpySwimmers:
             k3 = f(t + h / 2, x1 + h / 2 * k2)
             k4 = f(t + h, x1 + h * k3)
             x1 = x1 + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        # (Contact is judged at the step's end only; the kernel also watches the substeps.)
+        old = self.x1, self.ext
         self.x1, self.ext = x1, end_ext
         if np.any(self.gaps() <= 2 * self.R):
-            raise ValueError(f"contact: a gap fell to {self.gaps().min():.3f} <= 2 radii")
+            gap = self.gaps().min()
+            self.x1, self.ext = old
+            raise Contact(f"contact: a gap would fall to {gap:.3f} <= 2 radii; nothing moved")
         return self.centroids() - c0
 
     def centroids(self) -> np.ndarray:
@@ -104,3 +114,58 @@ class NumpySwimmers:
         L = self._lengths(self.ext)
         front = self.x1 + L.sum(-1)
         return self.x1[:, 1:] - front[:, :-1]
+
+
+class NumpyJointEnv(gymnasium.Env):
+    """The paper's task (Eq. 4) on `NumpySwimmers`, as a Gymnasium env with joint actions: the
+    plain single-system env a researcher would hand to Stable-Baselines3. Same observation
+    (the joint state: every arm, 1 = extended, then every gap scaled to [0, 1]), the same
+    joint-action order (``j + 1`` in base 3, swimmer 0 the lowest digit), rewards, bounds and
+    resets as `marl.env.JointActionEnv`; the random resets draw from numpy's generator, not
+    the kernel's ChaCha8, so only explicit starts (``options``) replay the same episodes."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, n_swimmers: int = 2, substeps: int = 256, max_steps: int = 16384, d_lower: float = 5.0,
+                 d_soft: float = 6.0, d_upper: float = 70.0, r_soft: float = -0.3, r_terminate: float = -1.0,
+                 reset_gap_low: float = 6.0, reset_gap_high: float = 30.0):
+        self.n, self.substeps, self.max_steps = n_swimmers, substeps, max_steps
+        self.d_lower, self.d_soft, self.d_upper, self.r_soft, self.r_terminate = d_lower, d_soft, d_upper, r_soft, r_terminate
+        self.reset_gaps = (reset_gap_low, reset_gap_high)
+        self.action_space = spaces.Discrete(3**n_swimmers - 1)
+        self.observation_space = spaces.Box(0.0, 1.0, (3 * n_swimmers - 1,), np.float32)
+        self.sw = None
+
+    def _state(self) -> np.ndarray:
+        arms = self.sw.ext[0].reshape(-1).astype(np.float32)
+        g = np.clip((self.sw.gaps()[0] - self.d_lower) / (self.d_upper - self.d_lower), 0.0, 1.0).astype(np.float32)
+        return np.concatenate([arms, g])
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        options = options or {}
+        gaps, ext = options.get("gaps"), options.get("extended")
+        if gaps is None:
+            gaps = self.np_random.uniform(*self.reset_gaps, self.n - 1)
+        if ext is None:
+            ext = self.np_random.random((self.n, 2)) < 0.5
+        self.sw = NumpySwimmers(np.asarray(gaps, float)[None], np.asarray(ext, bool)[None], substeps=self.substeps)
+        self.t = 0
+        return self._state(), {}
+
+    def step(self, action):
+        j = int(action) + 1
+        codes = np.array([[(j // 3**k) % 3 for k in range(self.n)]])
+        self.t += 1
+        try:
+            disp = self.sw.step(codes)[0]
+        except Contact:  # a collision: the swimmers stay where they were
+            return self._state(), self.r_terminate, True, False, {"collided": True}
+        g = self.sw.gaps()[0]
+        if g.min() <= self.d_lower or g.max() >= self.d_upper:
+            reward, terminated = self.r_terminate, True
+        elif g.min() < self.d_soft:
+            reward, terminated = self.r_soft, False
+        else:
+            reward, terminated = float(disp.sum()), False
+        return self._state(), reward, terminated, (not terminated and self.t >= self.max_steps), {"displacement": disp}

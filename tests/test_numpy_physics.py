@@ -58,3 +58,29 @@ def test_bad_input_is_refused():
     sw = NumpySwimmers(np.full((1, 1), 20.0), np.ones((1, 2, 2), bool))
     with pytest.raises(ValueError, match="actions must be integers"):
         sw.step(np.array([[3, 0]]))
+
+
+def test_the_numpy_task_env_passes_sb3s_checker_and_replays_the_kernels_task():
+    """The plain numpy Gymnasium env passes Stable-Baselines3's `check_env` (as does the
+    project's `JointActionEnv`), and from the paper's start with the same joint actions it
+    gives the project's rewards and states."""
+    from stable_baselines3.common.env_checker import check_env
+
+    from marl.env import JointActionEnv
+    from numpy_swimmers import NumpyJointEnv
+
+    env, ours = NumpyJointEnv(substeps=64), JointActionEnv()
+    check_env(env, warn=False)
+    check_env(ours, warn=False)
+    start = {"gaps": [20.0], "extended": [[True, True], [True, True]]}
+    env = NumpyJointEnv(substeps=256)
+    a, _ = env.reset(options=start)
+    b, _ = ours.reset(seed=0, options=start)
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        j = int(rng.integers(0, 8))
+        a, ra, ta, _, _ = env.step(j)
+        b, rb, tb, _, _ = ours.step(j)
+        np.testing.assert_allclose(a, b, atol=1e-6)
+        assert ra == pytest.approx(rb, abs=TOL) and ta == tb
