@@ -1,0 +1,152 @@
+"""The project against what a researcher would use instead, in one table measured in one run:
+the Rust kernel against the same physics in plain vectorized numpy (experiments/numpy_swimmers.py),
+the envs, and training throughput of `marl.train` against Stable-Baselines3 PPO at the
+paper's Table 1 settings. Medians over repeats; every ratio is computed within this run.
+
+    pip install -e ".[train,bench]" && python experiments/bench.py [--repeats 3] [--updates 3] [--csv FILE]
+
+Rows (steps are system-steps: one step of one system of two swimmers):
+- kernel, one pair (`TaskBatch(1)`), and batched (`TaskBatch(1024)`, the kernel's thread pool);
+- numpy physics at the same batch sizes (RK4, 256 substeps: what meets the 1e-9 accuracy);
+- the PettingZoo env (one system) and the batched TorchRL env (1024 systems);
+- training: `marl.train --preset paper` (Table 1: one env, 16,384 steps per update, minibatch
+  256, 10 epochs) for centralized and ctde, and the project's default (64 systems), each the
+  whole loop (collection and update) as the run logs it; SB3 PPO with Table 1's settings
+  (same networks, tanh, one env) on the project's `JointActionEnv` (Rust physics), timed per
+  update after the first; SB3 PPO on the numpy physics is timed over a shorter rollout and its
+  update cost taken from the Rust run (a Table 1 update on numpy collects for minutes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "experiments"))
+
+from bench_env import pettingzoo, raw_kernel, torchrl_env  # noqa: E402
+from numpy_swimmers import NumpyJointEnv, NumpySwimmers  # noqa: E402
+
+TABLE1 = dict(n_steps=16384, batch_size=256, n_epochs=10, gamma=0.9997, clip_range=0.2, learning_rate=1e-4, gae_lambda=0.95)
+
+
+def numpy_physics(b: int, steps: int, substeps: int = 256) -> float:
+    """System-steps per second of `NumpySwimmers.step` with random actions (far from contact:
+    a researcher's plain loop, no resets needed over these few steps)."""
+    rng = np.random.default_rng(0)
+    sw = NumpySwimmers(rng.uniform(15, 25, (b, 1)), rng.random((b, 2, 2)) < 0.5, substeps=substeps)
+    acts = rng.integers(0, 3, (steps, b, 2))
+    t0 = time.perf_counter()
+    for t in range(steps):
+        sw.step(acts[t])
+    return b * steps / (time.perf_counter() - t0)
+
+
+def sb3_ppo(make_env, updates: int, n_steps: int = TABLE1["n_steps"]) -> tuple[float, float]:
+    """(env steps/s of the whole PPO loop, collection-only steps/s), medians over the updates
+    after the first, for SB3 PPO at Table 1's settings on one env."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Clock(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.starts, self.ends = [], []
+
+        def _on_rollout_start(self):
+            self.starts.append(time.perf_counter())
+
+        def _on_rollout_end(self):
+            self.ends.append(time.perf_counter())
+
+        def _on_step(self):
+            return True
+
+    kw = {**TABLE1, "n_steps": n_steps}
+    model = PPO("MlpPolicy", make_env(), policy_kwargs=dict(net_arch=dict(pi=[128, 128, 64], vf=[128, 128, 64]), activation_fn=torch.nn.Tanh),
+                device="cpu", seed=0, verbose=0, **kw)
+    clock = Clock()
+    model.learn(n_steps * (updates + 1), callback=clock)
+    whole = [n_steps / (b - a) for a, b in zip(clock.starts[1:-1], clock.starts[2:])] or [n_steps / (time.perf_counter() - clock.starts[-1])]
+    collect = [n_steps / (e - s) for s, e in zip(clock.starts[1:], clock.ends[1:])]
+    return statistics.median(whole), statistics.median(collect)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--updates", type=int, default=3, help="training updates timed per training row (after a first one)")
+    ap.add_argument("--csv", type=Path, default=None, help="also write the table here")
+    ap.add_argument("--no-training", action="store_true", help="only the physics and env rows")
+    args = ap.parse_args(argv)
+    if args.repeats < 1 or args.updates < 1:
+        ap.error("--repeats and --updates must be >= 1")
+    from marl.config import SwimmerConfig
+    from marl.env import JointActionEnv
+
+    SwimmerConfig().task_batch(1, 0)  # the step table, built before any timing
+    med = lambda f: statistics.median(f() for _ in range(args.repeats))
+    rows = []
+
+    def row(what, value, unit, against=None, ratio_name=""):
+        rows.append({"what": what, "value": round(value, 1), "unit": unit,
+                     "ratio": round(value / against, 2) if against else "", "ratio_of": ratio_name})
+        r = f"{value / against:9.1f}x {ratio_name}" if against else ""
+        print(f"{what:58s} {value:12.0f} {unit:14s} {r}", flush=True)
+
+    k1, n1 = med(lambda: raw_kernel(1, 20_000)), med(lambda: numpy_physics(1, 20))
+    kb, nb = med(lambda: raw_kernel(1024, 300)), med(lambda: numpy_physics(1024, 3))
+    row("kernel, one pair (TaskBatch(1))", k1, "steps/s", n1, "of numpy's one pair")
+    row("numpy physics, one pair", n1, "steps/s")
+    row("kernel, 1024 pairs (thread pool)", kb, "steps/s", nb, "of numpy's 1024")
+    row("numpy physics, 1024 pairs (vectorized)", nb, "steps/s")
+    row("PettingZoo env, one system", med(lambda: pettingzoo(20_000, sample=False)), "steps/s", k1, "of the kernel's one pair")
+    row("TorchRL env, 1024 systems", med(lambda: torchrl_env(1024, 300)), "frames/s", kb, "of the kernel's 1024")
+    jenv = JointActionEnv()
+    jenv.reset(seed=0)
+    t0, steps = time.perf_counter(), 5000
+    for _ in range(steps):
+        _, _, term, trunc, _ = jenv.step(int(np.random.randint(8)))
+        if term or trunc:
+            jenv.reset()
+    row("JointActionEnv (Gymnasium, Rust), one system", steps / (time.perf_counter() - t0), "steps/s")
+    nenv = NumpyJointEnv()
+    nenv.reset(seed=0)
+    t0, steps = time.perf_counter(), 40
+    for _ in range(steps):
+        nenv.step(int(np.random.randint(8)))
+    row("NumpyJointEnv (Gymnasium, numpy), one system", steps / (time.perf_counter() - t0), "steps/s")
+    if not args.no_training:
+        from bench_train import run
+
+        ours = {}
+        for mode in ("centralized", "ctde"):
+            ours[mode] = run(mode, args.updates + 1, True, ("--preset", "paper"))[0]
+        default = run("centralized", args.updates + 1, True)[0]
+        sb3, sb3_collect = sb3_ppo(JointActionEnv, args.updates)
+        # numpy: collection over a short rollout, the update's time as on Rust.
+        _, np_collect = sb3_ppo(NumpyJointEnv, 1, n_steps=256)
+        update_s = TABLE1["n_steps"] / sb3 - TABLE1["n_steps"] / sb3_collect
+        np_whole = TABLE1["n_steps"] / (TABLE1["n_steps"] / np_collect + update_s)
+        row("marl.train --mode centralized --preset paper (Table 1)", ours["centralized"], "env steps/s", sb3, "of SB3 PPO (Rust)")
+        row("marl.train --mode ctde --preset paper (Table 1)", ours["ctde"], "env steps/s", sb3, "of SB3 PPO (Rust)")
+        row("marl.train --mode centralized (default: 64 systems)", default, "env steps/s", sb3, "of SB3 PPO (Rust)")
+        row("SB3 PPO, Table 1, JointActionEnv (Rust physics)", sb3, "env steps/s", np_whole, "of SB3 PPO (numpy)")
+        row("SB3 PPO, Table 1, NumpyJointEnv (numpy physics)", np_whole, "env steps/s")
+    if args.csv is not None:
+        from marl.io import write_csv
+
+        write_csv(args.csv, rows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
