@@ -7,7 +7,8 @@ paper's Table 1 settings. Medians over repeats; every ratio is computed within t
 
 Rows (steps are system-steps: one step of one system of two swimmers):
 - kernel, one pair (`TaskBatch(1)`), and batched (`TaskBatch(1024)`, the kernel's thread pool);
-- numpy physics at the same batch sizes (RK4, 256 substeps: what meets the 1e-9 accuracy);
+- numpy physics at the same batch sizes (RK4 with 32 substeps, the fewest that keep it within
+  1e-9 of the kernel per step from gaps of 5 radii up; 16 give 3e-9);
 - the PettingZoo env (one system) and the batched TorchRL env (1024 systems);
 - training: `marl.train --preset paper` (Table 1: one env, 16,384 steps per update, minibatch
   256, 10 epochs) for centralized and ctde, and the project's default (64 systems), each the
@@ -37,7 +38,7 @@ from numpy_swimmers import NumpyJointEnv, NumpySwimmers  # noqa: E402
 TABLE1 = dict(n_steps=16384, batch_size=256, n_epochs=10, gamma=0.9997, clip_range=0.2, learning_rate=1e-4, gae_lambda=0.95)
 
 
-def numpy_physics(b: int, steps: int, substeps: int = 256) -> float:
+def numpy_physics(b: int, steps: int, substeps: int = 32) -> float:
     """System-steps per second of `NumpySwimmers.step` with random actions (far from contact:
     a researcher's plain loop, no resets needed over these few steps)."""
     rng = np.random.default_rng(0)
@@ -102,8 +103,8 @@ def main(argv=None) -> int:
         r = f"{value / against:9.1f}x {ratio_name}" if against else ""
         print(f"{what:58s} {value:12.0f} {unit:14s} {r}", flush=True)
 
-    k1, n1 = med(lambda: raw_kernel(1, 20_000)), med(lambda: numpy_physics(1, 20))
-    kb, nb = med(lambda: raw_kernel(1024, 300)), med(lambda: numpy_physics(1024, 3))
+    k1, n1 = med(lambda: raw_kernel(1, 20_000)), med(lambda: numpy_physics(1, 100))
+    kb, nb = med(lambda: raw_kernel(1024, 300)), med(lambda: numpy_physics(1024, 10))
     row("kernel, one pair (TaskBatch(1))", k1, "steps/s", n1, "of numpy's one pair")
     row("numpy physics, one pair", n1, "steps/s")
     row("kernel, 1024 pairs (thread pool)", kb, "steps/s", nb, "of numpy's 1024")
@@ -118,9 +119,9 @@ def main(argv=None) -> int:
         if term or trunc:
             jenv.reset()
     row("JointActionEnv (Gymnasium, Rust), one system", steps / (time.perf_counter() - t0), "steps/s")
-    nenv = NumpyJointEnv()
+    nenv = NumpyJointEnv(substeps=32)
     nenv.reset(seed=0)
-    t0, steps = time.perf_counter(), 40
+    t0, steps = time.perf_counter(), 200
     for _ in range(steps):
         nenv.step(int(np.random.randint(8)))
     row("NumpyJointEnv (Gymnasium, numpy), one system", steps / (time.perf_counter() - t0), "steps/s")
@@ -133,7 +134,7 @@ def main(argv=None) -> int:
         default = run("centralized", args.updates + 1, True)[0]
         sb3, sb3_collect = sb3_ppo(JointActionEnv, args.updates)
         # numpy: collection over a short rollout, the update's time as on Rust.
-        _, np_collect = sb3_ppo(NumpyJointEnv, 1, n_steps=256)
+        _, np_collect = sb3_ppo(lambda: NumpyJointEnv(substeps=32), 1, n_steps=256)
         update_s = TABLE1["n_steps"] / sb3 - TABLE1["n_steps"] / sb3_collect
         np_whole = TABLE1["n_steps"] / (TABLE1["n_steps"] / np_collect + update_s)
         row("marl.train --mode centralized --preset paper (Table 1)", ours["centralized"], "env steps/s", sb3, "of SB3 PPO (Rust)")
