@@ -38,7 +38,7 @@ from marl import joint, models  # noqa: E402
 from marl.joint import arm_config, config_arms  # noqa: E402
 from marl.evaluate import detect_stages, paper_start  # noqa: E402
 from marl.torchrl_env import GROUP, SwimmerEnv, restart_history, stack_observations  # noqa: E402
-from marl.run_folder import load_checkpoint  # noqa: E402
+from marl.run_folder import load_checkpoint, load_module_state  # noqa: E402
 from marl.train_config import config_from_dict, swimmer_config  # noqa: E402
 
 PROFILE_GAPS = (6.5, 7.0, 7.5, 8.0, 9.0, 10.0, 11.0, 12.0, 14.0, 17.0, 20.0, 25.0)
@@ -82,10 +82,10 @@ def load(path: Path):
         raise ValueError(f"this diagnostic is for runs of two swimmers, got n_swimmers {cfg.n_swimmers}")
     sc = swimmer_config(cfg)
     actor, critic = models.build_for(cfg, sc)
-    actor.load_state_dict(ck["actor"])
+    load_module_state(actor, ck["actor"])
     has_critic = "critic" in ck and cfg.mode != "ippo"  # ippo's critics see observations, not the state
     if has_critic:
-        critic.load_state_dict(ck["critic"])
+        load_module_state(critic, ck["critic"])
     return cfg, sc, actor, (critic if has_critic else None), ck.get("frames")
 
 

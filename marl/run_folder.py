@@ -79,13 +79,30 @@ def find_checkpoint(run_dir: Path, name: str | None = None) -> Path:
     raise FileNotFoundError(missing)
 
 
+_PLACEHOLDER = "._empty_net."
+"""TorchRL's MultiAgentMLP with shared parameters keeps them in ``params`` and runs them through
+a parameterless copy of its network, ``_empty_net``; a torch.compile'd call leaves them
+attached to that copy, so its state_dict grows a second set of the same tensors."""
+
+
+def module_state(module: torch.nn.Module) -> dict:
+    """The module's state_dict without those duplicates (what a checkpoint saves)."""
+    return {k: v for k, v in module.state_dict().items() if _PLACEHOLDER not in k}
+
+
+def load_module_state(module: torch.nn.Module, state: dict) -> None:
+    """Loads a saved state strictly, leaving out the duplicates that checkpoints written before
+    `module_state` may hold."""
+    module.load_state_dict({k: v for k, v in state.items() if _PLACEHOLDER not in k})
+
+
 def load_policy(path: Path):
     """(actor, mode, SwimmerConfig) from a best.pt or last.pt of a run."""
     ck = load_checkpoint(path)
     cfg = config_from_dict(ck["config"])
     sc = swimmer_config(cfg)
     actor, _ = models.build_for(cfg, sc)
-    actor.load_state_dict(ck["actor"])
+    load_module_state(actor, ck["actor"])
     actor.eval()
     return actor, cfg.mode, sc
 

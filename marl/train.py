@@ -40,7 +40,7 @@ from marl import models
 from marl.evaluate import evaluate_policy
 from marl.io import atomic_write_text, remove_stale_temps
 from marl.ppo import EpisodeTracker, build_loss, load_optimizer_state, make_estimator, make_gradient_step, make_optimizer, make_schedule, policy_entropy
-from marl.run_folder import load_checkpoint, record_provenance, save_checkpoint, write_csv
+from marl.run_folder import load_checkpoint, load_module_state, module_state, record_provenance, save_checkpoint, write_csv
 from marl.shaping import PotentialShaping
 from marl.torchrl_env import SwimmerEnv, stack_observations
 from marl.train_config import TrainConfig, parse_args, swimmer_config
@@ -96,8 +96,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     ck = None
     if resume:
         ck = load_checkpoint(run_dir / "last.pt", map_location=device)
-        actor.load_state_dict(ck["actor"])
-        critic.load_state_dict(ck["critic"])
+        load_module_state(actor, ck["actor"])
+        load_module_state(critic, ck["critic"])
         load_optimizer_state(optim, ck["optim"], cfg.compile)
         tracker.load_state_dict(ck["tracker"])
         frames, updates, best, elapsed = ck["frames"], ck["updates"], ck["best"], ck["elapsed"]
@@ -182,7 +182,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                 score = ev["det_return"]
                 if score > best:
                     best = score
-                    save_checkpoint(run_dir / "best.pt", {"config": dataclasses.asdict(cfg), "actor": actor.state_dict(), "frames": frames, "eval": ev})
+                    save_checkpoint(run_dir / "best.pt", {"config": dataclasses.asdict(cfg), "actor": module_state(actor), "frames": frames, "eval": ev})
                 for k, v in ev.items():
                     if k != "frames" and isinstance(v, (int, float)) and v is not None:
                         writer.add_scalar(f"eval/{k}", v, frames)
@@ -198,8 +198,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                 run_dir / "last.pt",
                 {
                     "config": dataclasses.asdict(cfg),
-                    "actor": actor.state_dict(),
-                    "critic": critic.state_dict(),
+                    "actor": module_state(actor),
+                    "critic": module_state(critic),
                     "optim": optim.state_dict(),
                     "tracker": tracker.state_dict(),
                     "env": base_env.kernel_state(),

@@ -87,3 +87,26 @@ def test_mappo_options_share_the_actor_and_give_each_swimmer_its_own_value():
         models.build("ippo", 2, **kw, critic_input="state+obs")
     with pytest.raises(ValueError, match="centralized"):
         models.build("centralized", 2, **kw, share_actor=True)
+
+
+def test_checkpoints_of_a_shared_network_load_after_a_compiled_call():
+    """A compiled call of TorchRL's MultiAgentMLP with shared parameters leaves a second copy
+    of them in its state_dict (under ``_empty_net``), which a fresh network refuses; what a
+    checkpoint saves (`module_state`) leaves it out and `load_module_state` reads either."""
+    from tensordict import TensorDict
+
+    from marl.run_folder import load_module_state, module_state
+
+    kw = dict(hidden=(16, 16), obs_encoding="rbf", d_lower=5.0, d_upper=70.0, agent_obs_dim=4, share_actor=True, critic_input="state+obs")
+    _, critic = models.build("ctde", 2, **kw)
+    td = TensorDict({"state": torch.rand(5, 5), ("swimmer", "observation"): torch.rand(5, 2, 4)}, batch_size=[5])
+    before = len(critic.state_dict())
+    torch.compile(lambda td: critic(td))(td.clone())
+    grown = critic.state_dict()
+    assert len(grown) > before, "the compiled call should leave the duplicates (else this test tests nothing)"
+    _, fresh = models.build("ctde", 2, **kw)
+    with pytest.raises(RuntimeError, match="_empty_net"):
+        fresh.load_state_dict(grown)
+    assert len(module_state(critic)) == before
+    load_module_state(fresh, grown)
+    torch.testing.assert_close(fresh(td.clone())["swimmer", "state_value"], critic(td.clone())["swimmer", "state_value"])
