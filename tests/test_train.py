@@ -99,8 +99,11 @@ def test_an_interrupted_run_resumes_exactly(tmp_path, sig, run_main):
     straight, cut = tmp_path / "straight", tmp_path / "cut"
     args = ["--total-steps", "8192", "--seed", "4", *TINY, "--lr-schedule", "linear"]
     run_main("marl.train", *args, "--out", str(straight))
+    # The run gets SIGINT's default disposition whoever started the tests: a background job
+    # of a shell inherits SIGINT ignored, and Python then installs no KeyboardInterrupt.
     p = subprocess.Popen([sys.executable, "-m", "marl.train", *args, "--out", str(cut)], cwd=ROOT,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     while not (cut / "last.pt").exists() and time.time() < deadline and p.poll() is None:
         time.sleep(0.02)
