@@ -172,6 +172,17 @@ def _joint(encoder: nn.Module, n_in: int, n_out: int, cells: list[int]) -> nn.Mo
     return nn.Sequential(encoder, MLP(in_features=n_in, out_features=n_out, num_cells=cells, activation_class=nn.Tanh))
 
 
+def check_options(mode: str, obs_frames: int, share_actor: bool, critic_input: str) -> None:
+    """Raises ValueError (naming the command-line flag) for options that `mode` has no use for."""
+    if critic_input not in CRITIC_INPUTS:
+        raise ValueError(f"--critic-input must be one of {list(CRITIC_INPUTS)}, got {critic_input!r}")
+    if critic_input != "state" and mode != "ctde":
+        raise ValueError(f"--critic-input {critic_input} sets ctde's critic; --mode {mode} has its own")
+    if mode == "centralized" and (share_actor or obs_frames != 1):
+        flag = "--share-actor" if share_actor else f"--obs-frames {obs_frames}"
+        raise ValueError(f"{flag} applies to the per-swimmer actors of ctde and ippo; --mode centralized reads the joint state")
+
+
 def build_for(cfg, sc):
     """`build` with the settings of a `TrainConfig` and its `SwimmerConfig`."""
     return build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper, sc.agent_obs_dim,
@@ -185,14 +196,7 @@ def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str
     3); the actors read `obs_frames` of them stacked."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    if critic_input not in CRITIC_INPUTS:
-        raise ValueError(f"critic_input must be one of {CRITIC_INPUTS}, got {critic_input!r}")
-    if critic_input != "state" and mode != "ctde":
-        raise ValueError(f"critic_input={critic_input!r} is a ctde critic; mode {mode!r} has its own critic input")
-    if share_actor and mode == "centralized":
-        raise ValueError("share_actor applies to the per-swimmer actors of ctde and ippo, not to the centralized agent")
-    if obs_frames != 1 and mode == "centralized":
-        raise ValueError("obs_frames stacks the swimmers' observations of ctde and ippo; the centralized agent reads the joint state")
+    check_options(mode, obs_frames, share_actor, critic_input)
     n = n_swimmers
     n_state = state_dim(n)
     cells = list(hidden)

@@ -260,13 +260,7 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"--lr-schedule must be 'constant' or 'linear', got {cfg.lr_schedule!r}")
     if not isinstance(cfg.compile, bool):
         raise ValueError(f"--compile must be true or false, got {cfg.compile!r}")
-    if cfg.critic_input not in models.CRITIC_INPUTS:
-        raise ValueError(f"--critic-input must be one of {list(models.CRITIC_INPUTS)}, got {cfg.critic_input!r}")
-    if cfg.critic_input != "state" and cfg.mode != "ctde":
-        raise ValueError(f"--critic-input {cfg.critic_input} sets ctde's critic; --mode {cfg.mode} has its own")
-    if cfg.mode == "centralized" and (cfg.share_actor or cfg.obs_frames != 1):
-        flag = "--share-actor" if cfg.share_actor else f"--obs-frames {cfg.obs_frames}"
-        raise ValueError(f"{flag} applies to the per-swimmer actors of ctde and ippo; --mode centralized reads the joint state")
+    models.check_options(cfg.mode, cfg.obs_frames, cfg.share_actor, cfg.critic_input)
     for name in ("share_actor", "value_norm", "sense_neighbour_arms"):
         if not isinstance(getattr(cfg, name), bool):
             raise ValueError(f"--{name.replace('_', '-')} must be true or false, got {getattr(cfg, name)!r}")
