@@ -17,6 +17,16 @@
 //! previous sweep, so the sweeps converge on positions and tensions together (no Cholesky,
 //! about 1.6x faster for N = 3 and 4 than solving it exactly at every evaluation).
 //!
+//! A sweep is a Jacobi sweep across the stages: all six stages are evaluated from the slopes
+//! of the previous sweep, and every quantity is stored per stage (`[f64; STAGES]`, structure
+//! of arrays), so that the evaluation's loops run across the stages and vectorize. Against the
+//! scalar Gauss-Seidel sweep it replaced (each stage evaluated in turn with the slopes already
+//! updated) it takes about 12 % more sweeps (5.9 against 5.2 per substep for N = 3, 6.2
+//! against 5.6 for N = 4, random actions) and runs 1.65x (N = 3) and 1.3x (N = 4) faster
+//! (`batch of 256 tasks`, one thread, measured in one run). A second tension pass per
+//! evaluation cuts the sweeps by a quarter (the tension iteration, not the positions, limits
+//! the contraction) but costs as much as it saves: one pass.
+//!
 //! The substep count is chosen from the smallest gap at the stage points (and at the end of
 //! the step), in units of the stroke `S = arm_extended - arm_contracted` (how far one step
 //! can close a gap): 1 substep from `1.5 S`, 2 from `0.75 S`, 4 from `0.625 S` (6, 3 and 2.5
@@ -37,6 +47,8 @@ pub(crate) const STAGES: usize = 6;
 const MAX_SUBSTEPS: usize = 4;
 /// Fixed-point sweeps allowed per substep before falling back to RK4.
 const MAX_SWEEPS: usize = 16;
+/// Block Gauss-Seidel passes on the tensions per evaluation.
+const TENSION_PASSES: usize = 1;
 /// The sweeps stop when the change of the stage positions in a sweep, or the change left
 /// after it as estimated from the observed contraction, is below this (radii).
 const SWEEP_TOL: f64 = 1e-12;
@@ -137,31 +149,36 @@ pub(crate) fn step(p: &SwimmerParams, rear: &mut [f64], len0: &[f64], rate: &[f6
     }
 }
 
+/// Values at the `STAGES` stage points of a substep: the stepper keeps every quantity in this
+/// form (structure of arrays), so that its loops run across the stages and vectorize.
+type Stages = [f64; STAGES];
+
+const ZERO: Stages = [0.0; STAGES];
+
 /// One step of a chain of `N` swimmers (`NA = 2N` arms), all buffers on the stack.
 struct Stepper<'a, const N: usize, const NA: usize> {
     p: &'a SwimmerParams,
     /// Arm lengths at the start of the step and their rates.
     len0: [f64; NA],
     rate: [f64; NA],
-    /// Sphere offsets from the rear sphere, `[L1, L1 + L2]`, per stage and swimmer.
-    offset: [[[f64; 2]; N]; STAGES],
-    /// Intra-swimmer tension blocks `[M00, M01, M11]`, per stage and swimmer.
-    intra: [[[f64; 3]; N]; STAGES],
+    /// Sphere offsets from the rear sphere, `[L1, L1 + L2]`, per swimmer, at the stages.
+    offset: [[Stages; 2]; N],
     /// Intra-swimmer rows of the rear-sphere velocity `[H_r0 - H_r1, H_r1 - H_r2]`.
-    own: [[[f64; 2]; N]; STAGES],
-    /// Inverses `[A00, A01, A11]` of the intra-swimmer blocks, per stage and swimmer.
-    inverse: [[[f64; 3]; N]; STAGES],
-    /// Arm tensions of the last evaluation at each stage (the next one starts from them).
-    tension: [[f64; NA]; STAGES],
-    /// Scratch of `velocity` (kept here so that it is not cleared at every evaluation):
-    /// g[q][pp][i][j], the mobility of sphere i of swimmer pp and sphere j of swimmer q > pp;
-    /// e[q][pp][bq][ap], the tension-system entry of arm bq of q and arm ap of pp.
-    g: [[[[f64; 3]; 3]; N]; N],
-    e: [[[[f64; 2]; 2]; N]; N],
-    /// Stage slopes of the rear spheres, per stage and swimmer.
-    k: [[f64; N]; STAGES],
-    /// Stage positions of the rear spheres.
-    x: [[f64; N]; STAGES],
+    own: [[Stages; 2]; N],
+    /// Inverses `[A00, A01, A11]` of the intra-swimmer 2 x 2 blocks of the tension system.
+    inverse: [[Stages; 3]; N],
+    /// Arm tensions of the last evaluation (the next one starts from them), per arm.
+    tension: [Stages; NA],
+    /// Scratch of `velocities`, per pair `pp < q` (kept here so that it is not cleared at
+    /// every evaluation): `e[q][pp][bq][ap]` the tension-system entry of arm `bq` of `q` and
+    /// arm `ap` of `pp`; `c[q][pp]` the rows of the rear-sphere velocities: `[0..2]` how the
+    /// rear sphere of `q` moves under the tensions of `pp`'s arms, `[2..4]` the converse.
+    e: [[[[Stages; 2]; 2]; N]; N],
+    c: [[[Stages; 4]; N]; N],
+    /// Stage slopes of the rear spheres, per swimmer.
+    k: [Stages; N],
+    /// Stage positions of the rear spheres, per swimmer.
+    x: [Stages; N],
     /// Rear positions at the end of the substeps done so far.
     end: [f64; N],
     /// `prepare` last ran for the whole step `[0, 1]` and the slopes are still the lone ones.
@@ -175,15 +192,14 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
             p,
             len0: [0.0; NA],
             rate: [0.0; NA],
-            offset: [[[0.0; 2]; N]; STAGES],
-            intra: [[[0.0; 3]; N]; STAGES],
-            own: [[[0.0; 2]; N]; STAGES],
-            inverse: [[[0.0; 3]; N]; STAGES],
-            tension: [[0.0; NA]; STAGES],
-            g: [[[[0.0; 3]; 3]; N]; N],
-            e: [[[[0.0; 2]; 2]; N]; N],
-            k: [[0.0; N]; STAGES],
-            x: [[0.0; N]; STAGES],
+            offset: [[ZERO; 2]; N],
+            own: [[ZERO; 2]; N],
+            inverse: [[ZERO; 3]; N],
+            tension: [ZERO; NA],
+            e: [[[[ZERO; 2]; 2]; N]; N],
+            c: [[[ZERO; 4]; N]; N],
+            k: [ZERO; N],
+            x: [ZERO; N],
             end: [0.0; N],
             prepared_whole_step: false,
         };
@@ -222,11 +238,8 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
         }
         self.prepare(0.0, 1.0);
         self.end.copy_from_slice(rear);
-        let mut min = f64::INFINITY;
-        for i in 0..STAGES {
-            self.place(i, 1.0);
-            min = min.min(self.stage_min_gap(i));
-        }
+        self.place(1.0);
+        let min = self.stage_min_gap();
         self.advance(1.0);
         self.prepared_whole_step = true;
         min.min(self.end_min_gap(1.0))
@@ -249,16 +262,21 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
             let mut converged = false;
             let mut previous = f64::INFINITY;
             for _ in 0..MAX_SWEEPS {
-                // Gauss-Seidel: each stage sees the slopes already updated in this sweep.
+                // Jacobi across the stages: every stage is evaluated from the same slopes, so
+                // that the evaluation runs across the stages at once.
+                self.place(h);
+                let v = self.velocities()?;
                 let mut change: f64 = 0.0;
-                for i in 0..STAGES {
-                    self.place(i, h);
-                    let v = self.velocity(i)?;
-                    for k in 0..N {
-                        change = change.max((v[k] - self.k[i][k]).abs());
+                for (vk, kk) in v.iter().zip(&self.k) {
+                    for (a, b) in vk.iter().zip(kk) {
+                        let d = (a - b).abs();
+                        change = if d > change { d } else { change };
                     }
-                    self.k[i] = v;
                 }
+                if !change.is_finite() || v.iter().flatten().any(|x| !x.is_finite()) {
+                    return None;
+                }
+                self.k = v;
                 // The sweeps contract by q = change / previous; what is left after this one is
                 // about change * q / (1 - q).
                 let q = if previous.is_finite() { change / previous } else { f64::NAN };
@@ -271,9 +289,7 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
             if !converged {
                 return None;
             }
-            for i in 0..STAGES {
-                min_gap = min_gap.min(self.stage_min_gap(i));
-            }
+            min_gap = min_gap.min(self.stage_min_gap());
             self.advance(h);
             min_gap = min_gap.min(self.end_min_gap((sub + 1) as f64 * h));
         }
@@ -286,38 +302,46 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
         let r = rule();
         let p = self.p;
         let self_mob = p.self_mobility();
-        for i in 0..STAGES {
-            let t = t0 + r.c[i] * h;
-            for k in 0..N {
-                let (r1, r2) = (self.rate[2 * k], self.rate[2 * k + 1]);
-                let l1 = self.len0[2 * k] + t * r1;
-                let l2 = self.len0[2 * k + 1] + t * r2;
+        for k in 0..N {
+            let (r1, r2) = (self.rate[2 * k], self.rate[2 * k + 1]);
+            let (l10, l20) = (self.len0[2 * k], self.len0[2 * k + 1]);
+            for i in 0..STAGES {
+                let t = t0 + r.c[i] * h;
+                let l1 = l10 + t * r1;
+                let l2 = l20 + t * r2;
                 let [h01, h12, h02] = p.axial_mobilities([l1, l2, l1 + l2]);
                 let (m00, m01, m11) = (2.0 * (self_mob - h01), h01 - h02 - self_mob + h12, 2.0 * (self_mob - h12));
                 let (o0, o1) = (self_mob - h01, h01 - h02);
-                self.offset[i][k] = [l1, l1 + l2];
-                self.intra[i][k] = [m00, m01, m11];
-                self.own[i][k] = [o0, o1];
+                self.offset[k][0][i] = l1;
+                self.offset[k][1][i] = l1 + l2;
+                self.own[k][0][i] = o0;
+                self.own[k][1][i] = o1;
                 // M T = -rate for the lone swimmer: the sweeps start from its tensions.
                 let det = m00 * m11 - m01 * m01;
-                let inv = [m11 / det, -m01 / det, m00 / det];
-                let t1 = -(inv[0] * r1 + inv[1] * r2);
-                let t2 = -(inv[1] * r1 + inv[2] * r2);
-                self.inverse[i][k] = inv;
-                self.tension[i][2 * k] = t1;
-                self.tension[i][2 * k + 1] = t2;
-                self.k[i][k] = o0 * t1 + o1 * t2;
+                let (a00, a01, a11) = (m11 / det, -m01 / det, m00 / det);
+                let t1 = -(a00 * r1 + a01 * r2);
+                let t2 = -(a01 * r1 + a11 * r2);
+                self.inverse[k][0][i] = a00;
+                self.inverse[k][1][i] = a01;
+                self.inverse[k][2][i] = a11;
+                self.tension[2 * k][i] = t1;
+                self.tension[2 * k + 1][i] = t2;
+                self.k[k][i] = o0 * t1 + o1 * t2;
             }
         }
     }
 
-    /// Positions at stage `i` from the current slopes over a substep of length `h`.
+    /// Stage positions from the current slopes over a substep of length `h`.
     #[inline]
-    fn place(&mut self, i: usize, h: f64) {
-        let a = &rule().a[i];
+    fn place(&mut self, h: f64) {
+        let a = &rule().a;
         for k in 0..N {
-            let v: f64 = (0..STAGES).map(|j| a[j] * self.k[j][k]).sum();
-            self.x[i][k] = self.end[k] + h * v;
+            let kk = &self.k[k];
+            let x = &mut self.x[k];
+            for i in 0..STAGES {
+                let v: f64 = (0..STAGES).map(|j| a[i][j] * kk[j]).sum();
+                x[i] = self.end[k] + h * v;
+            }
         }
     }
 
@@ -325,76 +349,107 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
     fn advance(&mut self, h: f64) {
         let r = rule();
         for k in 0..N {
-            self.end[k] += h * (0..STAGES).map(|i| r.w[i] * self.k[i][k]).sum::<f64>();
+            self.end[k] += h * (0..STAGES).map(|i| r.w[i] * self.k[k][i]).sum::<f64>();
         }
     }
 
-    /// Rear-sphere velocities at stage `i` for the stage positions; `None` if two spheres
-    /// touch. The tension system `M T = -rate` is not solved exactly: one block Gauss-Seidel
-    /// pass (the intra-swimmer 2 x 2 blocks inverted, the weak inter-swimmer blocks moved to
-    /// the right) updates the tensions this stage had at the previous sweep. The sweeps then
+    /// Rear-sphere velocities at every stage for the stage positions; `None` if two spheres
+    /// touch. The tension system `M T = -rate` is not solved exactly: `TENSION_PASSES` block
+    /// Gauss-Seidel passes (the intra-swimmer 2 x 2 blocks inverted, the weak inter-swimmer
+    /// blocks moved to the right) update the tensions of the previous sweep. The sweeps then
     /// converge on the positions and the tensions together.
     #[inline]
-    fn velocity(&mut self, i: usize) -> Option<[f64; N]> {
+    fn velocities(&mut self) -> Option<[Stages; N]> {
         let p = self.p;
         let min = 2.0 * p.radius;
-        let (x, offset) = (&self.x[i], &self.offset[i]);
-        let spheres: [[f64; 3]; N] = std::array::from_fn(|k| [x[k], x[k] + offset[k][0], x[k] + offset[k][1]]);
+        let (x, offset) = (&self.x, &self.offset);
+        let spheres: [[Stages; 3]; N] =
+            std::array::from_fn(|k| [x[k], std::array::from_fn(|i| x[k][i] + offset[k][0][i]), std::array::from_fn(|i| x[k][i] + offset[k][1][i])]);
         for k in 1..N {
-            if !(spheres[k][0] - spheres[k - 1][2] >= min) {
+            let mut touching = false;
+            for i in 0..STAGES {
+                touching |= !(spheres[k][0][i] - spheres[k - 1][2][i] >= min);
+            }
+            if touching {
                 return None;
             }
         }
-        let (g, e) = (&mut self.g, &mut self.e);
         for q in 0..N {
             for pp in 0..q {
-                let (sp, sq) = (spheres[pp], spheres[q]);
-                let r: [f64; 9] = std::array::from_fn(|m| sq[m % 3] - sp[m / 3]);
-                let flat = p.axial_mobilities(r);
-                let gq = &mut g[q][pp];
-                *gq = std::array::from_fn(|a| std::array::from_fn(|b| flat[3 * a + b]));
+                let (sp, sq) = (&spheres[pp], &spheres[q]);
+                // g[a][b]: the mobility of sphere a of pp and sphere b of q.
+                let g: [[Stages; 3]; 3] =
+                    std::array::from_fn(|a| std::array::from_fn(|b| p.axial_mobilities(std::array::from_fn(|i| sq[b][i] - sp[a][i]))));
+                let e = &mut self.e[q][pp];
                 for ap in 0..2 {
                     for bq in 0..2 {
-                        e[q][pp][bq][ap] = gq[ap][bq] - gq[ap][bq + 1] - gq[ap + 1][bq] + gq[ap + 1][bq + 1];
+                        for i in 0..STAGES {
+                            e[bq][ap][i] = g[ap][bq][i] - g[ap][bq + 1][i] - g[ap + 1][bq][i] + g[ap + 1][bq + 1][i];
+                        }
                     }
                 }
-            }
-        }
-        let t = &mut self.tension[i];
-        for q in 0..N {
-            let (mut r0, mut r1) = (-self.rate[2 * q], -self.rate[2 * q + 1]);
-            for pp in 0..N {
-                let (tp0, tp1) = (t[2 * pp], t[2 * pp + 1]);
-                if pp < q {
-                    let b = &e[q][pp];
-                    r0 -= b[0][0] * tp0 + b[0][1] * tp1;
-                    r1 -= b[1][0] * tp0 + b[1][1] * tp1;
-                } else if pp > q {
-                    let b = &e[pp][q];
-                    r0 -= b[0][0] * tp0 + b[1][0] * tp1;
-                    r1 -= b[0][1] * tp0 + b[1][1] * tp1;
+                // The rear sphere of q feels the arms of pp, the rear sphere of pp those of q.
+                let c = &mut self.c[q][pp];
+                for i in 0..STAGES {
+                    c[0][i] = g[0][0][i] - g[1][0][i];
+                    c[1][i] = g[1][0][i] - g[2][0][i];
+                    c[2][i] = g[0][0][i] - g[0][1][i];
+                    c[3][i] = g[0][1][i] - g[0][2][i];
                 }
             }
-            let [a00, a01, a11] = self.inverse[i][q];
-            t[2 * q] = a00 * r0 + a01 * r1;
-            t[2 * q + 1] = a01 * r0 + a11 * r1;
         }
-        let own = &self.own[i];
-        let mut v: [f64; N] = std::array::from_fn(|k| own[k][0] * t[2 * k] + own[k][1] * t[2 * k + 1]);
+        let t = &mut self.tension;
+        for _ in 0..TENSION_PASSES {
+            for q in 0..N {
+                let (mut r0, mut r1) = ([-self.rate[2 * q]; STAGES], [-self.rate[2 * q + 1]; STAGES]);
+                for pp in 0..N {
+                    let (tp0, tp1) = (&t[2 * pp], &t[2 * pp + 1]);
+                    if pp < q {
+                        let b = &self.e[q][pp];
+                        for i in 0..STAGES {
+                            r0[i] -= b[0][0][i] * tp0[i] + b[0][1][i] * tp1[i];
+                            r1[i] -= b[1][0][i] * tp0[i] + b[1][1][i] * tp1[i];
+                        }
+                    } else if pp > q {
+                        let b = &self.e[pp][q];
+                        for i in 0..STAGES {
+                            r0[i] -= b[0][0][i] * tp0[i] + b[1][0][i] * tp1[i];
+                            r1[i] -= b[0][1][i] * tp0[i] + b[1][1][i] * tp1[i];
+                        }
+                    }
+                }
+                let [a00, a01, a11] = &self.inverse[q];
+                for i in 0..STAGES {
+                    t[2 * q][i] = a00[i] * r0[i] + a01[i] * r1[i];
+                    t[2 * q + 1][i] = a01[i] * r0[i] + a11[i] * r1[i];
+                }
+            }
+        }
+        let mut v: [Stages; N] = std::array::from_fn(|k| {
+            let own = &self.own[k];
+            std::array::from_fn(|i| own[0][i] * t[2 * k][i] + own[1][i] * t[2 * k + 1][i])
+        });
         for q in 0..N {
             for pp in 0..q {
-                let gq = &g[q][pp];
-                // The rear sphere of q feels the arms of pp, the rear sphere of pp those of q.
-                v[q] += (gq[0][0] - gq[1][0]) * t[2 * pp] + (gq[1][0] - gq[2][0]) * t[2 * pp + 1];
-                v[pp] += (gq[0][0] - gq[0][1]) * t[2 * q] + (gq[0][1] - gq[0][2]) * t[2 * q + 1];
+                let c = &self.c[q][pp];
+                for i in 0..STAGES {
+                    v[q][i] += c[0][i] * t[2 * pp][i] + c[1][i] * t[2 * pp + 1][i];
+                    v[pp][i] += c[2][i] * t[2 * q][i] + c[3][i] * t[2 * q + 1][i];
+                }
             }
         }
         Some(v)
     }
 
-    /// Smallest gap of the stage positions at stage `i`.
-    fn stage_min_gap(&self, i: usize) -> f64 {
-        (1..N).map(|k| self.x[i][k] - self.x[i][k - 1] - self.offset[i][k - 1][1]).fold(f64::INFINITY, f64::min)
+    /// Smallest gap of the stage positions.
+    fn stage_min_gap(&self) -> f64 {
+        let mut min = f64::INFINITY;
+        for k in 1..N {
+            for i in 0..STAGES {
+                min = min.min(self.x[k][i] - self.x[k - 1][i] - self.offset[k - 1][1][i]);
+            }
+        }
+        min
     }
 
     /// Smallest gap of the positions in `end` with the arm lengths at time `t` of the step.

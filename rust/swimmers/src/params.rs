@@ -184,13 +184,13 @@ impl SwimmerParams {
     #[inline]
     pub fn axial_mobilities<const K: usize>(&self, r: [f64; K]) -> [f64; K] {
         let c = 1.0 / (4.0 * std::f64::consts::PI * self.viscosity);
-        let mut out = r.map(|r| c / r);
+        // One division per distance: divisions are what the hot loops of collocation wait on.
+        let inv = r.map(|r| 1.0 / r);
         if self.mobility == Mobility::RotnePragerYamakawa {
             let a2 = 2.0 * self.radius * self.radius / 3.0;
-            for (o, r) in out.iter_mut().zip(r) {
-                *o *= 1.0 - a2 / (r * r);
-            }
+            inv.map(|i| c * i * (1.0 - a2 * i * i))
+        } else {
+            inv.map(|i| c * i)
         }
-        out
     }
 }
