@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT / "experiments"))
 from bench_env import pettingzoo, raw_kernel, torchrl_env  # noqa: E402
 from numpy_swimmers import NumpyJointEnv, NumpySwimmers  # noqa: E402
 
-TABLE1 = dict(n_steps=16384, batch_size=256, n_epochs=10, gamma=0.9997, clip_range=0.2, learning_rate=1e-4, gae_lambda=0.95)
+from sb3_swimmers import POLICY_KWARGS, TABLE1  # noqa: E402
 
 
 def numpy_physics(b: int, steps: int, substeps: int = 32) -> float:
@@ -53,7 +53,6 @@ def numpy_physics(b: int, steps: int, substeps: int = 32) -> float:
 def sb3_ppo(make_env, updates: int, n_steps: int = TABLE1["n_steps"]) -> tuple[float, float]:
     """(env steps/s of the whole PPO loop, collection-only steps/s), medians over the updates
     after the first, for SB3 PPO at Table 1's settings on one env."""
-    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -72,7 +71,7 @@ def sb3_ppo(make_env, updates: int, n_steps: int = TABLE1["n_steps"]) -> tuple[f
             return True
 
     kw = {**TABLE1, "n_steps": n_steps}
-    model = PPO("MlpPolicy", make_env(), policy_kwargs=dict(net_arch=dict(pi=[128, 128, 64], vf=[128, 128, 64]), activation_fn=torch.nn.Tanh),
+    model = PPO("MlpPolicy", make_env(), policy_kwargs=POLICY_KWARGS,
                 device="cpu", seed=0, verbose=0, **kw)
     clock = Clock()
     model.learn(n_steps * (updates + 1), callback=clock)

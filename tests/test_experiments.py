@@ -103,3 +103,29 @@ def test_the_quoted_fig4_numbers_still_hold(tmp_path):
     assert float(rows[-1]["mean_displacement_per_step"]) == pytest.approx(QUOTED_LONE_SPEED, abs=LONE_SPEED_TOL)
     for lag, ratio in QUOTED_RATIOS.items():
         assert float(rows[lag]["ratio_to_single"]) == pytest.approx(ratio, abs=RATIO_TOL), lag
+
+
+def test_sb3_run_logs_checkpoints_resumes_and_refuses_other_settings(tmp_path, monkeypatch):
+    """SB3 PPO on the project's env with marl.train's evaluation: a short run (Table 1 with a
+    shorter rollout so that it takes seconds) logs one row per evaluation and writes best/last
+    checkpoints and result.json; run again with more steps it resumes from last.zip; a
+    different seed in the same folder is refused with the settings named."""
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import sb3_swimmers
+
+    monkeypatch.setattr(sb3_swimmers, "TABLE1", {**sb3_swimmers.TABLE1, "n_steps": 256, "batch_size": 64, "n_epochs": 2})
+    out = tmp_path / "sb3"
+    res = sb3_swimmers.train("rust", 0, 512, out, eval_every=256, eval_steps=64, final_eval_steps=64)
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [int(r["steps"]) for r in rows] == [256, 512]
+    assert {"best.zip", "last.zip", "state.json", "result.json"} <= {p.name for p in out.iterdir()}
+    assert res["steps"] == 512 and res["best"]["steps"] == 64
+    # The best checkpoint is the best evaluation's: its replay scores that evaluation's ratio.
+    best = max(float(r["det_ratio_to_single"]) for r in rows)
+    assert res["best"]["ratio_to_single"] == pytest.approx(best, abs=1e-12)
+    res = sb3_swimmers.train("rust", 0, 768, out, eval_every=256, eval_steps=64, final_eval_steps=64)
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [int(r["steps"]) for r in rows] == [256, 512, 768] and res["steps"] == 768
+    assert float(rows[2]["wall_s"]) >= float(rows[1]["wall_s"])
+    with pytest.raises(ValueError, match="'seed': 0"):
+        sb3_swimmers.train("rust", 1, 768, out, eval_every=256, eval_steps=64, final_eval_steps=64)
