@@ -3,11 +3,14 @@ minibatch 256, 10 epochs: 640 gradient steps per update), with and without torch
 and what the two networks alone cost per gradient step (the floor under any PPO loss).
 
     python experiments/bench_train.py [--updates 8] [--mode centralized]
+    python experiments/bench_train.py --mode ctde --n-swimmers 2 3 [--repeats 3]
 
 Each setting trains in a fresh process (`python -m marl.train`, evaluation off) and reports
 the median over its updates after the first (which holds the compilation) of the env steps
 per second that the run itself logs (collection and update, the whole loop). Then two runs
 side by side, with one thread each (the default) and with all cores each, against one alone.
+With ``--n-swimmers``, only the end-to-end rate (compiled, one thread) for each swimmer count,
+the counts alternated ``--repeats`` times, medians, each against the first count.
 """
 
 from __future__ import annotations
@@ -93,11 +96,31 @@ def networks_alone(compile_: bool, steps: int = 640) -> float:
     return (time.perf_counter() - t0) / steps * 1e3
 
 
+def compare_swimmer_counts(mode: str, updates: int, counts: list[int], repeats: int) -> None:
+    """End-to-end and collection rates per swimmer count, counts alternated, medians."""
+    rates: dict[int, list[tuple[float, float]]] = {n: [] for n in counts}
+    for _ in range(repeats):
+        for n in counts:
+            rates[n].append(run(mode, updates, True, ("--n-swimmers", str(n))))
+    print(f"{mode}, {updates} updates per run, compiled, one thread, medians of {repeats}:")
+    base = statistics.median(r[0] for r in rates[counts[0]])
+    for n in counts:
+        total = statistics.median(r[0] for r in rates[n])
+        collect = statistics.median(r[1] for r in rates[n])
+        print(f"N = {n}: {total:7.0f} env steps/s end to end ({total / base:.2f}x N = {counts[0]}), "
+              f"collection alone {collect:7.0f} steps/s")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--updates", type=int, default=8)
     ap.add_argument("--mode", default="centralized")
+    ap.add_argument("--n-swimmers", type=int, nargs="+", help="compare these swimmer counts only")
+    ap.add_argument("--repeats", type=int, default=1, help="runs per swimmer count (with --n-swimmers)")
     args = ap.parse_args()
+    if args.n_swimmers:
+        compare_swimmer_counts(args.mode, args.updates, args.n_swimmers, args.repeats)
+        return
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.mode}, {args.updates} updates per run")
     for c in (False, True):
         total, collect = run(args.mode, args.updates, c)
