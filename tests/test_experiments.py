@@ -35,6 +35,32 @@ def test_phase_mismatch_writes_table_and_figure(tmp_path):
 def test_phase_mismatch_rejects_bad_arguments(tmp_path):
     bad = run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--steps", "41", check=False)
     assert bad.returncode != 0 and "41" in bad.stderr
+    bad = run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--n-swimmers", "1", check=False)
+    assert bad.returncode != 0 and "--n-swimmers" in bad.stderr and "got 1" in bad.stderr
+
+
+def test_phase_mismatch_for_a_chain_of_three(tmp_path):
+    """Chains of three on prescribed N-G strokes: all 16 lag combinations at the requested
+    smallest gap, sorted by ratio, the lone swimmer first; far apart (smallest gap 400) every
+    chain moves as a lone swimmer (the coupling falls off with distance); in contact range the
+    lags matter (the spread of ratios is wide)."""
+    def table(gap_min):
+        run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--steps", "40", "--n-swimmers", "3", "--gap-min", str(gap_min))
+        with open(tmp_path / "phase_mismatch_n3.csv") as f:
+            return list(csv.DictReader(f))
+
+    rows = table(6)
+    assert list(rows[0])[:2] == ["lag_1", "lag_2"]
+    assert (rows[0]["lag_1"], rows[0]["lag_2"]) == ("-1", "-1") and float(rows[0]["ratio_to_single"]) == 1.0
+    lags = {(int(r["lag_1"]), int(r["lag_2"])) for r in rows[1:]}
+    assert lags == {(a, b) for a in range(4) for b in range(4)}
+    ratios = [float(r["ratio_to_single"]) for r in rows[1:]]
+    assert ratios == sorted(ratios, reverse=True) and ratios[0] - ratios[-1] > 0.2
+    for r in rows[1:]:
+        assert float(r["gap_min"]) == pytest.approx(6.0, abs=1e-6)
+    assert (tmp_path / "phase_mismatch_n3.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    far = [float(r["ratio_to_single"]) for r in table(400)[1:]]
+    assert max(abs(x - 1.0) for x in far) < 1e-3
 
 
 def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path, run_main):
