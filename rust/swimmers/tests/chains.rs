@@ -1,4 +1,4 @@
-//! Chains of three and four swimmers: the default integrator (Gauss-Legendre collocation)
+//! Chains of three and four swimmers (and five and eight for the accuracy): the default integrator (Gauss-Legendre collocation)
 //! against a fine RK4 integration, mirror symmetry, the far-apart limit and contact.
 
 use rand::{RngExt, SeedableRng};
@@ -63,6 +63,16 @@ fn three_and_four_swimmers_match_fine_integration() {
         let (worst, near) = compare_with_fine(n, 400, seed);
         assert!(worst < STEP_TOL, "N = {n}: worst error {worst:e}");
         assert!(near > 5, "N = {n}: only {near} steps came near contact");
+    }
+}
+
+#[test]
+fn chains_of_five_and_eight_match_fine_integration() {
+    // Collocation serves chains of up to 8 swimmers (its buffers are sized per N at compile
+    // time); these sizes run the same generic code as 3 and 4 but with far more pairs.
+    for (n, seed) in [(5, 3), (8, 4)] {
+        let (worst, _) = compare_with_fine(n, 60, seed);
+        assert!(worst < STEP_TOL, "N = {n}: worst error {worst:e}");
     }
 }
 
