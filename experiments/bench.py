@@ -15,14 +15,24 @@ Rows (steps are system-steps: one step of one system of two swimmers):
   whole loop (collection and update) as the run logs it; SB3 PPO with Table 1's settings
   (same networks, tanh, one env) on the project's `JointActionEnv` (Rust physics), timed per
   update after the first; SB3 PPO on the numpy physics is timed over a shorter rollout and its
-  update cost taken from the Rust run (a Table 1 update on numpy collects for minutes).
+  update cost taken from the Rust run (a Table 1 update on numpy collects for minutes);
+  BenchMARL's MAPPO with its default configs (6,000 frames per iteration over 10 systems) on
+  the same task, run in its own virtualenv (``--benchmarl-python``, default
+  .venv-benchmarl/bin/python: the command that makes it is in experiments/benchmarl_swimmers.py),
+  one thread, timed per iteration after the first (collection and training, as BenchMARL's own
+  timers log them), against `marl.train --mode ctde` (the default: 64 systems). Without that
+  virtualenv the BenchMARL row is left out, and the table says so.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -80,15 +90,44 @@ def sb3_ppo(make_env, updates: int, n_steps: int = TABLE1["n_steps"]) -> tuple[f
     return statistics.median(whole), statistics.median(collect)
 
 
+def benchmarl_mappo(python: Path, iterations: int) -> float:
+    """Env steps/s (BenchMARL's frames: steps of one system) of BenchMARL MAPPO with its
+    defaults on the swimmer task, one thread: the median over the iterations after the first of
+    frames / (collection + training time), read from BenchMARL's own timers (its csv logger)."""
+    per_batch = 6000  # BenchMARL's on_policy_collected_frames_per_batch default
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [str(python), str(ROOT / "experiments" / "benchmarl_swimmers.py"), "--algorithm", "mappo", "--seed", "0",
+               "--frames", str(per_batch * (iterations + 1)), "--evaluation-interval", str(per_batch * (iterations + 2)),
+               "--eval-steps", "8", "--final-eval-steps", "8", "--out", tmp]
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "RAYON_NUM_THREADS": "1"}
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        if done.returncode != 0:
+            raise RuntimeError(f"BenchMARL run failed ({' '.join(cmd)}): {done.stderr.strip()[-2000:]}")
+
+        def timer(name):
+            (f,) = Path(tmp).glob(f"*/*/scalars/{name}.csv")
+            return [float(row[1]) for row in csv.reader(f.open())]
+
+        frames, collect, train = timer("counters_current_frames"), timer("timers_collection_time"), timer("timers_training_time")
+        rates = [f / (c + t) for f, c, t in zip(frames, collect, train)][1:]
+        if not rates:
+            raise RuntimeError(f"BenchMARL logged {len(frames)} iterations; expected {iterations + 1}")
+        return statistics.median(rates)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--updates", type=int, default=3, help="training updates timed per training row (after a first one)")
     ap.add_argument("--csv", type=Path, default=None, help="also write the table here")
     ap.add_argument("--no-training", action="store_true", help="only the physics and env rows")
+    ap.add_argument("--benchmarl-python", type=Path, default=ROOT / ".venv-benchmarl" / "bin" / "python",
+                    help="the python of BenchMARL's virtualenv (default .venv-benchmarl/bin/python)")
     args = ap.parse_args(argv)
     if args.repeats < 1 or args.updates < 1:
         ap.error("--repeats and --updates must be >= 1")
+    if not args.no_training and not args.benchmarl_python.is_file():
+        print(f"note: no BenchMARL virtualenv at {args.benchmarl_python} (--benchmarl-python): its row is left out", flush=True)
     from marl.config import SwimmerConfig
     from marl.env import JointActionEnv
 
@@ -131,6 +170,7 @@ def main(argv=None) -> int:
         for mode in ("centralized", "ctde"):
             ours[mode] = run(mode, args.updates + 1, True, ("--preset", "paper"))[0]
         default = run("centralized", args.updates + 1, True)[0]
+        default_ctde = run("ctde", args.updates + 1, True)[0]
         sb3, sb3_collect = sb3_ppo(JointActionEnv, args.updates)
         # numpy: collection over a short rollout, the update's time as on Rust.
         _, np_collect = sb3_ppo(lambda: NumpyJointEnv(substeps=32), 1, n_steps=256)
@@ -141,6 +181,10 @@ def main(argv=None) -> int:
         row("marl.train --mode centralized (default: 64 systems)", default, "env steps/s", sb3, "of SB3 PPO (Rust)")
         row("SB3 PPO, Table 1, JointActionEnv (Rust physics)", sb3, "env steps/s", np_whole, "of SB3 PPO (numpy)")
         row("SB3 PPO, Table 1, NumpyJointEnv (numpy physics)", np_whole, "env steps/s")
+        if args.benchmarl_python.is_file():
+            bm = benchmarl_mappo(args.benchmarl_python, args.updates)
+            row("marl.train --mode ctde (default: 64 systems)", default_ctde, "env steps/s", bm, "of BenchMARL MAPPO")
+            row("BenchMARL MAPPO (its defaults, 10 systems)", bm, "env steps/s")
     if args.csv is not None:
         from marl.io import write_csv
 
