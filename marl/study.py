@@ -19,8 +19,8 @@ The study folder (``--out``, default ``studies/<timestamp>``):
   deterministic whole-episode replay from the paper's start (`marl.evaluate`) of best.pt
   (``best``) and of last.pt (``final``), and ``train.log`` (marl.train's output, as it runs);
 - ``study.csv``: a row per run: status, best and final ratio to a lone swimmer, lag, gaps,
-  steps to the first 4096-step evaluation with ratio >= 1.05 and >= 1.2, steps, wall time,
-  commit;
+  steps to the first 4096-step evaluation with ratio >= 1.05 and >= 1.2 and the training wall
+  time when it came, steps, wall time, commit;
 - ``summary.csv`` / ``summary.md``: per (mode, N) the median and range across seeds, and a
   warning when the runs do not all come from one unmodified commit;
 - ``ratio_n<N>.png``: each mode's evaluation ratio against environment steps, the median
@@ -176,6 +176,13 @@ def _first(evals: list[dict], level: float):
     return next((int(e["frames"]) for e in evals if float(e["det_ratio_to_single"]) >= level), None)
 
 
+def _wall_at(metrics: list[dict], frames):
+    """The run's training wall time (metrics.csv's time_s) when it had made `frames` steps."""
+    if frames is None:
+        return None
+    return next((float(m["time_s"]) for m in metrics if int(m["frames"]) >= frames), None)
+
+
 def _lag(v):
     return ";".join(map(str, v)) if isinstance(v, list) else v
 
@@ -192,6 +199,7 @@ def run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str 
         "best_gap_max": best.get("gap_max"), "best_switch_step": best.get("switch_step"),
         "final_ratio": final.get("ratio_to_single"), "final_lag": _lag(final.get("lag")),
         "first_1.05": _first(evals, 1.05), "first_1.2": _first(evals, 1.2),
+        "wall_to_1.05_s": _wall_at(metrics, _first(evals, 1.05)), "wall_to_1.2_s": _wall_at(metrics, _first(evals, 1.2)),
         "frames": int(metrics[-1]["frames"]) if metrics else 0, "wall_time_s": float(metrics[-1]["time_s"]) if metrics else None,
         "commit": ";".join(dict.fromkeys(p["commit"] for p in prov)), "dirty": any(bool(p["dirty"]) for p in prov),
     }

@@ -72,3 +72,20 @@ def test_study_arguments_are_checked_before_anything_runs(tmp_path, run_main):
         r = run_main("marl.study", "--out", tmp_path / "s", *bad, check=False)
         assert r.returncode == 2 and needle in r.stderr, (bad, r.stderr)
     assert not (tmp_path / "s").exists()
+
+
+def test_a_run_row_gives_the_steps_and_the_wall_time_of_the_first_evaluation_at_each_level(tmp_path):
+    from marl.io import write_csv
+    from marl.study import run_row
+    from marl.train_config import TrainConfig
+
+    evals = [(200, 1.01), (400, 1.07), (600, 1.04), (800, 1.21)]
+    write_csv(tmp_path / "eval.csv", [{"frames": f, "det_ratio_to_single": r} for f, r in evals])
+    write_csv(tmp_path / "metrics.csv", [{"frames": 200 * k, "time_s": 10.0 * k + 1} for k in range(1, 6)])
+    row = run_row("ctde-n2-s0", TrainConfig(mode="ctde"), tmp_path, "done")
+    assert (row["first_1.05"], row["wall_to_1.05_s"]) == (400, 21.0)
+    assert (row["first_1.2"], row["wall_to_1.2_s"]) == (800, 41.0)
+    assert (row["frames"], row["wall_time_s"]) == (1000, 51.0)
+    write_csv(tmp_path / "eval.csv", [{"frames": f, "det_ratio_to_single": 1.0} for f, _ in evals])
+    row = run_row("ctde-n2-s0", TrainConfig(mode="ctde"), tmp_path, "done")
+    assert row["first_1.05"] is None and row["wall_to_1.05_s"] is None  # never got there
