@@ -18,7 +18,8 @@ The study folder (``--out``, default ``studies/<timestamp>``):
   provenance.json give its full config and commit), plus ``evaluation.json``: the
   deterministic whole-episode replay from the paper's start (`marl.evaluate`) of best.pt
   (``best``) and of last.pt (``final``), and ``train.log`` (marl.train's output, as it runs);
-- ``study.csv``: a row per run: status, best and final ratio to a lone swimmer, lag, gaps,
+- ``study.csv``: a row per run: status, best and final ratio to a lone swimmer, lag, gaps, the
+  steps the replay lasted and whether it ended early (terminated),
   steps to the first 4096-step evaluation with ratio >= 1.05 and >= 1.2 and the training wall
   time when it came, steps, wall time, commit;
 - ``summary.csv`` / ``summary.md``: per (mode, N) the median and range across seeds, and a
@@ -197,7 +198,10 @@ def run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str 
         "run": name, "mode": cfg.mode, "n_swimmers": cfg.n_swimmers, "seed": cfg.seed, "status": status, "error": error,
         "best_ratio": best.get("ratio_to_single"), "best_lag": _lag(best.get("lag")), "best_gap_min": best.get("gap_min"),
         "best_gap_max": best.get("gap_max"), "best_switch_step": best.get("switch_step"),
+        # A replay that ended early (a collision, a gap at the bounds): its ratio is over these steps.
+        "best_steps": best.get("steps"), "best_terminated": best.get("terminated"),
         "final_ratio": final.get("ratio_to_single"), "final_lag": _lag(final.get("lag")),
+        "final_steps": final.get("steps"), "final_terminated": final.get("terminated"),
         "first_1.05": _first(evals, 1.05), "first_1.2": _first(evals, 1.2),
         "wall_to_1.05_s": _wall_at(metrics, _first(evals, 1.05)), "wall_to_1.2_s": _wall_at(metrics, _first(evals, 1.2)),
         "frames": int(metrics[-1]["frames"]) if metrics else 0, "wall_time_s": float(metrics[-1]["time_s"]) if metrics else None,

@@ -25,6 +25,8 @@ def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, r
     for x in rows:
         assert x["status"] == "done" and x["frames"] == "2048", x
         assert 0 <= float(x["best_ratio"]) < 2 and 0 <= float(x["final_ratio"]) < 2  # an untrained actor may idle
+        assert 0 < int(x["best_steps"]) <= 100 and x["best_terminated"] in ("True", "False")  # --final-eval-steps 100
+        assert int(x["best_steps"]) == 100 or x["best_terminated"] == "True"  # a replay ends early only by termination
         run = out / "runs" / x["run"]
         for f in ("config.json", "provenance.json", "metrics.csv", "eval.csv", "best.pt", "last.pt", "evaluation.json"):
             assert (run / f).is_file(), f
@@ -74,7 +76,7 @@ def test_study_arguments_are_checked_before_anything_runs(tmp_path, run_main):
     assert not (tmp_path / "s").exists()
 
 
-def test_a_run_row_gives_the_steps_and_the_wall_time_of_the_first_evaluation_at_each_level(tmp_path):
+def test_a_run_row_gives_the_replays_length_and_the_steps_and_wall_time_of_the_first_evaluation_at_each_level(tmp_path):
     from marl.io import write_csv
     from marl.study import run_row
     from marl.train_config import TrainConfig
@@ -82,7 +84,11 @@ def test_a_run_row_gives_the_steps_and_the_wall_time_of_the_first_evaluation_at_
     evals = [(200, 1.01), (400, 1.07), (600, 1.04), (800, 1.21)]
     write_csv(tmp_path / "eval.csv", [{"frames": f, "det_ratio_to_single": r} for f, r in evals])
     write_csv(tmp_path / "metrics.csv", [{"frames": 200 * k, "time_s": 10.0 * k + 1} for k in range(1, 6)])
+    replay = {"ratio_to_single": 1.09, "lag": [3, 3], "gap_min": 8.3, "gap_max": 70.0, "steps": 6885, "terminated": True}
+    (tmp_path / "evaluation.json").write_text(json.dumps({"best": replay, "final": {**replay, "steps": 16384, "terminated": False}}))
     row = run_row("ctde-n2-s0", TrainConfig(mode="ctde"), tmp_path, "done")
+    assert (row["best_ratio"], row["best_lag"], row["best_steps"], row["best_terminated"]) == (1.09, "3;3", 6885, True)
+    assert (row["final_steps"], row["final_terminated"]) == (16384, False)
     assert (row["first_1.05"], row["wall_to_1.05_s"]) == (400, 21.0)
     assert (row["first_1.2"], row["wall_to_1.2_s"]) == (800, 41.0)
     assert (row["frames"], row["wall_time_s"]) == (1000, 51.0)
