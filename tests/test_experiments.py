@@ -155,3 +155,31 @@ def test_sb3_run_logs_checkpoints_resumes_and_refuses_other_settings(tmp_path, m
     assert float(rows[2]["wall_s"]) >= float(rows[1]["wall_s"])
     with pytest.raises(ValueError, match="'seed': 0"):
         sb3_swimmers.train("rust", 1, 768, out, eval_every=256, eval_steps=64, final_eval_steps=64)
+
+
+def test_time_to_learn_reads_marl_sb3_and_benchmarl_folders_alike(tmp_path):
+    from marl.io import write_csv
+
+    ours = tmp_path / "ours"
+    ours.mkdir()
+    (ours / "config.json").write_text(json.dumps({"mode": "ctde", "seed": 3, "total_steps": 1000, "preset": "default", "n_swimmers": 2}))
+    write_csv(ours / "eval.csv", [{"frames": f, "det_ratio_to_single": r} for f, r in [(200, 1.0), (400, 1.06), (600, 1.02), (800, 1.21)]])
+    write_csv(ours / "metrics.csv", [{"frames": 200 * k, "time_s": 60.0 * k} for k in range(1, 6)])
+    (ours / "evaluation.json").write_text(json.dumps({"best": {"ratio_to_single": 1.23, "lag": 3}}))
+    sb3 = tmp_path / "sb3"
+    sb3.mkdir()
+    (sb3 / "result.json").write_text(json.dumps({"settings": {"seed": 0, "total_steps": 2000}, "time_to": {
+        "1.05": {"steps": 1500, "wall_s": 600.0}, "1.2": None}, "best": {"ratio_to_single": 1.1, "lag": 3}}))
+    running = tmp_path / "bm"
+    (running / "mappo_pair_mlp__abc").mkdir(parents=True)
+    write_csv(running / "metrics.csv", [{"steps": 6000, "wall_s": 12.0, "det_ratio_to_single": 1.07}])
+    out = tmp_path / "t.csv"
+    r = run("experiments/time_to_learn.py", "--run", str(ours), "--sb3", str(sb3), "--benchmarl", str(running), "--csv", str(out))
+    rows = list(csv.DictReader(out.open()))
+    assert [x["method"] for x in rows] == ["marl.train ctde", "SB3 PPO (Table 1)", "BenchMARL MAPPO (running)"]
+    assert (rows[0]["steps_to_1.05"], rows[0]["wall_to_1.05_s"], rows[0]["steps_to_1.2"], rows[0]["wall_to_1.2_s"]) == ("400", "120.0", "800", "240.0")
+    assert (rows[1]["steps_to_1.05"], rows[1]["steps_to_1.2"], rows[1]["final_ratio"]) == ("1500", "", "1.1")
+    assert (rows[2]["steps_to_1.05"], rows[2]["wall_to_1.05_s"], rows[2]["budget_steps"]) == ("6000", "12.0", "6000")
+    assert "never within 2,000 steps" in r.stdout and "| marl.train ctde | 3 | 400 steps, 2.0 min | 800 steps, 4.0 min | 1.230 |" in r.stdout
+    bad = run("experiments/time_to_learn.py", "--sb3", str(tmp_path / "nothing"), check=False)
+    assert bad.returncode == 2 and "nothing" in bad.stderr
