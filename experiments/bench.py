@@ -170,7 +170,6 @@ def main(argv=None) -> int:
         for mode in ("centralized", "ctde"):
             ours[mode] = run(mode, args.updates + 1, True, ("--preset", "paper"))[0]
         default = run("centralized", args.updates + 1, True)[0]
-        default_ctde = run("ctde", args.updates + 1, True)[0]
         sb3, sb3_collect = sb3_ppo(JointActionEnv, args.updates)
         # numpy: collection over a short rollout, the update's time as on Rust.
         _, np_collect = sb3_ppo(lambda: NumpyJointEnv(substeps=32), 1, n_steps=256)
@@ -182,6 +181,7 @@ def main(argv=None) -> int:
         row("SB3 PPO, Table 1, JointActionEnv (Rust physics)", sb3, "env steps/s", np_whole, "of SB3 PPO (numpy)")
         row("SB3 PPO, Table 1, NumpyJointEnv (numpy physics)", np_whole, "env steps/s")
         if args.benchmarl_python.is_file():
+            default_ctde = run("ctde", args.updates + 1, True)[0]
             bm = benchmarl_mappo(args.benchmarl_python, args.updates)
             row("marl.train --mode ctde (default: 64 systems)", default_ctde, "env steps/s", bm, "of BenchMARL MAPPO")
             row("BenchMARL MAPPO (its defaults, 10 systems)", bm, "env steps/s")

@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from marl.io import read_csv, write_csv  # noqa: E402
+from marl.study import time_to as first_at  # noqa: E402
 
 LEVELS = ("1.05", "1.2")
 
@@ -40,15 +41,6 @@ def _row(method: str, seed, budget: int, time_to: dict, ratio, lag, path: Path) 
         row[f"steps_to_{level}"] = None if hit is None else int(hit["steps"])
         row[f"wall_to_{level}_s"] = None if hit is None else float(hit["wall_s"])
     return {**row, "final_ratio": ratio, "final_lag": lag, "folder": str(path)}
-
-
-def _first(evals: list[dict], metrics: list[dict], level: float, steps_key: str, wall_key: str) -> dict | None:
-    for e in evals:
-        if float(e["det_ratio_to_single"]) >= level:
-            steps = int(e[steps_key])
-            wall = next((float(m[wall_key]) for m in metrics if int(m[steps_key]) >= steps), None)
-            return {"steps": steps, "wall_s": wall}
-    return None
 
 
 def from_study(folder: Path) -> list[dict]:
@@ -64,7 +56,7 @@ def from_run(folder: Path) -> dict:
         raise ValueError(f"{folder} is not a marl.train run folder (no config.json)")
     cfg = json.loads(config.read_text())
     evals, metrics = read_csv(folder / "eval.csv"), read_csv(folder / "metrics.csv")
-    time_to = {level: _first(evals, metrics, float(level), "frames", "time_s") for level in LEVELS}
+    time_to = {level: first_at(evals, metrics, float(level)) for level in LEVELS}
     ev = folder / "evaluation.json"
     best = json.loads(ev.read_text())["best"] if ev.is_file() else {}
     preset = "" if cfg.get("preset", "default") == "default" else f" --preset {cfg['preset']}"
@@ -94,7 +86,7 @@ def from_peer(folder: Path, kind: str) -> dict:
     metrics = read_csv(folder / "metrics.csv")
     if not metrics:
         raise ValueError(f"{folder} has neither result.json nor metrics.csv: expected a run folder of {method}")
-    time_to = {level: _first(metrics, metrics, float(level), "steps", "wall_s") for level in LEVELS}
+    time_to = {level: first_at(metrics, metrics, float(level), "steps", "wall_s") for level in LEVELS}
     state = json.loads((folder / "state.json").read_text()) if (folder / "state.json").is_file() else {}
     return _row(f"{method} (running)", state.get("settings", {}).get("seed"), int(metrics[-1]["steps"]), time_to, None, None, folder)
 

@@ -173,15 +173,16 @@ def run_one(run_dir: str, train_flags: list[str], total_steps: int, eval_steps: 
     return result
 
 
-def _first(evals: list[dict], level: float):
-    return next((int(e["frames"]) for e in evals if float(e["det_ratio_to_single"]) >= level), None)
-
-
-def _wall_at(metrics: list[dict], frames):
-    """The run's training wall time (metrics.csv's time_s) when it had made `frames` steps."""
-    if frames is None:
-        return None
-    return next((float(m["time_s"]) for m in metrics if int(m["frames"]) >= frames), None)
+def time_to(evals: list[dict], metrics: list[dict], level: float, steps_key: str = "frames",
+            wall_key: str = "time_s") -> dict | None:
+    """The first evaluation with ratio >= `level`: its steps and the training wall time when the
+    run had made them (from `metrics`; None there if it logged none after), or None if none
+    got there. The keys default to marl.train's eval.csv / metrics.csv."""
+    for e in evals:
+        if float(e["det_ratio_to_single"]) >= level:
+            steps = int(e[steps_key])
+            return {"steps": steps, "wall_s": next((float(m[wall_key]) for m in metrics if int(m[steps_key]) >= steps), None)}
+    return None
 
 
 def _lag(v):
@@ -194,6 +195,7 @@ def run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str 
     evals, metrics = read_csv(run_dir / "eval.csv"), read_csv(run_dir / "metrics.csv")
     prov = json.loads((run_dir / "provenance.json").read_text())["stretches"] if (run_dir / "provenance.json").is_file() else []
     best, final = ev.get("best", {}), ev.get("final", {})
+    firsts = {lv: time_to(evals, metrics, float(lv)) for lv in ("1.05", "1.2")}
     return {
         "run": name, "mode": cfg.mode, "n_swimmers": cfg.n_swimmers, "seed": cfg.seed, "status": status, "error": error,
         "best_ratio": best.get("ratio_to_single"), "best_lag": _lag(best.get("lag")), "best_gap_min": best.get("gap_min"),
@@ -202,8 +204,8 @@ def run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str 
         "best_steps": best.get("steps"), "best_terminated": best.get("terminated"),
         "final_ratio": final.get("ratio_to_single"), "final_lag": _lag(final.get("lag")),
         "final_steps": final.get("steps"), "final_terminated": final.get("terminated"),
-        "first_1.05": _first(evals, 1.05), "first_1.2": _first(evals, 1.2),
-        "wall_to_1.05_s": _wall_at(metrics, _first(evals, 1.05)), "wall_to_1.2_s": _wall_at(metrics, _first(evals, 1.2)),
+        **{f"first_{lv}": (hit or {}).get("steps") for lv, hit in firsts.items()},
+        **{f"wall_to_{lv}_s": (hit or {}).get("wall_s") for lv, hit in firsts.items()},
         "frames": int(metrics[-1]["frames"]) if metrics else 0, "wall_time_s": float(metrics[-1]["time_s"]) if metrics else None,
         "commit": ";".join(dict.fromkeys(p["commit"] for p in prov)), "dirty": any(bool(p["dirty"]) for p in prov),
     }
