@@ -18,7 +18,8 @@ systems are BenchMARL's vectorized envs), each swimmer sensing its neighbours' a
 centralized critics. BenchMARL's defaults decide everything else (MAPPO / IPPO configs, MLP
 models, 6,000 frames per batch over 10 systems, its learning rate and epochs). At the end the
 trained policy is replayed deterministically from the paper's start for a whole 16,384-step
-episode (`marl.evaluate.rollout`) and its ratio to a lone swimmer written to DIR/result.json.
+episode (`marl.evaluate.rollout`) and its ratio to a lone swimmer written to DIR/result.json,
+with the commit of the code that wrote it.
 
 At each of BenchMARL's evaluations (every 120,000 frames by its default, and after the first
 iteration) the policy is also replayed from the paper's start for ``--eval-steps`` steps, as
@@ -167,6 +168,7 @@ def train(algorithm: str, seed: int, frames: int, out: Path, eval_steps: int = 4
 
     from marl.evaluate import rollout, summarize
     from marl.io import atomic_write_text, read_csv
+    from marl.run_folder import code_version
 
     algo = {"mappo": MappoConfig, "ippo": IppoConfig}[algorithm].get_from_yaml()
     exp = ExperimentConfig.get_from_yaml()
@@ -204,7 +206,7 @@ def train(algorithm: str, seed: int, frames: int, out: Path, eval_steps: int = 4
         first[str(t)] = None if hit is None else {"steps": int(hit["steps"]), "wall_s": float(hit["wall_s"])}
     trace = rollout(experiment.policy, "ctde", sc, final_eval_steps or sc.max_steps, deterministic=True)
     res = {"algorithm": algorithm, "seed": seed, "frames": int(frames), "train_wall_s": round(wall, 1), "time_to": first,
-           **summarize(trace, sc)}
+           "code": code_version(), **summarize(trace, sc)}
     atomic_write_text(out / "result.json", json.dumps(res, indent=2, default=float) + "\n")
     return res
 

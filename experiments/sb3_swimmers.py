@@ -21,7 +21,7 @@ the same replay and the same numbers as `marl.train`'s evaluations, always on th
   lag, smallest and largest gap of the last quarter;
 - ``last.zip`` (after every evaluation) and ``best.zip`` (the best evaluation ratio so far),
   SB3's own format, and ``state.json`` (steps, wall time, best ratio, the first steps and wall
-  time at which the ratio reached 1.05 and 1.2);
+  time at which the ratio reached 1.05 and 1.2, the commit each stretch of the run ran);
 - ``result.json`` at the end: the same whole-episode deterministic replay of best.zip and
   last.zip that `marl.evaluate` makes of a run folder, and the time to learn.
 
@@ -48,6 +48,7 @@ sys.path.insert(0, str(ROOT / "experiments"))
 
 from marl.config import SwimmerConfig  # noqa: E402
 from marl.io import atomic_write_bytes, atomic_write_text, read_csv, write_csv  # noqa: E402
+from marl.run_folder import code_version  # noqa: E402
 
 # Table 1 of the paper in SB3's names.
 TABLE1 = dict(n_steps=16384, batch_size=256, n_epochs=10, gamma=0.9997, clip_range=0.2, learning_rate=1e-4, gae_lambda=0.95)
@@ -120,6 +121,8 @@ def train(physics: str, seed: int, total_steps: int, out: Path, eval_every: int 
         state = {"settings": settings, "steps": 0, "wall_s": 0.0, "best_ratio": None,
                  "first": {str(t): None for t in THRESHOLDS}}
         model = PPO("MlpPolicy", make_env(physics), policy_kwargs=POLICY_KWARGS, device="cpu", seed=seed, verbose=0, **TABLE1)
+    # Each stretch of the run (a resume starts one) records the code it ran.
+    state.setdefault("code", []).append({**code_version(), "from_steps": int(model.num_timesteps)})
     rows = [r for r in read_csv(out / "metrics.csv") if int(r["steps"]) <= model.num_timesteps]
     wall0, t0 = state["wall_s"], time.perf_counter()
 
@@ -164,7 +167,7 @@ def train(physics: str, seed: int, total_steps: int, out: Path, eval_every: int 
         checkpoint(model.num_timesteps)
     sc = SwimmerConfig()
     result = {"settings": settings, "steps": model.num_timesteps, "train_wall_s": state["wall_s"],
-              "time_to": state["first"], "sb3_ppo": TABLE1}
+              "time_to": state["first"], "sb3_ppo": TABLE1, "code": state["code"]}
     for name in ("best", "final"):
         m = PPO.load(out / ("best.zip" if name == "best" else "last.zip"), device="cpu")
         result[name] = evaluate(m, final_eval_steps or sc.max_steps)

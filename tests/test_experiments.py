@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from marl.run_folder import code_version
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -153,6 +155,9 @@ def test_sb3_run_logs_checkpoints_resumes_and_refuses_other_settings(tmp_path, m
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert [int(r["steps"]) for r in rows] == [256, 512, 768] and res["steps"] == 768
     assert float(rows[2]["wall_s"]) >= float(rows[1]["wall_s"])
+    # Each stretch names the code it ran (this checkout's commit).
+    assert [c["from_steps"] for c in res["code"]] == [0, 512]
+    assert all(c["commit"] == code_version()["commit"] for c in res["code"])
     with pytest.raises(ValueError, match="'seed': 0"):
         sb3_swimmers.train("rust", 1, 768, out, eval_every=256, eval_steps=64, final_eval_steps=64)
 
