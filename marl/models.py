@@ -245,6 +245,38 @@ def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str
     return actor, critic
 
 
+class _Draw(nn.Module):
+    """The logits network and a draw of Categorical(logits) with its log-probability, the
+    arithmetic of `torch.distributions.Categorical` (logits normalized by their logsumexp,
+    softmax, one `torch.multinomial` draw, a gather), without building the distribution."""
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor):
+        logits = self.net(x)
+        norm = logits - logits.logsumexp(-1, keepdim=True)
+        probs = torch.softmax(norm, -1)
+        action = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1, True).reshape(probs.shape[:-1])
+        return logits, action, norm.gather(-1, action.unsqueeze(-1)).squeeze(-1)
+
+
+def sampler(actor: ProbabilisticActor) -> TensorDictModule:
+    """The actor as the collector's policy: the same network (shared parameters), the same
+    keys written (logits, action, action log-probability) and, from the same torch generator
+    state, the same draws as the `ProbabilisticActor` in its random mode (tested), in one
+    TensorDict module. The actor's nested modules and distribution object cost about half of
+    a one-environment collection step (`--preset paper`); the loss and the evaluations still
+    use the actor itself."""
+    logits_module = actor.module[0]
+    keys = list(actor.out_keys)
+    logits_key = logits_module.out_keys[0]
+    key = lambda name: next(k for k in keys if (k[-1] if isinstance(k, tuple) else k) == name)
+    out_keys = [logits_key, key("action"), key("action_log_prob")]
+    return TensorDictModule(_Draw(logits_module.module), in_keys=list(logits_module.in_keys), out_keys=out_keys)
+
+
 def value_norm_of(critic: nn.Module) -> ValueNorm | None:
     """The critic's `ValueNorm`, or None when it predicts returns as they are."""
     return next((m for m in critic.modules() if isinstance(m, ValueNorm)), None)

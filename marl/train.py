@@ -116,9 +116,16 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         end = frames + math.ceil(remaining / cfg.steps_per_update) * cfg.steps_per_update
         print(f"note: updates are whole ({cfg.steps_per_update} steps): the run stops at {end} steps, "
               f"not {cfg.total_steps}", file=sys.stderr)
-    collector = Collector(
-        env, actor, frames_per_batch=cfg.steps_per_update, total_frames=-1, device=device, auto_register_policy_transforms=False
-    )
+    # The collector's policy is the actor as one TensorDict module (`models.sampler`: the same
+    # draws), without trajectory ids (nothing reads them) and, on the CPU, without a device to
+    # cast every step's tensordict to: a one-environment step (`--preset paper`) costs a third
+    # less. The collector calls a policy without a spec once to learn what it writes: that
+    # draw is kept off the run's generator (the runs draw what they drew before).
+    with torch.random.fork_rng(devices=[]):
+        collector = Collector(
+            env, models.sampler(actor), frames_per_batch=cfg.steps_per_update, total_frames=-1,
+            device=None if device.type == "cpu" else device, track_traj_ids=False, auto_register_policy_transforms=False,
+        )
     if ck is not None:
         torch.set_rng_state(ck["torch_rng"])
     # A resumed run drops the events logged after its checkpoint (step `frames` itself was

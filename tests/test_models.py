@@ -110,3 +110,42 @@ def test_checkpoints_of_a_shared_network_load_after_a_compiled_call():
     assert len(module_state(critic)) == before
     load_module_state(fresh, grown)
     torch.testing.assert_close(fresh(td.clone())["swimmer", "state_value"], critic(td.clone())["swimmer", "state_value"])
+
+
+@pytest.mark.parametrize("mode", ["centralized", "ctde"])
+def test_collection_sampler_draws_what_the_actor_draws(mode):
+    """`models.sampler` (the collector's policy) writes the actor's keys and, from the same
+    generator state, the same actions as the `ProbabilisticActor` in its random mode, with
+    the log-probability of those actions under Categorical(logits); it shares the actor's
+    parameters (a change of the actor's weights changes its logits)."""
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from marl.torchrl_env import GROUP
+
+    n, batch = 2, 300
+    actor, _ = models.build(mode, n, (16, 16), "raw", 5.0, 70.0)
+    sampler = models.sampler(actor)
+    if mode == "centralized":
+        td = TensorDict({"state": torch.randn(batch, 3 * n - 1)}, batch_size=[batch])
+        keys = ["logits", "action", "action_log_prob"]
+    else:
+        obs = torch.randn(batch, n, models.AGENT_OBS_DIM)
+        td = TensorDict({GROUP: TensorDict({"observation": obs}, batch_size=[batch, n])}, batch_size=[batch])
+        keys = [(GROUP, "logits"), (GROUP, "action"), (GROUP, "action_log_prob")]
+    assert sorted(map(str, sampler.out_keys)) == sorted(map(str, actor.out_keys))
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        torch.manual_seed(3)
+        want = actor(td.clone())
+        torch.manual_seed(3)
+        got = sampler(td.clone())
+        for k in keys:
+            assert torch.equal(got[k], want[k]), k
+        dist = torch.distributions.Categorical(logits=got[keys[0]])
+        assert torch.allclose(got[keys[2]], dist.log_prob(got[keys[1]]), atol=1e-6)
+        # Not a constant draw: the actions spread over the choices.
+        assert len(torch.unique(got[keys[1]])) > 1
+        before = got[keys[0]].clone()
+        for p in actor.parameters():
+            p.add_(0.5)
+        assert not torch.allclose(sampler(td.clone())[keys[0]], before)
