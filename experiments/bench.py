@@ -14,7 +14,9 @@ Rows (steps are system-steps: one step of one system of two swimmers):
   256, 10 epochs) for centralized and ctde, and the project's default (64 systems), each the
   whole loop (collection and update) as the run logs it; SB3 PPO with Table 1's settings
   (same networks, tanh, one env) on the project's `JointActionEnv` (Rust physics), timed per
-  update after the first; SB3 PPO on the numpy physics is timed over a shorter rollout and its
+  update after the first; the same update from 64 systems of 256 steps (Table 1 does not fix
+  the number of environments): `marl.train --preset paper --n-envs 64` against SB3 PPO on
+  SB3's `DummyVecEnv` of 64 `JointActionEnv`; SB3 PPO on the numpy physics is timed over a shorter rollout and its
   update cost taken from the Rust run (a Table 1 update on numpy collects for minutes);
   BenchMARL's MAPPO with its default configs (6,000 frames per iteration over 10 systems) on
   the same task, run in its own virtualenv (``--benchmarl-python``, default
@@ -48,6 +50,9 @@ from numpy_swimmers import NumpyJointEnv, NumpySwimmers  # noqa: E402
 from sb3_swimmers import POLICY_KWARGS, TABLE1  # noqa: E402
 
 
+VEC = 64  # systems of the batched Table 1 rows (marl.train's default batch)
+
+
 def numpy_physics(b: int, steps: int, substeps: int = 32) -> float:
     """System-steps per second of `NumpySwimmers.step` with random actions (far from contact:
     a researcher's plain loop, no resets needed over these few steps)."""
@@ -60,11 +65,13 @@ def numpy_physics(b: int, steps: int, substeps: int = 32) -> float:
     return b * steps / (time.perf_counter() - t0)
 
 
-def sb3_ppo(make_env, updates: int, n_steps: int = TABLE1["n_steps"]) -> tuple[float, float]:
+def sb3_ppo(make_env, updates: int, n_steps: int = TABLE1["n_steps"], n_envs: int = 1) -> tuple[float, float]:
     """(env steps/s of the whole PPO loop, collection-only steps/s), medians over the updates
-    after the first, for SB3 PPO at Table 1's settings on one env."""
+    after the first, for SB3 PPO at Table 1's settings on one env, or on SB3's `DummyVecEnv`
+    of `n_envs` (then `n_steps` per env: n_envs x n_steps steps per update)."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
 
     class Clock(BaseCallback):
         def __init__(self):
@@ -81,12 +88,13 @@ def sb3_ppo(make_env, updates: int, n_steps: int = TABLE1["n_steps"]) -> tuple[f
             return True
 
     kw = {**TABLE1, "n_steps": n_steps}
-    model = PPO("MlpPolicy", make_env(), policy_kwargs=POLICY_KWARGS,
-                device="cpu", seed=0, verbose=0, **kw)
+    env = make_env() if n_envs == 1 else make_vec_env(make_env, n_envs=n_envs, seed=0)
+    model = PPO("MlpPolicy", env, policy_kwargs=POLICY_KWARGS, device="cpu", seed=0, verbose=0, **kw)
     clock = Clock()
-    model.learn(n_steps * (updates + 1), callback=clock)
-    whole = [n_steps / (b - a) for a, b in zip(clock.starts[1:-1], clock.starts[2:])] or [n_steps / (time.perf_counter() - clock.starts[-1])]
-    collect = [n_steps / (e - s) for s, e in zip(clock.starts[1:], clock.ends[1:])]
+    batch = n_steps * n_envs
+    model.learn(batch * (updates + 1), callback=clock)
+    whole = [batch / (b - a) for a, b in zip(clock.starts[1:-1], clock.starts[2:])] or [batch / (time.perf_counter() - clock.starts[-1])]
+    collect = [batch / (e - s) for s, e in zip(clock.starts[1:], clock.ends[1:])]
     return statistics.median(whole), statistics.median(collect)
 
 
@@ -180,6 +188,15 @@ def main(argv=None) -> int:
         row("marl.train --mode centralized (default: 64 systems)", default, "env steps/s", sb3, "of SB3 PPO (Rust)")
         row("SB3 PPO, Table 1, JointActionEnv (Rust physics)", sb3, "env steps/s", np_whole, "of SB3 PPO (numpy)")
         row("SB3 PPO, Table 1, NumpyJointEnv (numpy physics)", np_whole, "env steps/s")
+        # Table 1 does not fix the number of environments: the same update (16,384 steps, 64
+        # minibatches of 256, 10 epochs) from 64 systems of 256 steps, SB3's DummyVecEnv of
+        # 64 JointActionEnv against marl.train's batched env of 64.
+        vec = f"--n-envs {VEC}: {VEC} x {TABLE1['n_steps'] // VEC} steps per update"
+        ours_vec = {m: run(m, args.updates + 1, True, ("--preset", "paper", "--n-envs", str(VEC)))[0] for m in ("centralized", "ctde")}
+        sb3_vec, _ = sb3_ppo(JointActionEnv, args.updates, n_steps=TABLE1["n_steps"] // VEC, n_envs=VEC)
+        row(f"marl.train --mode centralized --preset paper {vec}", ours_vec["centralized"], "env steps/s", sb3_vec, f"of SB3 PPO (Rust, VecEnv of {VEC})")
+        row(f"marl.train --mode ctde --preset paper {vec}", ours_vec["ctde"], "env steps/s", sb3_vec, f"of SB3 PPO (Rust, VecEnv of {VEC})")
+        row(f"SB3 PPO, Table 1, DummyVecEnv of {VEC} JointActionEnv", sb3_vec, "env steps/s", sb3, "of SB3 PPO on one env")
         if args.benchmarl_python.is_file():
             default_ctde = run("ctde", args.updates + 1, True)[0]
             bm = benchmarl_mappo(args.benchmarl_python, args.updates)
