@@ -61,7 +61,9 @@ def from_run(folder: Path) -> dict:
     best = json.loads(ev.read_text())["best"] if ev.is_file() else {}
     preset = "" if cfg.get("preset", "default") == "default" else f" --preset {cfg['preset']}"
     n = "" if cfg.get("n_swimmers", 2) == 2 else f" --n-swimmers {cfg['n_swimmers']}"
-    return _row(f"marl.train {cfg['mode']}{preset}{n}", cfg["seed"], int(cfg["total_steps"]), time_to,
+    # A run stopped before its --total-steps was searched only as far as it trained.
+    trained = int(metrics[-1]["frames"]) if metrics else 0
+    return _row(f"marl.train {cfg['mode']}{preset}{n}", cfg["seed"], min(int(cfg["total_steps"]), trained), time_to,
                 best.get("ratio_to_single"), best.get("lag"), folder)
 
 

@@ -186,5 +186,15 @@ def test_time_to_learn_reads_marl_sb3_and_benchmarl_folders_alike(tmp_path):
     assert (rows[1]["steps_to_1.05"], rows[1]["steps_to_1.2"], rows[1]["final_ratio"]) == ("1500", "", "1.1")
     assert (rows[2]["steps_to_1.05"], rows[2]["wall_to_1.05_s"], rows[2]["budget_steps"]) == ("6000", "12.0", "6000")
     assert "never within 2,000 steps" in r.stdout and "| marl.train ctde | 3 | 400 steps, 2.0 min | 800 steps, 4.0 min | 1.230 |" in r.stdout
+    # A run stopped (SIGTERM) before its --total-steps was searched only as far as it trained.
+    stopped = tmp_path / "stopped"
+    stopped.mkdir()
+    (stopped / "config.json").write_text(json.dumps({"mode": "centralized", "seed": 0, "total_steps": 6000}))
+    write_csv(stopped / "eval.csv", [{"frames": 200, "det_ratio_to_single": 1.0}, {"frames": 400, "det_ratio_to_single": 1.07}])
+    write_csv(stopped / "metrics.csv", [{"frames": 200 * k, "time_s": 60.0 * k} for k in range(1, 3)])
+    r = run("experiments/time_to_learn.py", "--run", str(stopped), "--csv", str(out))
+    (row,) = csv.DictReader(out.open())
+    assert (row["budget_steps"], row["steps_to_1.05"], row["steps_to_1.2"]) == ("400", "400", "")
+    assert "never within 400 steps" in r.stdout
     bad = run("experiments/time_to_learn.py", "--sb3", str(tmp_path / "nothing"), check=False)
     assert bad.returncode == 2 and "nothing" in bad.stderr
