@@ -16,8 +16,9 @@ Rows (steps are system-steps: one step of one system of two swimmers):
   (same networks, tanh, one env) on the project's `JointActionEnv` (Rust physics), timed per
   update after the first; the same update from 64 systems of 256 steps (Table 1 does not fix
   the number of environments): `marl.train --preset paper --n-envs 64` against SB3 PPO on
-  SB3's `DummyVecEnv` of 64 `JointActionEnv`; SB3 PPO on the numpy physics is timed over a shorter rollout and its
-  update cost taken from the Rust run (a Table 1 update on numpy collects for minutes);
+  SB3's `DummyVecEnv` of 64 `JointActionEnv`; SB3 PPO on the numpy physics is timed over a
+  shorter rollout and its update cost taken from the Rust run (a Table 1 update on numpy
+  collects for minutes);
   BenchMARL's MAPPO with its default configs (6,000 frames per iteration over 10 systems) on
   the same task, run in its own virtualenv (``--benchmarl-python``, default
   .venv-benchmarl/bin/python: the command that makes it is in experiments/benchmarl_swimmers.py),
