@@ -14,17 +14,21 @@ Rows (steps are system-steps: one step of one system of two swimmers):
   256, 10 epochs) for centralized and ctde, and the project's default (64 systems), each the
   whole loop (collection and update) as the run logs it; SB3 PPO with Table 1's settings
   (same networks, tanh, one env) on the project's `JointActionEnv` (Rust physics), timed per
-  update after the first; the same update from 64 systems of 256 steps (Table 1 does not fix
-  the number of environments): `marl.train --preset paper --n-envs 64` against SB3 PPO on
-  SB3's `DummyVecEnv` of 64 `JointActionEnv`; SB3 PPO on the numpy physics is timed over a
-  shorter rollout and its update cost taken from the Rust run (a Table 1 update on numpy
-  collects for minutes);
-  BenchMARL's MAPPO with its default configs (6,000 frames per iteration over 10 systems) on
-  the same task, run in its own virtualenv (``--benchmarl-python``, default
+  update after the first; the collection alone of marl.train's and SB3's one-env runs; the
+  same update from 64 systems of 256 steps (Table 1 does not fix the number of
+  environments): `marl.train --preset paper --n-envs 64` against SB3 PPO on SB3's
+  `DummyVecEnv` of 64 `JointActionEnv`; the floor of any Table 1 update, the two networks
+  alone (`bench_train.networks_alone`, 640 gradient steps per 16,384 env steps) as a cap on
+  env steps/s; SB3 PPO on the numpy physics, timed over a shorter rollout with its update's
+  cost taken from the Rust run (a Table 1 update on numpy collects for minutes); BenchMARL's
+  MAPPO with its default configs (6,000 frames per iteration over 10 systems) on the same
+  task, run in its own virtualenv (``--benchmarl-python``, default
   .venv-benchmarl/bin/python: the command that makes it is in experiments/benchmarl_swimmers.py),
-  one thread, timed per iteration after the first (collection and training, as BenchMARL's own
-  timers log them), against `marl.train --mode ctde` (the default: 64 systems). Without that
-  virtualenv the BenchMARL row is left out, and the table says so.
+  timed per iteration after the first (collection and training, as BenchMARL's own timers log
+  them), against `marl.train --mode ctde` (the default: 64 systems). Without that virtualenv
+  the BenchMARL row is left out, and the table says so.
+
+Every trainer gets the same torch threads, ``--threads`` (default 1, marl.train's default).
 """
 
 from __future__ import annotations
@@ -99,16 +103,17 @@ def sb3_ppo(make_env, updates: int, n_steps: int = TABLE1["n_steps"], n_envs: in
     return statistics.median(whole), statistics.median(collect)
 
 
-def benchmarl_mappo(python: Path, iterations: int) -> float:
+def benchmarl_mappo(python: Path, iterations: int, threads: int = 1) -> float:
     """Env steps/s (BenchMARL's frames: steps of one system) of BenchMARL MAPPO with its
-    defaults on the swimmer task, one thread: the median over the iterations after the first of
-    frames / (collection + training time), read from BenchMARL's own timers (its csv logger)."""
+    defaults on the swimmer task, on `threads` threads: the median over the iterations after
+    the first of frames / (collection + training time), read from BenchMARL's own timers (its
+    csv logger)."""
     per_batch = 6000  # BenchMARL's on_policy_collected_frames_per_batch default
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [str(python), str(ROOT / "experiments" / "benchmarl_swimmers.py"), "--algorithm", "mappo", "--seed", "0",
                "--frames", str(per_batch * (iterations + 1)), "--evaluation-interval", str(per_batch * (iterations + 2)),
                "--eval-steps", "8", "--final-eval-steps", "8", "--out", tmp]
-        env = {**os.environ, "OMP_NUM_THREADS": "1", "RAYON_NUM_THREADS": "1"}
+        env = {**os.environ, "OMP_NUM_THREADS": str(threads), "RAYON_NUM_THREADS": str(threads)}
         done = subprocess.run(cmd, env=env, capture_output=True, text=True)
         if done.returncode != 0:
             raise RuntimeError(f"BenchMARL run failed ({' '.join(cmd)}): {done.stderr.strip()[-2000:]}")
@@ -130,11 +135,14 @@ def main(argv=None) -> int:
     ap.add_argument("--updates", type=int, default=3, help="training updates timed per training row (after a first one)")
     ap.add_argument("--csv", type=Path, default=None, help="also write the table here")
     ap.add_argument("--no-training", action="store_true", help="only the physics and env rows")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads of every training row: marl.train --threads, SB3's torch.set_num_threads, "
+                         "BenchMARL's OMP_NUM_THREADS (default 1, marl.train's default)")
     ap.add_argument("--benchmarl-python", type=Path, default=ROOT / ".venv-benchmarl" / "bin" / "python",
                     help="the python of BenchMARL's virtualenv (default .venv-benchmarl/bin/python)")
     args = ap.parse_args(argv)
-    if args.repeats < 1 or args.updates < 1:
-        ap.error("--repeats and --updates must be >= 1")
+    if args.repeats < 1 or args.updates < 1 or args.threads < 1:
+        ap.error("--repeats, --updates and --threads must be >= 1")
     if not args.no_training and not args.benchmarl_python.is_file():
         print(f"note: no BenchMARL virtualenv at {args.benchmarl_python} (--benchmarl-python): its row is left out", flush=True)
     from marl.config import SwimmerConfig
@@ -173,11 +181,16 @@ def main(argv=None) -> int:
         nenv.step(int(np.random.randint(8)))
     row("NumpyJointEnv (Gymnasium, numpy), one system", steps / (time.perf_counter() - t0), "steps/s")
     if not args.no_training:
-        from bench_train import run
+        import torch
+        from bench_train import networks_alone, run as run_train
 
-        ours = {}
+        # The same torch threads for every trainer: marl.train's runs get --threads, SB3 and
+        # the networks' floor run in this process.
+        torch.set_num_threads(args.threads)
+        run = lambda mode, updates, compile_, extra=(): run_train(mode, updates, compile_, (*extra, "--threads", str(args.threads)))
+        ours, ours_collect = {}, {}
         for mode in ("centralized", "ctde"):
-            ours[mode] = run(mode, args.updates + 1, True, ("--preset", "paper"))[0]
+            ours[mode], ours_collect[mode] = run(mode, args.updates + 1, True, ("--preset", "paper"))
         default = run("centralized", args.updates + 1, True)[0]
         sb3, sb3_collect = sb3_ppo(JointActionEnv, args.updates)
         # numpy: collection over a short rollout, the update's time as on Rust.
@@ -189,6 +202,9 @@ def main(argv=None) -> int:
         row("marl.train --mode centralized (default: 64 systems)", default, "env steps/s", sb3, "of SB3 PPO (Rust)")
         row("SB3 PPO, Table 1, JointActionEnv (Rust physics)", sb3, "env steps/s", np_whole, "of SB3 PPO (numpy)")
         row("SB3 PPO, Table 1, NumpyJointEnv (numpy physics)", np_whole, "env steps/s")
+        # Where one env's time goes: the collection alone (the update is the same 640 steps).
+        row("marl.train centralized --preset paper, collection alone", ours_collect["centralized"], "env steps/s", sb3_collect, "of SB3's collection (one env)")
+        row("SB3 PPO, Table 1, one env, collection alone", sb3_collect, "env steps/s")
         # Table 1 does not fix the number of environments: the same update (16,384 steps, 64
         # minibatches of 256, 10 epochs) from 64 systems of 256 steps, SB3's DummyVecEnv of
         # 64 JointActionEnv against marl.train's batched env of 64.
@@ -198,9 +214,15 @@ def main(argv=None) -> int:
         row(f"marl.train --mode centralized --preset paper {vec}", ours_vec["centralized"], "env steps/s", sb3_vec, f"of SB3 PPO (Rust, VecEnv of {VEC})")
         row(f"marl.train --mode ctde --preset paper {vec}", ours_vec["ctde"], "env steps/s", sb3_vec, f"of SB3 PPO (Rust, VecEnv of {VEC})")
         row(f"SB3 PPO, Table 1, DummyVecEnv of {VEC} JointActionEnv", sb3_vec, "env steps/s", sb3, "of SB3 PPO on one env")
+        # The update's floor: Table 1's two networks alone (raw observation, stand-in loss,
+        # the run's compiled optimizer step), 640 gradient steps per 16,384 env steps: torch
+        # trains these networks at this schedule no faster, whatever the collection costs.
+        floor_ms = statistics.median(networks_alone(True, obs_encoding="raw") for _ in range(args.repeats))
+        cap = TABLE1["n_steps"] / (TABLE1["n_steps"] // TABLE1["batch_size"] * TABLE1["n_epochs"] * floor_ms / 1e3)
+        row(f"update floor: the two networks alone ({floor_ms:.2f} ms per gradient step)", cap, "env steps/s", sb3_vec, f"of SB3 PPO (Rust, VecEnv of {VEC})")
         if args.benchmarl_python.is_file():
             default_ctde = run("ctde", args.updates + 1, True)[0]
-            bm = benchmarl_mappo(args.benchmarl_python, args.updates)
+            bm = benchmarl_mappo(args.benchmarl_python, args.updates, args.threads)
             row("marl.train --mode ctde (default: 64 systems)", default_ctde, "env steps/s", bm, "of BenchMARL MAPPO")
             row("BenchMARL MAPPO (its defaults, 10 systems)", bm, "env steps/s")
     if args.csv is not None:

@@ -61,15 +61,17 @@ def side_by_side(mode: str, updates: int, extra: tuple = ()) -> list[float]:
         return [finish(p, out)[0] for p, out in zip(procs, outs)]
 
 
-def networks_alone(compile_: bool, steps: int = 640) -> float:
-    """Milliseconds per gradient step of the run's own two networks (radial-basis gap
-    features, 128-128-64 tanh MLPs) on minibatches of 256, with a stand-in loss and the
-    run's optimizer and clipping: no distribution, no TensorDict, no PPO terms."""
+def networks_alone(compile_: bool, steps: int = 640, obs_encoding: str | None = None) -> float:
+    """Milliseconds per gradient step of the run's own two networks (by default radial-basis
+    gap features; ``obs_encoding="raw"`` is Table 1's plain observation; 128-128-64 tanh
+    MLPs) on minibatches of 256, with a stand-in loss and the run's optimizer and clipping: no
+    distribution, no TensorDict, no PPO terms."""
     from marl import models, ppo
     from marl.train_config import TrainConfig
 
     cfg = TrainConfig()
-    actor, critic = models.build("centralized", 2, cfg.hidden, cfg.obs_encoding, 5.0, 70.0)
+    encoding = cfg.obs_encoding if obs_encoding is None else obs_encoding
+    actor, critic = models.build("centralized", 2, cfg.hidden, encoding, 5.0, 70.0)
     anet, cnet = actor.module[0].module, critic.module
     params = list(anet.parameters()) + list(cnet.parameters())
     optim = ppo.make_optimizer(params, cfg.learning_rate, compile_)
