@@ -4,7 +4,7 @@ every method, 4096 steps by default) first reached a ratio of 1.05 and of 1.2, w
 budget and its final whole-episode ratio, for marl.train runs and the peers' runs.
 
     python experiments/time_to_learn.py --study STUDY_DIR [--run RUN_DIR ...]
-        [--sb3 DIR ...] [--benchmarl DIR ...] [--csv FILE]
+        [--sb3 DIR ...] [--benchmarl DIR ...] [--at STEPS] [--csv FILE]
 
 - ``--study``: a `marl.study` folder (every row of its study.csv: "marl.train <mode>");
 - ``--run``: `marl.train` run folders (eval.csv, metrics.csv, evaluation.json if
@@ -13,7 +13,9 @@ budget and its final whole-episode ratio, for marl.train runs and the peers' run
   experiments/benchmarl_swimmers.py (their result.json; a run still going: its state.json /
   metrics.csv so far).
 
-A run that never got there within its budget says "never within B steps". Wall times are
+A run that never got there within its budget says "never within B steps". ``--at STEPS`` adds
+each run's ratio at the same number of steps: its last evaluation at or before STEPS (runs
+with different budgets compared at one budget). Wall times are
 training time: marl.train's leave out its evaluations; the SB3 and BenchMARL runners count
 theirs (one 4096-step replay per evaluation, ~1 % of a run, and BenchMARL's own evaluations).
 """
@@ -34,8 +36,17 @@ from marl.study import time_to as first_at  # noqa: E402
 LEVELS = ("1.05", "1.2")
 
 
-def _row(method: str, seed, budget: int, time_to: dict, ratio, lag, path: Path) -> dict:
+def ratio_at(evals: list[dict], at: int | None, steps_key: str = "frames") -> float | None:
+    """The ratio of the last evaluation at or before `at` steps (None if none was, or no `at`)."""
+    before = [e for e in evals if at is not None and int(e[steps_key]) <= at]
+    return float(before[-1]["det_ratio_to_single"]) if before else None
+
+
+def _row(method: str, seed, budget: int, time_to: dict, ratio, lag, path: Path, at: int | None = None,
+         at_ratio: float | None = None) -> dict:
     row = {"method": method, "seed": seed, "budget_steps": budget}
+    if at is not None:
+        row.update(at_steps=at, ratio_at=at_ratio)
     for level in LEVELS:
         hit = time_to.get(level)
         row[f"steps_to_{level}"] = None if hit is None else int(hit["steps"])
@@ -43,14 +54,14 @@ def _row(method: str, seed, budget: int, time_to: dict, ratio, lag, path: Path) 
     return {**row, "final_ratio": ratio, "final_lag": lag, "folder": str(path)}
 
 
-def from_study(folder: Path) -> list[dict]:
+def from_study(folder: Path, at: int | None = None) -> list[dict]:
     rows = read_csv(folder / "study.csv")
     if not rows:
         raise ValueError(f"{folder} has no study.csv: expected a marl.study folder")
-    return [from_run(folder / "runs" / r["run"]) for r in rows]
+    return [from_run(folder / "runs" / r["run"], at) for r in rows]
 
 
-def from_run(folder: Path) -> dict:
+def from_run(folder: Path, at: int | None = None) -> dict:
     config = folder / "config.json"
     if not config.is_file():
         raise ValueError(f"{folder} is not a marl.train run folder (no config.json)")
@@ -64,13 +75,15 @@ def from_run(folder: Path) -> dict:
     # A run stopped before its --total-steps was searched only as far as it trained.
     trained = int(metrics[-1]["frames"]) if metrics else 0
     return _row(f"marl.train {cfg['mode']}{preset}{n}", cfg["seed"], min(int(cfg["total_steps"]), trained), time_to,
-                best.get("ratio_to_single"), best.get("lag"), folder)
+                best.get("ratio_to_single"), best.get("lag"), folder, at, ratio_at(evals, at))
 
 
-def from_peer(folder: Path, kind: str) -> dict:
+def from_peer(folder: Path, kind: str, at: int | None = None) -> dict:
     """A run folder of sb3_swimmers.py (`kind` "sb3") or benchmarl_swimmers.py ("benchmarl"),
     finished (result.json) or still going (metrics.csv so far)."""
     result = folder / "result.json"
+    metrics = read_csv(folder / "metrics.csv") if (folder / "metrics.csv").is_file() else []
+    scored = dict(at=at, at_ratio=ratio_at(metrics, at, "steps"))
     if kind == "sb3":
         method = "SB3 PPO (Table 1)"
     else:
@@ -83,14 +96,14 @@ def from_peer(folder: Path, kind: str) -> dict:
             raise ValueError(f"{result} has no time_to (written by an older runner): rerun it to resume and rescore")
         if kind == "sb3":
             return _row(method, r["settings"]["seed"], int(r["settings"]["total_steps"]), r["time_to"],
-                        r["best"]["ratio_to_single"], r["best"].get("lag"), folder)
-        return _row(method, r["seed"], int(r["frames"]), r["time_to"], r["ratio_to_single"], r.get("lag"), folder)
-    metrics = read_csv(folder / "metrics.csv")
+                        r["best"]["ratio_to_single"], r["best"].get("lag"), folder, **scored)
+        return _row(method, r["seed"], int(r["frames"]), r["time_to"], r["ratio_to_single"], r.get("lag"), folder, **scored)
     if not metrics:
         raise ValueError(f"{folder} has neither result.json nor metrics.csv: expected a run folder of {method}")
     time_to = {level: first_at(metrics, metrics, float(level), "steps", "wall_s") for level in LEVELS}
     state = json.loads((folder / "state.json").read_text()) if (folder / "state.json").is_file() else {}
-    return _row(f"{method} (running)", state.get("settings", {}).get("seed"), int(metrics[-1]["steps"]), time_to, None, None, folder)
+    return _row(f"{method} (running)", state.get("settings", {}).get("seed"), int(metrics[-1]["steps"]), time_to, None, None,
+                folder, **scored)
 
 
 def _fmt_hit(row: dict, level: str) -> str:
@@ -100,11 +113,15 @@ def _fmt_hit(row: dict, level: str) -> str:
     return f"{steps:,} steps, {wall / 60:.1f} min" if wall is not None else f"{steps:,} steps"
 
 
-def table(rows: list[dict]) -> str:
-    lines = ["| method | seed | to 1.05 | to 1.2 | best.pt whole-episode ratio |", "|---|---|---|---|---|"]
+def table(rows: list[dict], at: int | None = None) -> str:
+    fmt = lambda v: "-" if v is None else f"{v:.3f}"
+    head = "| method | seed | to 1.05 | to 1.2 | best.pt whole-episode ratio |"
+    if at is not None:
+        head += f" evaluation at <= {at:,} steps |"
+    lines = [head, "|" + "---|" * head.count(" |")]
     for r in rows:
-        ratio = "-" if r["final_ratio"] is None else f"{r['final_ratio']:.3f}"
-        lines.append(f"| {r['method']} | {r['seed']} | {_fmt_hit(r, '1.05')} | {_fmt_hit(r, '1.2')} | {ratio} |")
+        line = f"| {r['method']} | {r['seed']} | {_fmt_hit(r, '1.05')} | {_fmt_hit(r, '1.2')} | {fmt(r['final_ratio'])} |"
+        lines.append(line + (f" {fmt(r['ratio_at'])} |" if at is not None else ""))
     return "\n".join(lines)
 
 
@@ -114,16 +131,20 @@ def main(argv=None) -> int:
     ap.add_argument("--run", type=Path, nargs="+", default=[])
     ap.add_argument("--sb3", type=Path, nargs="+", default=[])
     ap.add_argument("--benchmarl", type=Path, nargs="+", default=[])
+    ap.add_argument("--at", type=int, default=None, help="also each run's ratio at this many steps")
     ap.add_argument("--csv", type=Path, default=None)
     args = ap.parse_args(argv)
     if not (args.study or args.run or args.sb3 or args.benchmarl):
         ap.error("give at least one of --study, --run, --sb3, --benchmarl")
+    if args.at is not None and args.at < 1:
+        ap.error(f"--at must be a number of steps >= 1, got {args.at}")
+    at = args.at
     try:
-        rows = [r for s in args.study for r in from_study(s)] + [from_run(r) for r in args.run]
-        rows += [from_peer(f, "sb3") for f in args.sb3] + [from_peer(f, "benchmarl") for f in args.benchmarl]
+        rows = [r for s in args.study for r in from_study(s, at)] + [from_run(r, at) for r in args.run]
+        rows += [from_peer(f, "sb3", at) for f in args.sb3] + [from_peer(f, "benchmarl", at) for f in args.benchmarl]
     except (ValueError, OSError) as e:
         ap.error(str(e))
-    print(table(rows))
+    print(table(rows, at))
     if args.csv is not None:
         write_csv(args.csv, rows)
     return 0

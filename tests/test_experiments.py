@@ -186,6 +186,14 @@ def test_time_to_learn_reads_marl_sb3_and_benchmarl_folders_alike(tmp_path):
     assert (rows[1]["steps_to_1.05"], rows[1]["steps_to_1.2"], rows[1]["final_ratio"]) == ("1500", "", "1.1")
     assert (rows[2]["steps_to_1.05"], rows[2]["wall_to_1.05_s"], rows[2]["budget_steps"]) == ("6000", "12.0", "6000")
     assert "never within 2,000 steps" in r.stdout and "| marl.train ctde | 3 | 400 steps, 2.0 min | 800 steps, 4.0 min | 1.230 |" in r.stdout
+    # --at: each run's last evaluation at or before that many steps ("-" where it had none).
+    write_csv(sb3 / "metrics.csv", [{"steps": 400, "wall_s": 30.0, "det_ratio_to_single": 1.01}, {"steps": 1500, "wall_s": 600.0, "det_ratio_to_single": 1.06}])
+    r = run("experiments/time_to_learn.py", "--run", str(ours), "--sb3", str(sb3), "--benchmarl", str(running), "--at", "500", "--csv", str(out))
+    rows = list(csv.DictReader(out.open()))
+    assert [(x["at_steps"], x["ratio_at"]) for x in rows] == [("500", "1.06"), ("500", "1.01"), ("500", "")]
+    assert "evaluation at <= 500 steps |" in r.stdout and "| 1.230 | 1.060 |" in r.stdout and "| - | - |" in r.stdout
+    bad = run("experiments/time_to_learn.py", "--run", str(ours), "--at", "0", check=False)
+    assert bad.returncode == 2 and "--at must be a number of steps >= 1, got 0" in bad.stderr
     # A run stopped (SIGTERM) before its --total-steps was searched only as far as it trained.
     stopped = tmp_path / "stopped"
     stopped.mkdir()
