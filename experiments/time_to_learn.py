@@ -15,9 +15,9 @@ budget and its final whole-episode ratio, for marl.train runs and the peers' run
 
 A run that never got there within its budget says "never within B steps". ``--at STEPS`` adds
 each run's ratio at the same number of steps: its last evaluation at or before STEPS (runs
-with different budgets compared at one budget). Wall times are
-training time: marl.train's leave out its evaluations; the SB3 and BenchMARL runners count
-theirs (one 4096-step replay per evaluation, ~1 % of a run, and BenchMARL's own evaluations).
+with different budgets compared at one budget). Wall times are training time: marl.train's
+leave out its evaluations; the SB3 and BenchMARL runners count theirs (one 4096-step replay
+per evaluation, ~1 % of a run, and BenchMARL's own evaluations).
 """
 
 from __future__ import annotations
