@@ -174,17 +174,23 @@ class EpisodeTracker:
         shaping = data.get(("next", "shaping"), None)
         if shaping is not None:
             reward = reward - shaping[..., 0].double()
-        done = data["next", "done"][..., 0]
-        terminated = data["next", "terminated"][..., 0]
-        for t in range(reward.shape[1]):
-            self.running += reward[:, t]
-            ended = done[:, t]
-            if ended.any():
-                for i in torch.nonzero(ended).flatten().tolist():
-                    self.last.append(float(self.running[i]))
-                    self.count += 1
-                self.terminations += int(terminated[:, t].sum())
-                self.running[ended] = 0.0
+        done = data["next", "done"][..., 0].cpu().numpy()
+        # Each system's running return at every step: what it carried in plus the rewards so far.
+        total = self.running.cpu().numpy()[:, None] + np.cumsum(reward.cpu().numpy(), axis=1)
+        b, t = np.nonzero(done)  # the episode ends, system by system, in time order
+        ends = total[b, t]
+        first = np.ones(len(b), bool)
+        first[1:] = b[1:] != b[:-1]
+        returns = ends - np.where(first, 0.0, np.roll(ends, 1))
+        # Appended in the order the episodes ended (by step, then system), as a step loop would.
+        self.last.extend(returns[np.lexsort((b, t))].tolist())
+        self.count += len(returns)
+        self.terminations += int(data["next", "terminated"][..., 0].sum())
+        carried = np.zeros(len(total))
+        last_of_system = np.ones(len(b), bool)
+        last_of_system[:-1] = b[:-1] != b[1:]
+        carried[b[last_of_system]] = ends[last_of_system]
+        self.running = torch.from_numpy(total[:, -1] - carried)
 
     def state_dict(self) -> dict:
         return {"running": self.running.clone(), "last": list(self.last), "count": self.count, "terminations": self.terminations}

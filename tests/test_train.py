@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -238,6 +239,41 @@ def test_value_targets_and_advantages_can_use_their_own_lambdas():
     torch.testing.assert_close(both["value_target"], ref[0.99]["value_target"])
     assert not torch.allclose(ref[0.9]["value_target"], ref[0.99]["value_target"])
     assert not torch.allclose(ref[0.9]["advantage"], ref[0.99]["advantage"])
+
+
+def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
+    """Episode returns (in the paper's units: reward / scale, less the shaping term), their
+    order, the carried partial returns and the termination count, against a plain loop over
+    steps and systems; batches with several ends per system, none at all, episodes spanning
+    batches and more than 100 episodes (the moving average's window)."""
+    from tensordict import TensorDict
+
+    from marl.ppo import EpisodeTracker
+
+    rng = np.random.default_rng(3)
+    B, scale = 5, 0.25
+    tracker = EpisodeTracker(B, scale)
+    running, ended, terminations = [0.0] * B, [], 0
+    for T, p_end in ((40, 0.0), (300, 0.05), (7, 0.5), (200, 0.2)):
+        reward = rng.normal(size=(B, T, 1)).astype(np.float32)
+        shaping = rng.normal(size=(B, T, 1)).astype(np.float32)
+        done = rng.random((B, T, 1)) < p_end
+        terminated = done & (rng.random((B, T, 1)) < 0.5)
+        for t in range(T):
+            for b in range(B):
+                running[b] += float(reward[b, t, 0]) / scale - float(shaping[b, t, 0])
+            for b in range(B):
+                if done[b, t, 0]:
+                    ended.append(running[b])
+                    running[b] = 0.0
+                    terminations += int(terminated[b, t, 0])
+        nxt = {"reward": reward, "shaping": shaping, "done": done, "terminated": terminated}
+        data = TensorDict({"next": TensorDict({k: torch.from_numpy(v) for k, v in nxt.items()}, [B, T])}, [B, T])
+        tracker.update(data, "centralized")
+        assert tracker.count == len(ended) and tracker.terminations == terminations
+        np.testing.assert_allclose(list(tracker.last), ended[-100:], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(tracker.running.numpy(), running, rtol=1e-9, atol=1e-9)
+    assert len(ended) > 100 and tracker.moving_average() == pytest.approx(np.mean(ended[-100:]))
 
 
 @pytest.mark.parametrize(
