@@ -49,14 +49,17 @@ def build_loss(cfg: TrainConfig, actor, critic):
 def make_estimator(loss, cfg: TrainConfig):
     """The loss's GAE (advantages with gae_lambda) and, when value_lambda differs, a second
     TorchRL GAE on the same keys whose value targets replace the first's. Returns a function
-    that writes advantages and value targets into a batch (call it under no_grad)."""
+    that writes advantages and value targets into a batch (call it under no_grad).
+
+    Both are TorchRL's vectorized GAE (a filter over each trajectory), not its default here,
+    a Python loop over the batch's steps: 16,384 of them in a one-env update (Table 1)."""
     if cfg.value_lambda != cfg.gae_lambda:
         # Called second: the critic's values are already in the batch (skip_existing).
-        loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.value_lambda, skip_existing=True)
+        loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.value_lambda, skip_existing=True, vectorized=True)
         targets = loss.value_estimator
     else:
         targets = None
-    loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda)
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda, vectorized=True)
     advantages = loss.value_estimator
     key = loss.tensor_keys.advantage
 

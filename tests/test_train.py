@@ -217,7 +217,8 @@ def test_the_paper_preset_is_table_1():
 
 def test_value_targets_and_advantages_can_use_their_own_lambdas():
     """With --value-lambda the critic's targets are TorchRL's GAE value targets at that lambda
-    while the advantages stay those at --gae-lambda."""
+    while the advantages stay those at --gae-lambda; the run's vectorized GAE gives what
+    TorchRL's step-by-step recursion (its default here) gives."""
     import dataclasses
 
     from marl import models, ppo
