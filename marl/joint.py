@@ -15,6 +15,8 @@ bit 2k + j is arm j + 1 of swimmer k, 1 when extended (a pair has 16 configurati
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 
@@ -32,6 +34,24 @@ def decode(joint, n_swimmers: int) -> np.ndarray:
     if j.size and (j.min() < 0 or j.max() >= n):
         bad = j[(j < 0) | (j >= n)].flat[0]
         raise ValueError(f"joint action {bad} is out of range: expected 0 <= a < {n}")
+    if n_swimmers <= _TABLED:
+        return _codes(n_swimmers)[j]
+    return _digits(j, n_swimmers)
+
+
+_TABLED = 8
+"""Up to this many swimmers `decode` looks the codes up in a table of every joint action
+(3^8 - 1 rows): a lookup is a third of the digit arithmetic's cost for one env's step."""
+
+
+@functools.cache
+def _codes(n_swimmers: int) -> np.ndarray:
+    table = _digits(np.arange(n_joint_actions(n_swimmers)), n_swimmers)
+    table.flags.writeable = False
+    return table
+
+
+def _digits(j: np.ndarray, n_swimmers: int) -> np.ndarray:
     # numpy's row-major digits put swimmer 0 last: reverse them.
     digits = np.unravel_index(j.astype(np.int64) + 1, (3,) * n_swimmers)
     return np.stack(digits[::-1], axis=-1).astype(np.int64)
