@@ -20,6 +20,7 @@ observation (its last k observations, TorchRL's `CatFrames`; the newest last).
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MLP, MultiAgentMLP, ProbabilisticActor, ValueOperator
@@ -247,19 +248,38 @@ def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str
 
 class _Draw(nn.Module):
     """The logits network and a draw of Categorical(logits) with its log-probability, the
-    arithmetic of `torch.distributions.Categorical` (logits normalized by their logsumexp,
-    softmax, one `torch.multinomial` draw, a gather), without building the distribution."""
+    arithmetic of `torch.distributions.Categorical` (softmax, one `torch.multinomial` draw
+    of it, the log-softmax gathered), without building the distribution.
+
+    The network runs unrolled (`_unrolled`): its `nn.Linear` and `nn.Tanh` layers as their
+    ``F.linear`` / ``torch.tanh`` calls on the same parameters, without a module call per
+    layer, a third of the centralized actor's cost for one system's step (Table 1's one env)."""
 
     def __init__(self, net: nn.Module):
         super().__init__()
         self.net = net
+        self._layers = _unrolled(net)
 
     def forward(self, x: torch.Tensor):
-        logits = self.net(x)
-        norm = logits - logits.logsumexp(-1, keepdim=True)
-        probs = torch.softmax(norm, -1)
+        logits = x
+        for layer in self._layers:
+            if isinstance(layer, nn.Linear):
+                logits = F.linear(logits, layer.weight, layer.bias)
+            elif isinstance(layer, nn.Tanh):
+                logits = torch.tanh(logits)
+            else:
+                logits = layer(logits)
+        probs = torch.softmax(logits, -1)
         action = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1, True).reshape(probs.shape[:-1])
-        return logits, action, norm.gather(-1, action.unsqueeze(-1)).squeeze(-1)
+        return logits, action, torch.log_softmax(logits, -1).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+
+
+def _unrolled(net: nn.Module) -> list[nn.Module]:
+    """The modules that a chain of nested `nn.Sequential` applies in order, without its
+    `nn.Identity`; any other network is one module."""
+    if not isinstance(net, nn.Sequential):
+        return [net]
+    return [m for sub in net for m in _unrolled(sub) if not isinstance(m, nn.Identity)]
 
 
 def sampler(actor: ProbabilisticActor) -> TensorDictModule:

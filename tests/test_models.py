@@ -112,11 +112,12 @@ def test_checkpoints_of_a_shared_network_load_after_a_compiled_call():
     torch.testing.assert_close(fresh(td.clone())["swimmer", "state_value"], critic(td.clone())["swimmer", "state_value"])
 
 
-@pytest.mark.parametrize("mode", ["centralized", "ctde"])
-def test_collection_sampler_draws_what_the_actor_draws(mode):
+@pytest.mark.parametrize("mode, encoding", [("centralized", "raw"), ("centralized", "rbf"), ("ctde", "raw")])
+def test_collection_sampler_draws_what_the_actor_draws(mode, encoding):
     """`models.sampler` (the collector's policy) writes the actor's keys and, from the same
-    generator state, the same actions as the `ProbabilisticActor` in its random mode, with
-    the log-probability of those actions under Categorical(logits); it shares the actor's
+    generator state, the same logits and actions as the `ProbabilisticActor` in its random
+    mode, with the log-probability of those actions under Categorical(logits) (to float32
+    rounding: a log-softmax where Categorical subtracts a logsumexp); it shares the actor's
     parameters (a change of the actor's weights changes its logits)."""
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -124,7 +125,7 @@ def test_collection_sampler_draws_what_the_actor_draws(mode):
     from marl.torchrl_env import GROUP
 
     n, batch = 2, 300
-    actor, _ = models.build(mode, n, (16, 16), "raw", 5.0, 70.0)
+    actor, _ = models.build(mode, n, (16, 16), encoding, 5.0, 70.0)
     sampler = models.sampler(actor)
     if mode == "centralized":
         td = TensorDict({"state": torch.randn(batch, 3 * n - 1)}, batch_size=[batch])
@@ -139,8 +140,9 @@ def test_collection_sampler_draws_what_the_actor_draws(mode):
         want = actor(td.clone())
         torch.manual_seed(3)
         got = sampler(td.clone())
-        for k in keys:
+        for k in keys[:2]:
             assert torch.equal(got[k], want[k]), k
+        torch.testing.assert_close(got[keys[2]], want[keys[2]], rtol=0, atol=1e-6)
         dist = torch.distributions.Categorical(logits=got[keys[0]])
         assert torch.allclose(got[keys[2]], dist.log_prob(got[keys[1]]), atol=1e-6)
         # Not a constant draw: the actions spread over the choices.
