@@ -276,10 +276,45 @@ class _Draw(nn.Module):
 
 def _unrolled(net: nn.Module) -> list[nn.Module]:
     """The modules that a chain of nested `nn.Sequential` applies in order, without its
-    `nn.Identity`; any other network is one module."""
+    `nn.Identity`, a decentralized `MultiAgentMLP` of Linear and Tanh layers as its
+    `_AgentLayers`; any other network is one module."""
+    if isinstance(net, MultiAgentMLP) and not net.centralized and net.agent_dim == -2:
+        layers = _unrolled(net._empty_net)
+        if all(isinstance(m, nn.Tanh) or (isinstance(m, nn.Linear) and m.bias is not None) for m in layers):
+            return [_AgentLayers(net, layers)]
     if not isinstance(net, nn.Sequential):
         return [net]
     return [m for sub in net for m in _unrolled(sub) if not isinstance(m, nn.Identity)]
+
+
+class _AgentLayers:
+    """A decentralized `MultiAgentMLP` (inputs (..., N, in)) as batched matrix products on its
+    own parameters: each swimmer's layer is its slice of the stacked weights (one
+    ``torch.baddbmm`` per layer, swimmers first), or the one shared layer (`share_params`).
+    TorchRL runs it under torch.vmap, which costs two thirds of a one-env ctde step."""
+
+    def __init__(self, net: MultiAgentMLP, layers: list[nn.Module]):
+        self.n, self.shared = net.n_agents, net.share_params
+        names = {id(m): name for name, m in net._empty_net.named_modules()}
+        self.layers = []  # (weight, bias) of a Linear layer, None for a Tanh
+        for m in layers:
+            key = tuple(names[id(m)].split("."))
+            self.layers.append((net.params[(*key, "weight")], net.params[(*key, "bias")]) if isinstance(m, nn.Linear) else None)
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        lead = x.shape[:-2]
+        if self.shared:
+            for layer in self.layers:
+                x = torch.tanh(x) if layer is None else F.linear(x, *layer)
+            return x
+        x = x.reshape(-1, self.n, x.shape[-1]).transpose(0, 1)  # (N, batch, in)
+        for layer in self.layers:
+            if layer is None:
+                x = torch.tanh(x)
+            else:
+                w, b = layer  # (N, out, in), (N, out)
+                x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+        return x.transpose(0, 1).reshape(*lead, self.n, x.shape[-1])
 
 
 def sampler(actor: ProbabilisticActor) -> TensorDictModule:

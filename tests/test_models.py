@@ -112,20 +112,21 @@ def test_checkpoints_of_a_shared_network_load_after_a_compiled_call():
     torch.testing.assert_close(fresh(td.clone())["swimmer", "state_value"], critic(td.clone())["swimmer", "state_value"])
 
 
-@pytest.mark.parametrize("mode, encoding", [("centralized", "raw"), ("centralized", "rbf"), ("ctde", "raw")])
-def test_collection_sampler_draws_what_the_actor_draws(mode, encoding):
+@pytest.mark.parametrize("mode, encoding, share", [("centralized", "raw", False), ("centralized", "rbf", False), ("ctde", "raw", False),
+                                                   ("ctde", "rbf", False), ("ippo", "raw", True)])
+def test_collection_sampler_draws_what_the_actor_draws(mode, encoding, share):
     """`models.sampler` (the collector's policy) writes the actor's keys and, from the same
     generator state, the same logits and actions as the `ProbabilisticActor` in its random
     mode, with the log-probability of those actions under Categorical(logits) (to float32
     rounding: a log-softmax where Categorical subtracts a logsumexp); it shares the actor's
-    parameters (a change of the actor's weights changes its logits)."""
+    parameters (a change of the actor's weights, in place or loaded, changes its logits)."""
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from marl.torchrl_env import GROUP
 
     n, batch = 2, 300
-    actor, _ = models.build(mode, n, (16, 16), encoding, 5.0, 70.0)
+    actor, _ = models.build(mode, n, (16, 16), encoding, 5.0, 70.0, share_actor=share)
     sampler = models.sampler(actor)
     if mode == "centralized":
         td = TensorDict({"state": torch.randn(batch, 3 * n - 1)}, batch_size=[batch])
@@ -151,3 +152,10 @@ def test_collection_sampler_draws_what_the_actor_draws(mode, encoding):
         for p in actor.parameters():
             p.add_(0.5)
         assert not torch.allclose(sampler(td.clone())[keys[0]], before)
+        other, _ = models.build(mode, n, (16, 16), encoding, 5.0, 70.0, share_actor=share)
+        actor.load_state_dict(other.state_dict())
+        torch.manual_seed(4)
+        want = other(td.clone())
+        torch.manual_seed(4)
+        got = sampler(td.clone())
+        assert torch.equal(got[keys[0]], want[keys[0]]) and torch.equal(got[keys[1]], want[keys[1]])
