@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from marl import models
 from marl.cli import ArgumentParser
 from marl.config import SwimmerConfig
 from marl.env import state_arms
@@ -159,11 +160,12 @@ def summarize(trace: dict, config: SwimmerConfig) -> dict:
 def evaluate_policy(actor, cfg, sc: SwimmerConfig, index: int) -> dict:
     """The evaluation of a training run (`marl.train_config.TrainConfig` `cfg`): a
     deterministic and `cfg.eval_episodes` stochastic replays of `cfg.eval_steps` steps from the
-    paper's start, on their own RNG so that evaluating does not change the training run."""
+    paper's start, on their own RNG so that evaluating does not change the training run. The
+    actor acts as `marl.models.sampler` (the same actions, at a third to half of the cost)."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed * 100_003 + index)
-        det = summarize(rollout(actor, cfg.mode, sc, cfg.eval_steps, True), sc)
-        sto = rollout(actor, cfg.mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
+        det = summarize(rollout(models.sampler(actor, deterministic=True), cfg.mode, sc, cfg.eval_steps, True), sc)
+        sto = rollout(models.sampler(actor), cfg.mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
     returns = sto["reward"].sum(0)
     ratios = sto["displacement"].mean(-1).sum(0) / np.maximum(sto["alive"].sum(0), 1) / det["single_displacement_per_step"]
     return {

@@ -255,9 +255,9 @@ class _Draw(nn.Module):
     ``F.linear`` / ``torch.tanh`` calls on the same parameters, without a module call per
     layer, a third of the centralized actor's cost for one system's step (Table 1's one env)."""
 
-    def __init__(self, net: nn.Module):
+    def __init__(self, net: nn.Module, deterministic: bool = False):
         super().__init__()
-        self.net = net
+        self.net, self.deterministic = net, deterministic
         self._layers = _unrolled(net)
 
     def forward(self, x: torch.Tensor):
@@ -270,7 +270,10 @@ class _Draw(nn.Module):
             else:
                 logits = layer(logits)
         probs = torch.softmax(logits, -1)
-        action = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1, True).reshape(probs.shape[:-1])
+        if self.deterministic:  # Categorical's mode
+            action = probs.argmax(-1)
+        else:
+            action = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1, True).reshape(probs.shape[:-1])
         return logits, action, torch.log_softmax(logits, -1).gather(-1, action.unsqueeze(-1)).squeeze(-1)
 
 
@@ -317,19 +320,22 @@ class _AgentLayers:
         return x.transpose(0, 1).reshape(*lead, self.n, x.shape[-1])
 
 
-def sampler(actor: ProbabilisticActor) -> TensorDictModule:
+def sampler(actor: ProbabilisticActor, deterministic: bool = False) -> TensorDictModule:
     """The actor as the collector's policy: the same network (shared parameters), the same
     keys written (logits, action, action log-probability) and, from the same torch generator
     state, the same draws as the `ProbabilisticActor` in its random mode (tested), in one
-    TensorDict module. The actor's nested modules and distribution object cost about half of
-    a one-environment collection step (`--preset paper`); the loss and the evaluations still
-    use the actor itself."""
+    TensorDict module; with `deterministic`, the actor's action in its deterministic mode
+    (the most likely one). The actor's nested modules and distribution object cost about
+    half of a one-environment collection step (`--preset paper`); the training run's
+    evaluations replay it too, the loss uses the actor itself."""
     logits_module = actor.module[0]
     keys = list(actor.out_keys)
     logits_key = logits_module.out_keys[0]
     key = lambda name: next(k for k in keys if (k[-1] if isinstance(k, tuple) else k) == name)
     out_keys = [logits_key, key("action"), key("action_log_prob")]
-    return TensorDictModule(_Draw(logits_module.module), in_keys=list(logits_module.in_keys), out_keys=out_keys)
+    policy = TensorDictModule(_Draw(logits_module.module, deterministic), in_keys=list(logits_module.in_keys), out_keys=out_keys)
+    policy.obs_frames = getattr(actor, "obs_frames", 1)
+    return policy
 
 
 def value_norm_of(critic: nn.Module) -> ValueNorm | None:

@@ -1,5 +1,6 @@
 """The networks' input features."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -159,3 +160,31 @@ def test_collection_sampler_draws_what_the_actor_draws(mode, encoding, share):
         torch.manual_seed(4)
         got = sampler(td.clone())
         assert torch.equal(got[keys[0]], want[keys[0]]) and torch.equal(got[keys[1]], want[keys[1]])
+
+
+@pytest.mark.parametrize("mode, frames", [("centralized", 1), ("ctde", 3)])
+def test_evaluations_replay_the_sampler_as_they_would_the_actor(mode, frames):
+    """A training run's evaluation (`evaluate_policy`, which acts with `models.sampler`) gives
+    what the replays with the `ProbabilisticActor` itself give: the deterministic replay's
+    actions (its most likely ones) and, from the same seed, the stochastic replays' draws."""
+    import dataclasses
+
+    from marl.evaluate import evaluate_policy, rollout
+    from marl.train_config import TrainConfig, swimmer_config
+
+    cfg = dataclasses.replace(TrainConfig(), mode=mode, obs_frames=frames, eval_steps=400, eval_episodes=3, seed=2)
+    sc = swimmer_config(cfg)
+    torch.manual_seed(0)
+    actor, _ = models.build_for(cfg, sc)
+    got = evaluate_policy(actor, cfg, sc, 5)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed * 100_003 + 5)
+        det = rollout(actor, mode, sc, cfg.eval_steps, True)
+        sto = rollout(actor, mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
+    torch.manual_seed(cfg.seed * 100_003 + 5)
+    fast = rollout(models.sampler(actor), mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
+    for k in ("reward", "gaps", "arms", "alive"):
+        np.testing.assert_array_equal(fast[k], sto[k])
+    assert len(np.unique(sto["arms"][1:, :, 0, 0] != sto["arms"][:-1, :, 0, 0])) == 2  # the arms move
+    assert got["det_steps"] == len(det["reward"]) and got["det_return"] == pytest.approx(float(det["reward"].sum()))
+    assert got["stoch_return_mean"] == pytest.approx(float(sto["reward"].sum(0).mean()))
