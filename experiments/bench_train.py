@@ -11,6 +11,15 @@ per second that the run itself logs (collection and update, the whole loop). The
 side by side, with one thread each (the default) and with all cores each, against one alone.
 With ``--n-swimmers``, only the end-to-end rate (compiled, one thread) for each swimmer count,
 the counts alternated ``--repeats`` times, medians, each against the first count.
+
+    python experiments/bench_train.py --collection [--repeats 3]
+
+times the pieces of a run outside its gradient steps, in this process on one thread:
+microseconds per step of TorchRL's collector with the run's policy (`models.sampler`) for
+centralized and ctde, from one env (``--preset paper``) and from 64 systems (medians over
+``--repeats`` batches, at least 3, after a first), and seconds per training-time evaluation
+(`evaluate_policy`, the defaults: a 4096-step deterministic replay and 8 stochastic ones).
+Run it from two checkouts alternately (``PYTHONPATH=<checkout>``) to compare code.
 """
 
 from __future__ import annotations
@@ -98,6 +107,53 @@ def networks_alone(compile_: bool, steps: int = 640, obs_encoding: str | None = 
     return (time.perf_counter() - t0) / steps * 1e3
 
 
+def collection_step_us(mode: str, n_envs: int, repeats: int) -> float:
+    """Microseconds per collector step (one step of all `n_envs` systems) of TorchRL's
+    `Collector` over the run's env with `models.sampler(actor)`, as `marl.train` builds them
+    at ``--preset paper --n-envs n_envs`` (untrained actor); the median over `repeats`
+    batches after a first."""
+    import dataclasses
+
+    from torchrl.collectors import Collector
+
+    from marl import models
+    from marl.torchrl_env import SwimmerEnv
+    from marl.train_config import parse_args, swimmer_config
+
+    cfg = parse_args(["--preset", "paper", "--mode", mode, "--n-envs", str(n_envs)])[0]
+    sc = swimmer_config(cfg)
+    env = SwimmerEnv(batch_size=n_envs, seed=0, joint_action=mode == "centralized",
+                     **{**dataclasses.asdict(sc), "max_steps": cfg.train_episode_steps})
+    actor, _ = models.build_for(cfg, sc)
+    steps = 4096 if n_envs == 1 else 256
+    collector = Collector(env, models.sampler(actor), frames_per_batch=steps * n_envs, total_frames=-1,
+                          track_traj_ids=False, auto_register_policy_transforms=False)
+    batches = iter(collector)
+    next(batches)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        next(batches)
+        times.append((time.perf_counter() - t0) / steps * 1e6)
+    collector.shutdown()
+    return statistics.median(times)
+
+
+def evaluation_s(mode: str) -> float:
+    """Seconds of one training-time evaluation (`marl.evaluate.evaluate_policy`, the default
+    settings) of an untrained actor."""
+    from marl import models
+    from marl.evaluate import evaluate_policy
+    from marl.train_config import parse_args, swimmer_config
+
+    cfg = parse_args(["--mode", mode])[0]
+    sc = swimmer_config(cfg)
+    actor, _ = models.build_for(cfg, sc)
+    t0 = time.perf_counter()
+    evaluate_policy(actor, cfg, sc, 0)
+    return time.perf_counter() - t0
+
+
 def compare_swimmer_counts(mode: str, updates: int, counts: list[int], repeats: int) -> None:
     """End-to-end and collection rates per swimmer count, counts alternated, medians."""
     rates: dict[int, list[tuple[float, float]]] = {n: [] for n in counts}
@@ -118,8 +174,19 @@ def main() -> None:
     ap.add_argument("--updates", type=int, default=8)
     ap.add_argument("--mode", default="centralized")
     ap.add_argument("--n-swimmers", type=int, nargs="+", help="compare these swimmer counts only")
-    ap.add_argument("--repeats", type=int, default=1, help="runs per swimmer count (with --n-swimmers)")
+    ap.add_argument("--repeats", type=int, default=1, help="runs per swimmer count (with --n-swimmers), batches (with --collection)")
+    ap.add_argument("--collection", action="store_true", help="only the collector's step and the evaluation, in this process")
     args = ap.parse_args()
+    if args.repeats < 1:
+        ap.error(f"--repeats must be >= 1, got {args.repeats}")
+    if args.collection:
+        torch.set_num_threads(1)
+        for mode in ("centralized", "ctde"):
+            for n_envs in (1, 64):
+                us = collection_step_us(mode, n_envs, max(args.repeats, 3))
+                print(f"{mode:11s} collector step, {n_envs:2d} system(s): {us:7.0f} us ({n_envs * 1e6 / us:7.0f} env steps/s)", flush=True)
+            print(f"{mode:11s} one training-time evaluation: {evaluation_s(mode):5.1f} s", flush=True)
+        return
     if args.n_swimmers:
         compare_swimmer_counts(args.mode, args.updates, args.n_swimmers, args.repeats)
         return
