@@ -242,6 +242,33 @@ def test_value_targets_and_advantages_can_use_their_own_lambdas():
     assert not torch.allclose(ref[0.9]["advantage"], ref[0.99]["advantage"])
 
 
+@pytest.mark.parametrize("mode", ["ctde", "ippo"])
+def test_the_multi_agent_estimates_are_torchrl_s_recursion(mode):
+    """The decentralized modes' advantages and value targets (TorchRL's vectorized
+    MultiAgentGAE, per swimmer) are those of TorchRL's step-by-step recursion, over episodes
+    that end by truncation and by termination within the batch."""
+    import dataclasses
+
+    from marl import models, ppo
+    from marl.train_config import TrainConfig
+    from marl.torchrl_env import SwimmerEnv
+    from torchrl.collectors import Collector
+    from torchrl.objectives import ValueEstimators
+
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(TrainConfig(), mode=mode, gae_lambda=0.9, value_lambda=0.99)
+    actor, critic = models.build(mode, 2, cfg.hidden, cfg.obs_encoding, 5.0, 70.0)
+    env = SwimmerEnv(batch_size=4, seed=2, joint_action=False, max_steps=150)
+    data = next(iter(Collector(env, actor, frames_per_batch=2048, total_frames=-1, auto_register_policy_transforms=False)))
+    assert data["next", "truncated"].any() and data["next", "terminated"].any()
+    with torch.no_grad():
+        got = ppo.make_estimator(ppo.build_loss(cfg, actor, critic), cfg)(data.clone())
+        for lam, key in ((0.9, "advantage"), (0.99, "value_target")):
+            ref = ppo.build_loss(cfg, actor, critic)
+            ref.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=lam, vectorized=False)
+            torch.testing.assert_close(got[key], ref.value_estimator(data.clone())[key])
+
+
 def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
     """Episode returns (in the paper's units: reward / scale, less the shaping term), their
     order, the carried partial returns and the termination count, against a plain loop over
