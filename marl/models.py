@@ -260,15 +260,18 @@ class _Draw(nn.Module):
         self.net, self.deterministic = net, deterministic
         self._layers = _unrolled(net)
 
-    def forward(self, x: torch.Tensor):
-        logits = x
+    def logits(self, x: torch.Tensor) -> torch.Tensor:
         for layer in self._layers:
             if isinstance(layer, nn.Linear):
-                logits = F.linear(logits, layer.weight, layer.bias)
+                x = F.linear(x, layer.weight, layer.bias)
             elif isinstance(layer, nn.Tanh):
-                logits = torch.tanh(logits)
+                x = torch.tanh(x)
             else:
-                logits = layer(logits)
+                x = layer(x)
+        return x
+
+    def forward(self, x: torch.Tensor):
+        logits = self.logits(x)
         probs = torch.softmax(logits, -1)
         if self.deterministic:  # Categorical's mode
             action = probs.argmax(-1)

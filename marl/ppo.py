@@ -149,10 +149,13 @@ def make_gradient_step(loss, optim: torch.optim.Optimizer, max_grad_norm: float,
 
 
 @torch.no_grad()
-def policy_entropy(actor, data) -> float:
+def policy_entropy(policy, data) -> float:
     """Mean entropy (nats) of the policy's action distribution over a batch (per swimmer in
-    the decentralized modes)."""
-    return float(actor.get_dist(data).entropy().mean())
+    the decentralized modes); `policy` is the run's `marl.models.sampler` (its network
+    unrolled: the actor's logits at a fraction of the cost of a vmapped actor)."""
+    (key,) = policy.in_keys
+    logits = policy.module.logits(data.get(key))
+    return float(torch.distributions.Categorical(logits=logits).entropy().mean())
 
 
 class EpisodeTracker:

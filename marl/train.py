@@ -121,9 +121,10 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     # cast every step's tensordict to: a one-environment step (`--preset paper`) costs a third
     # less. The collector calls a policy without a spec once to learn what it writes: that
     # draw is kept off the run's generator (the runs draw what they drew before).
+    policy = models.sampler(actor)
     with torch.random.fork_rng(devices=[]):
         collector = Collector(
-            env, models.sampler(actor), frames_per_batch=cfg.steps_per_update, total_frames=-1,
+            env, policy, frames_per_batch=cfg.steps_per_update, total_frames=-1,
             device=None if device.type == "cpu" else device, track_traj_ids=False, auto_register_policy_transforms=False,
         )
     if ck is not None:
@@ -176,7 +177,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                 "charts/terminations": tracker.terminations,
                 "losses/policy": mean("loss_objective"),
                 "losses/value": mean("loss_critic"),
-                "losses/entropy": policy_entropy(actor, flat),
+                "losses/entropy": policy_entropy(policy, flat),
                 "losses/approx_kl": mean("kl_approx"),
                 "losses/clip_fraction": mean("clip_fraction"),
                 "losses/explained_variance": mean("explained_variance"),

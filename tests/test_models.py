@@ -144,6 +144,10 @@ def test_collection_sampler_draws_what_the_actor_draws(mode, encoding, share):
         got = sampler(td.clone())
         for k in keys[:2]:
             assert torch.equal(got[k], want[k]), k
+        from marl.ppo import policy_entropy
+
+        entropy = float(actor.get_dist(td.clone()).entropy().mean())
+        assert policy_entropy(sampler, td) == pytest.approx(entropy, rel=1e-6) and entropy > 0.1
         torch.testing.assert_close(got[keys[2]], want[keys[2]], rtol=0, atol=1e-6)
         dist = torch.distributions.Categorical(logits=got[keys[0]])
         assert torch.allclose(got[keys[2]], dist.log_prob(got[keys[1]]), atol=1e-6)
