@@ -330,7 +330,7 @@ def sampler(actor: ProbabilisticActor, deterministic: bool = False) -> TensorDic
     TensorDict module; with `deterministic`, the actor's action in its deterministic mode
     (the most likely one). The actor's nested modules and distribution object cost about
     half of a one-environment collection step (`--preset paper`); the training run's
-    evaluations replay it too, the loss uses the actor itself."""
+    evaluations and its logged entropy use it too, the loss the actor itself."""
     logits_module = actor.module[0]
     keys = list(actor.out_keys)
     logits_key = logits_module.out_keys[0]
