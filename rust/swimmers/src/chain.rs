@@ -6,9 +6,10 @@
 //! table, through the integrators of `integrate`.
 
 use crate::error::SwimmerError;
-use crate::integrate::{self, rear_velocity, Workspace};
-use crate::linalg::sphere_of_arm;
-use crate::params::SwimmerParams;
+use crate::integrate::{self, rear_velocity, Refusal, Workspace};
+use crate::joint;
+use crate::linalg::{sphere_of_arm, try_vec};
+use crate::params::{SwimmerParams, MAX_SWIMMERS};
 use crate::table::{Lookup, StepTable};
 use std::sync::Arc;
 
@@ -34,16 +35,31 @@ pub fn check_action(swimmer: usize, value: i64) -> Result<(), SwimmerError> {
 /// Swimmer `k` owns spheres `3k, 3k+1, 3k+2` (rear to front) and arms `2k` (arm 1, rear)
 /// and `2k+1` (arm 2, front). Gap `k` is the centre distance between the front sphere of
 /// swimmer `k` and the rear sphere of swimmer `k+1`.
+///
+/// Positions are kept in the user's units; every step is computed in units of the radius
+/// (`SwimmerParams::in_radius_units`) from the positions relative to swimmer 0, so the
+/// viscosity and the length scale change neither the cost nor the motion (scaled).
 #[derive(Clone, Debug)]
 pub struct Chain {
     params: SwimmerParams,
+    /// The same physics in radius units: what the integrators and the step table see.
+    unit: SwimmerParams,
     /// x of the rear sphere of each swimmer.
     rear: Vec<f64>,
+    /// Rear positions relative to swimmer 0 in radius units, the integrators' input (N).
+    scaled: Vec<f64>,
+    /// Centroid displacements of the step being taken (N): copied out only if it succeeds.
+    moved: Vec<f64>,
     /// Arm states, `true` = extended, two per swimmer.
     extended: Vec<bool>,
     ws: Workspace,
     /// The pair's step map, when `params.tabulate` and N = 2.
     table: Option<Arc<StepTable>>,
+}
+
+/// Bytes one chain of `n` swimmers holds (positions and the buffers its steps reuse).
+pub fn chain_bytes(n: usize) -> u128 {
+    Workspace::bytes(n) + 32 * n as u128 + 256
 }
 
 /// Everything one velocity evaluation gives, for diagnostics and tests.
@@ -70,19 +86,21 @@ impl Chain {
     ) -> Result<Self, SwimmerError> {
         params.validate()?;
         let n = extended.len();
-        if n == 0 {
-            return Err(SwimmerError::NoSwimmers(0));
-        }
+        check_swimmer_count(n)?;
+        let unit = params.in_radius_units();
         let mut chain = Self {
             params,
-            rear: vec![0.0; n],
-            extended: vec![true; 2 * n],
-            ws: Workspace::new(n),
+            unit,
+            rear: try_vec(n, 0.0, "a chain's positions")?,
+            scaled: try_vec(n, 0.0, "a chain's positions")?,
+            moved: try_vec(n, 0.0, "a chain's positions")?,
+            extended: try_vec(2 * n, true, "a chain's arms")?,
+            ws: Workspace::new(n)?,
             table: None,
         };
         chain.set_state(gaps, extended)?;
-        // Only a valid chain pays for the table (built once per process and parameters).
-        chain.table = (params.tabulate && n == 2).then(|| StepTable::shared(&params));
+        // Only a valid chain pays for the table (built once per process and geometry).
+        chain.table = if params.tabulate && n == 2 { Some(StepTable::shared(&unit)?) } else { None };
         Ok(chain)
     }
 
@@ -148,6 +166,9 @@ impl Chain {
                 expected: n,
             });
         }
+        if extended.len() != n {
+            return Err(SwimmerError::Length { what: "extended", got: extended.len(), expected: n });
+        }
         let mut gaps = vec![0.0; n - 1];
         for k in 0..n - 1 {
             let [l1, l2] = extended[k];
@@ -206,7 +227,7 @@ impl Chain {
     /// Advances one learning step. `actions[k]` is swimmer `k`'s code (0 idle, 1 toggle arm 1,
     /// 2 toggle arm 2); every toggled arm moves at constant rate over the unit step. Writes the
     /// centroid displacement of each swimmer into `displacement` (length N). On error nothing
-    /// changes.
+    /// changes, `displacement` included.
     pub fn step(&mut self, actions: &[i64], displacement: &mut [f64]) -> Result<(), SwimmerError> {
         let n = self.n_swimmers();
         if actions.len() != n {
@@ -227,35 +248,33 @@ impl Chain {
             check_action(k, a)?;
         }
         for k in 0..n {
-            displacement[k] = -self.centroid(k);
+            self.moved[k] = -self.centroid(k);
         }
-        if self.ws.set_stroke(&self.params, &self.extended, actions) {
+        if self.ws.set_stroke(&self.unit, &self.extended, actions) {
+            let r = self.params.radius;
             let tabulated = self.table.as_ref().map_or(Lookup::Outside, |t| {
                 let config = (0..4).map(|i| (self.extended[i] as usize) << i).sum();
-                t.lookup(config, (actions[0] + 3 * actions[1]) as usize, self.gap(0))
+                t.lookup(config, joint::code(actions) as usize, self.gap(0) / r)
             });
-            let min = 2.0 * self.params.radius;
             match tabulated {
                 Lookup::Step([d0, d1]) => {
-                    self.rear[0] += d0;
-                    self.rear[1] += d1;
+                    self.rear[0] += r * d0;
+                    self.rear[1] += r * d1;
                 }
-                Lookup::Contact => {
-                    return Err(SwimmerError::Contact {
-                        gap: 0,
-                        start: self.gap(0),
-                        min,
-                    })
+                Lookup::Contact => return Err(self.contact(0)),
+                Lookup::Outside => {
+                    let origin = self.rear[0];
+                    for k in 0..n {
+                        self.scaled[k] = (self.rear[k] - origin) / r;
+                    }
+                    if let Err(e) = integrate::step(&self.unit, &mut self.ws, &mut self.scaled) {
+                        return Err(self.refused(e));
+                    }
+                    for k in 0..n {
+                        let before = (self.rear[k] - origin) / r;
+                        self.rear[k] += r * (self.scaled[k] - before);
+                    }
                 }
-                Lookup::Outside => integrate::step(&self.params, &mut self.ws, &mut self.rear)
-                    .map_err(|e| match e {
-                        SwimmerError::Contact { gap, min, .. } => SwimmerError::Contact {
-                            gap,
-                            start: self.gap(gap),
-                            min,
-                        },
-                        other => other,
-                    })?,
             }
             for k in 0..n {
                 if actions[k] != IDLE {
@@ -265,9 +284,21 @@ impl Chain {
             }
         }
         for k in 0..n {
-            displacement[k] += self.centroid(k);
+            displacement[k] = self.moved[k] + self.centroid(k);
         }
         Ok(())
+    }
+
+    /// The error of a refused step, with the state it refers to.
+    fn refused(&self, refusal: Refusal) -> SwimmerError {
+        match refusal {
+            Refusal::Contact(gap) => self.contact(gap),
+            Refusal::Singular(e) => e,
+        }
+    }
+
+    fn contact(&self, gap: usize) -> SwimmerError {
+        SwimmerError::Contact { gap, start: self.gap(gap), min: 2.0 * self.params.radius }
     }
 
     /// Solves the force-free problem at the current positions for arm rates `rates` (2N,
@@ -281,18 +312,19 @@ impl Chain {
                 expected: 2 * n,
             });
         }
+        // In radius units (lengths / R, rates / R per unit time), then back: positions and
+        // velocities scale with R, forces and tensions with mu R^2.
+        let (r, mu) = (self.params.radius, self.params.viscosity);
         for arm in 0..2 * n {
-            self.ws.eval.len0[arm] = self.params.arm_length(self.extended[arm]);
+            self.ws.eval.len0[arm] = self.unit.arm_length(self.extended[arm]);
+            self.ws.eval.rate[arm] = rates[arm] / r;
         }
-        self.ws.eval.rate.copy_from_slice(rates);
+        let origin = self.rear[0];
+        for k in 0..n {
+            self.scaled[k] = (self.rear[k] - origin) / r;
+        }
         let mut rear_v = vec![0.0; n];
-        rear_velocity(
-            &self.params,
-            &mut self.ws.eval,
-            &self.rear,
-            0.0,
-            &mut rear_v,
-        )?;
+        rear_velocity(&self.unit, &mut self.ws.eval, &self.scaled, 0.0, &mut rear_v).map_err(|e| self.refused(e))?;
         let e = &self.ws.eval;
         let mut forces = vec![0.0; 3 * n];
         for arm in 0..2 * n {
@@ -300,14 +332,27 @@ impl Chain {
             forces[s] += e.tension[arm];
             forces[s + 1] -= e.tension[arm];
         }
-        let velocities = (0..3 * n)
-            .map(|i| (0..3 * n).map(|j| e.h[i * 3 * n + j] * forces[j]).sum())
-            .collect();
+        let velocities = (0..3 * n).map(|i| r * (0..3 * n).map(|j| e.h[i * 3 * n + j] * forces[j]).sum::<f64>()).collect();
+        let force_unit = mu * r * r;
         Ok(Evaluation {
-            positions: e.x.clone(),
+            positions: e.x.iter().map(|&x| origin + r * x).collect(),
             velocities,
-            forces,
-            tensions: e.tension.clone(),
+            forces: forces.iter().map(|f| force_unit * f).collect(),
+            tensions: e.tension.iter().map(|t| force_unit * t).collect(),
         })
     }
+}
+
+/// Refuses chain lengths outside `1..=MAX_SWIMMERS`.
+pub(crate) fn check_swimmer_count(n: usize) -> Result<(), SwimmerError> {
+    if (1..=MAX_SWIMMERS).contains(&n) {
+        return Ok(());
+    }
+    Err(SwimmerError::CountOutOfRange {
+        name: "n_swimmers",
+        value: n as u64,
+        low: 1,
+        high: MAX_SWIMMERS as u64,
+        hint: " (a step near contact costs O(N^3): about a second at 64)",
+    })
 }

@@ -123,30 +123,33 @@ fn gauss_legendre() -> ([f64; STAGES], [f64; STAGES]) {
 pub(crate) enum CollocationStep {
     /// The rear positions were advanced.
     Done,
-    /// Not served here (too close, not converged, more than 8 swimmers, or an
+    /// Not served here (too close, not converged, more than [`MAX_COLLOCATED_SWIMMERS`] swimmers, or an
     /// uncalibrated geometry): integrate with RK4. The positions are unchanged.
     Fallback,
 }
 
-/// Advances `rear` over one step with arm lengths `len0 + t * rate` (`t` in `[0, 1]`), or
-/// leaves it as it is and asks for the RK4 fallback.
+/// Most swimmers a collocation step serves; longer chains integrate with RK4 (O(N^3) per
+/// evaluation, about 100x slower), which the binding says when such a chain is built.
+pub const MAX_COLLOCATED_SWIMMERS: usize = 16;
+
+/// Advances `rear` over one step with arm lengths `len0 + t * rate` (`t` in `[0, 1]`; `p` in
+/// radius units), or leaves it as it is and asks for the RK4 fallback.
 pub(crate) fn step(p: &SwimmerParams, rear: &mut [f64], len0: &[f64], rate: &[f64]) -> CollocationStep {
     let stroke = p.arm_extended - p.arm_contracted;
     if p.arm_contracted < MIN_CONTRACTED_PER_STROKE * stroke {
         return CollocationStep::Fallback;
     }
-    // Buffers live on the stack, sized per N; longer chains integrate with RK4.
-    match rear.len() {
-        1 => Stepper::<1, 2>::new(p, len0, rate).step(rear),
-        2 => Stepper::<2, 4>::new(p, len0, rate).step(rear),
-        3 => Stepper::<3, 6>::new(p, len0, rate).step(rear),
-        4 => Stepper::<4, 8>::new(p, len0, rate).step(rear),
-        5 => Stepper::<5, 10>::new(p, len0, rate).step(rear),
-        6 => Stepper::<6, 12>::new(p, len0, rate).step(rear),
-        7 => Stepper::<7, 14>::new(p, len0, rate).step(rear),
-        8 => Stepper::<8, 16>::new(p, len0, rate).step(rear),
-        _ => CollocationStep::Fallback,
+    // Buffers live on the stack, sized per N at compile time (the loops over swimmers and
+    // pairs unroll; 100 kB at 16 swimmers); longer chains integrate with RK4.
+    macro_rules! sized {
+        ($($n:literal),*) => {
+            match rear.len() {
+                $($n => Stepper::<$n, { 2 * $n }>::new(p, len0, rate).step(rear),)*
+                _ => CollocationStep::Fallback,
+            }
+        };
     }
+    sized!(1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16)
 }
 
 /// Values at the `STAGES` stage points of a substep: the stepper keeps every quantity in this

@@ -13,6 +13,54 @@ pub enum SwimmerError {
         /// The rejected value.
         value: f64,
     },
+    /// A value that must be a finite number is not.
+    #[error("{name} must be a finite number, got {value}")]
+    NotFinite {
+        /// What the value is.
+        name: &'static str,
+        /// The rejected value.
+        value: f64,
+    },
+    /// A number outside the range it must lie in.
+    #[error("{name} = {value} is out of range: expected {low} <= {name} <= {high}")]
+    OutOfRange {
+        /// What the value is.
+        name: &'static str,
+        /// The rejected value.
+        value: f64,
+        /// Smallest allowed value.
+        low: f64,
+        /// Largest allowed value.
+        high: f64,
+    },
+    /// A count (swimmers, substeps, steps) outside the range it must lie in.
+    #[error("{name} = {value} is out of range: expected {low} <= {name} <= {high}{hint}")]
+    CountOutOfRange {
+        /// What is counted.
+        name: &'static str,
+        /// The rejected count.
+        value: u64,
+        /// Smallest allowed count.
+        low: u64,
+        /// Largest allowed count.
+        high: u64,
+        /// Why the bound is where it is, or "".
+        hint: &'static str,
+    },
+    /// Two settings out of their order (the task's bounds and reset range).
+    #[error("{low_name} = {low} must be {} {high_name} = {high}", if *strict { "smaller than" } else { "at most" })]
+    Unordered {
+        /// The setting that must be the smaller.
+        low_name: &'static str,
+        /// Its value.
+        low: f64,
+        /// The setting that must be the larger.
+        high_name: &'static str,
+        /// Its value.
+        high: f64,
+        /// Whether they may not be equal.
+        strict: bool,
+    },
     /// The contracted arm is not shorter than the extended arm.
     #[error("arm_contracted ({contracted}) must be smaller than arm_extended ({extended})")]
     ContractedNotShorter {
@@ -39,18 +87,22 @@ pub enum SwimmerError {
         /// The rejected value.
         value: f64,
     },
-    /// Integrator substeps outside 1..=2^20.
-    #[error("substeps must be in 1..=1048576, got {0}")]
-    BadSubsteps(usize),
+    /// A setting given a value of the wrong kind.
+    #[error("{name} must be {expected}, got {got}")]
+    WrongKind {
+        /// The setting.
+        name: &'static str,
+        /// What it takes.
+        expected: &'static str,
+        /// What it was given.
+        got: String,
+    },
     /// A mobility name other than "oseen" or "rpy".
     #[error("unknown mobility {0:?}: expected \"oseen\" or \"rpy\"")]
     UnknownMobility(String),
     /// An integrator name other than "collocation" or "rk4".
     #[error("unknown integrator {0:?}: expected \"collocation\" or \"rk4\"")]
     UnknownIntegrator(String),
-    /// Zero swimmers.
-    #[error("n_swimmers must be >= 1, got {0}")]
-    NoSwimmers(usize),
     /// An action code other than 0 (idle), 1 (toggle arm 1), 2 (toggle arm 2).
     #[error("action {value} for swimmer {swimmer} is not a valid action: expected 0 (idle), 1 (toggle arm 1) or 2 (toggle arm 2)")]
     UnknownAction {
@@ -65,7 +117,7 @@ pub enum SwimmerError {
         /// The rejected index.
         value: i64,
         /// The number of joint actions.
-        n_actions: usize,
+        n_actions: u64,
     },
     /// A slice of the wrong length.
     #[error("{what} has length {got}, expected {expected}")]
@@ -96,7 +148,7 @@ pub enum SwimmerError {
         /// Two radii.
         min: f64,
     },
-    /// Arms too long for the sphere radius (the step table's cost grows as 1 / radius).
+    /// Arms too long for the sphere radius (the step table's cost grows with the ratio).
     #[error("arm_extended = {arm} is {ratio} radii (radius = {radius}): expected at most {max} radii{hint}")]
     ArmPerRadius {
         /// The extended arm length.
@@ -110,9 +162,6 @@ pub enum SwimmerError {
         /// What allows a larger one.
         hint: &'static str,
     },
-    /// Inconsistent task bounds or penalties.
-    #[error("invalid task parameters: {0}")]
-    Task(String),
     /// An initial gap outside the open interval allowed by the task.
     #[error("initial gap {index} is {value}: expected {low} < gap < {high}")]
     GapOutOfRange {
@@ -126,6 +175,14 @@ pub enum SwimmerError {
         high: f64,
     },
     /// Stepping an episode that has terminated or been truncated.
-    #[error("episode of system {0} is over (terminated or truncated): call reset before stepping")]
-    EpisodeOver(usize),
+    #[error("the episode is over (terminated or truncated): call reset before stepping")]
+    EpisodeOver,
+    /// An allocation the size of the request failed.
+    #[error("could not allocate {bytes} bytes for {what}: not enough memory (fewer systems or swimmers)")]
+    OutOfMemory {
+        /// What the memory was for.
+        what: &'static str,
+        /// The size asked for.
+        bytes: u128,
+    },
 }

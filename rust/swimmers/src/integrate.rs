@@ -1,6 +1,10 @@
 //! The untabulated step map of a chain: the rear-sphere positions integrated over one learning
 //! step, the arm lengths prescribed (linear in time for a toggled arm, so not integrated).
 //!
+//! Everything here is in units of the sphere radius and viscosity
+//! ([`SwimmerParams::in_radius_units`]): radius 1, viscosity 1, positions measured from the
+//! chain's rear sphere. [`crate::Chain`] converts to and from the user's units.
+//!
 //! Two integrators: 6-point Gauss-Legendre collocation (`collocation`, the default) and
 //! classical RK4 with `substeps` substeps, which is also the collocation's fallback near
 //! contact. Both [`crate::Chain`] and the pair's [`crate::StepTable`] (which tabulates this
@@ -8,11 +12,22 @@
 
 use crate::collocation::{self, CollocationStep};
 use crate::error::SwimmerError;
-use crate::linalg::{cholesky_solve, sphere_of_arm};
+use crate::linalg::{solve_arm_tensions, sphere_of_arm, try_vec};
 use crate::params::{Integrator, SwimmerParams};
 
+/// Why an integrated step was refused; the chain turns it into a [`SwimmerError`] with the
+/// state it refers to.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) enum Refusal {
+    /// Gap `0` fell below two radii at a stage point or at the end of the step.
+    Contact(usize),
+    /// The tension system lost positive definiteness.
+    Singular(SwimmerError),
+}
+
 /// Everything a step of N swimmers reuses: the evaluation buffers (which also carry the arm
-/// lengths and rates of the step) and RK4's stage buffers.
+/// lengths and rates of the step) and RK4's stage buffers (collocation's live on the stack).
+/// Allocated once per chain: a step allocates nothing.
 #[derive(Clone, Debug)]
 pub(crate) struct Workspace {
     pub(crate) eval: EvalBuffers,
@@ -20,22 +35,23 @@ pub(crate) struct Workspace {
 }
 
 impl Workspace {
-    pub(crate) fn new(n: usize) -> Self {
-        Self {
-            eval: EvalBuffers::new(n),
-            rk: RkBuffers::new(n),
-        }
+    pub(crate) fn new(n: usize) -> Result<Self, SwimmerError> {
+        Ok(Self {
+            eval: EvalBuffers::new(n)?,
+            rk: RkBuffers::new(n)?,
+        })
+    }
+
+    /// Bytes a workspace of `n` swimmers holds (what a batch of chains will ask for).
+    pub(crate) fn bytes(n: usize) -> u128 {
+        let n = n as u128;
+        8 * (EvalBuffers::floats(n) + RkBuffers::floats(n))
     }
 
     /// Sets the arm lengths and rates of a step: swimmer `k`'s arms `extended[2k]`,
     /// `extended[2k + 1]`; `actions[k]` 0 idle, 1 / 2 toggle arm 1 / 2 at constant rate over
     /// the unit step. Returns whether any arm moves.
-    pub(crate) fn set_stroke(
-        &mut self,
-        p: &SwimmerParams,
-        extended: &[bool],
-        actions: &[i64],
-    ) -> bool {
+    pub(crate) fn set_stroke(&mut self, p: &SwimmerParams, extended: &[bool], actions: &[i64]) -> bool {
         let stroke = p.arm_extended - p.arm_contracted;
         let mut moving = false;
         for (arm, &ext) in extended.iter().enumerate() {
@@ -54,14 +70,11 @@ impl Workspace {
     }
 }
 
-/// Integrates the unit step of rear-sphere positions `rear` with `p`'s integrator, the arm
-/// lengths and rates set in `ws` ([`Workspace::set_stroke`]). Writes `rear` only if it
-/// succeeded; contact (a gap below 2 R at a stage point or at the end) is an error.
-pub(crate) fn step(
-    p: &SwimmerParams,
-    ws: &mut Workspace,
-    rear: &mut [f64],
-) -> Result<(), SwimmerError> {
+/// Integrates the unit step of rear-sphere positions `rear` with `p`'s integrator (`p` in
+/// radius units), the arm lengths and rates set in `ws` ([`Workspace::set_stroke`]). Writes
+/// `rear` only if it succeeded; contact (a gap below 2 at a stage point or at the end) is
+/// refused.
+pub(crate) fn step(p: &SwimmerParams, ws: &mut Workspace, rear: &mut [f64]) -> Result<(), Refusal> {
     if p.integrator == Integrator::Collocation
         && collocation::step(p, rear, &ws.eval.len0, &ws.eval.rate) == CollocationStep::Done
     {
@@ -72,7 +85,7 @@ pub(crate) fn step(
 
 /// RK4 over the unit step on the rear-sphere positions. Contact is checked at every stage
 /// point and at the end of the step.
-fn rk4(p: &SwimmerParams, ws: &mut Workspace, rear: &mut [f64]) -> Result<(), SwimmerError> {
+fn rk4(p: &SwimmerParams, ws: &mut Workspace, rear: &mut [f64]) -> Result<(), Refusal> {
     let n = rear.len();
     let steps = p.substeps;
     let h = 1.0 / steps as f64;
@@ -107,11 +120,7 @@ fn rk4(p: &SwimmerParams, ws: &mut Workspace, rear: &mut [f64]) -> Result<(), Sw
     for k in 1..n {
         let arm = |a: usize| e.len0[a] + e.rate[a];
         if !(state[k] - state[k - 1] - arm(2 * k - 2) - arm(2 * k - 1) >= min) {
-            return Err(SwimmerError::Contact {
-                gap: k - 1,
-                start: f64::NAN,
-                min,
-            });
+            return Err(Refusal::Contact(k - 1));
         }
     }
     rear.copy_from_slice(state);
@@ -127,7 +136,7 @@ pub(crate) fn rear_velocity(
     rear: &[f64],
     t: f64,
     out: &mut [f64],
-) -> Result<(), SwimmerError> {
+) -> Result<(), Refusal> {
     let n = rear.len();
     let ns = 3 * n;
     let na = 2 * n;
@@ -142,11 +151,7 @@ pub(crate) fn rear_velocity(
     for k in 1..n {
         let gap = e.x[3 * k] - e.x[3 * k - 1];
         if !(gap >= min) {
-            return Err(SwimmerError::Contact {
-                gap: k - 1,
-                start: f64::NAN,
-                min,
-            });
+            return Err(Refusal::Contact(k - 1));
         }
     }
     let self_mob = p.self_mobility();
@@ -158,19 +163,15 @@ pub(crate) fn rear_velocity(
             e.h[j * ns + i] = v;
         }
     }
-    // M = B^T H B with B the tension-to-force map: arm a pushes +T on its rear sphere and
-    // -T on its front sphere. The arm rate is -(B^T V)_a, so M T = -rate.
     for a in 0..na {
-        let sa = sphere_of_arm(a);
-        for b in 0..=a {
-            let sb = sphere_of_arm(b);
-            let v = e.h[sa * ns + sb] - e.h[sa * ns + sb + 1] - e.h[(sa + 1) * ns + sb]
-                + e.h[(sa + 1) * ns + sb + 1];
-            e.m[a * na + b] = v;
-        }
         e.tension[a] = -e.rate[a];
     }
-    cholesky_solve(&mut e.m, &mut e.tension, na)?;
+    let h = &e.h;
+    let coupling = |a: usize, b: usize| {
+        let (sa, sb) = (sphere_of_arm(a), sphere_of_arm(b));
+        h[sa * ns + sb] - h[sa * ns + sb + 1] - h[(sa + 1) * ns + sb] + h[(sa + 1) * ns + sb + 1]
+    };
+    solve_arm_tensions(na, coupling, &mut e.m, &mut e.tension).map_err(Refusal::Singular)?;
     for k in 0..n {
         let i = 3 * k;
         let mut v = 0.0;
@@ -201,15 +202,20 @@ pub(crate) struct EvalBuffers {
 }
 
 impl EvalBuffers {
-    fn new(n: usize) -> Self {
-        Self {
-            x: vec![0.0; 3 * n],
-            h: vec![0.0; 9 * n * n],
-            m: vec![0.0; 4 * n * n],
-            len0: vec![0.0; 2 * n],
-            rate: vec![0.0; 2 * n],
-            tension: vec![0.0; 2 * n],
-        }
+    fn new(n: usize) -> Result<Self, SwimmerError> {
+        let what = "a chain's mobility matrix";
+        Ok(Self {
+            x: try_vec(3 * n, 0.0, what)?,
+            h: try_vec(9 * n * n, 0.0, what)?,
+            m: try_vec(4 * n * n, 0.0, what)?,
+            len0: try_vec(2 * n, 0.0, what)?,
+            rate: try_vec(2 * n, 0.0, what)?,
+            tension: try_vec(2 * n, 0.0, what)?,
+        })
+    }
+
+    fn floats(n: u128) -> u128 {
+        13 * n * n + 9 * n
     }
 }
 
@@ -222,11 +228,12 @@ pub(crate) struct RkBuffers {
 }
 
 impl RkBuffers {
-    fn new(n: usize) -> Self {
-        Self {
-            k: vec![0.0; 4 * n],
-            trial: vec![0.0; n],
-            state: vec![0.0; n],
-        }
+    fn new(n: usize) -> Result<Self, SwimmerError> {
+        let what = "a chain's RK4 stages";
+        Ok(Self { k: try_vec(4 * n, 0.0, what)?, trial: try_vec(n, 0.0, what)?, state: try_vec(n, 0.0, what)? })
+    }
+
+    fn floats(n: u128) -> u128 {
+        6 * n
     }
 }

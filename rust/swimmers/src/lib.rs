@@ -13,14 +13,19 @@ mod chain;
 mod collocation;
 mod error;
 mod integrate;
+pub mod joint;
 mod linalg;
 pub mod mobility3d;
 mod params;
+pub mod settings;
 mod table;
 mod task;
 
-pub use chain::{check_action, Chain, Evaluation, IDLE, TOGGLE_ARM_1, TOGGLE_ARM_2};
+pub use collocation::MAX_COLLOCATED_SWIMMERS;
+pub use chain::{chain_bytes, check_action, Chain, Evaluation, IDLE, TOGGLE_ARM_1, TOGGLE_ARM_2};
 pub use error::SwimmerError;
-pub use params::{Integrator, Mobility, SwimmerParams};
+pub use params::{Integrator, Mobility, SwimmerParams, MAX_SUBSTEPS, MAX_SWIMMERS, RADIUS_RANGE};
 pub use table::{Lookup, StepTable};
-pub use task::{state_dim, Outcome, Task, TaskParams, TaskSnapshot, AGENT_OBS_DIM};
+pub use task::{
+    state_dim, FieldKind, ObsField, Outcome, Sensing, Task, TaskParams, TaskSnapshot, MAX_GAP_RADII, MAX_POSITION_RADII,
+};

@@ -6,7 +6,7 @@
 use glam::{DMat3, DVec3};
 
 use crate::error::SwimmerError;
-use crate::linalg::{cholesky_solve, sphere_of_arm};
+use crate::linalg::{solve_arm_tensions, sphere_of_arm};
 use crate::params::{Mobility, SwimmerParams};
 
 /// The 3 x 3 mobility block coupling two spheres at separation `r` (`r = 0` gives the self
@@ -66,18 +66,16 @@ pub fn solve_swimmers(
             (positions[s + 1] - positions[s]).normalize()
         })
         .collect();
+    // Arm a's tension acts along its own direction: project the sphere-pair mobilities on the
+    // arms' directions, then the system is the colinear one's.
+    let coupling = |a: usize, b: usize| {
+        let (sa, sb) = (sphere_of_arm(a), sphere_of_arm(b));
+        let block = h[sa * ns + sb] - h[sa * ns + sb + 1] - h[(sa + 1) * ns + sb] + h[(sa + 1) * ns + sb + 1];
+        dir[a].dot(block * dir[b])
+    };
     let mut m = vec![0.0; na * na];
-    for a in 0..na {
-        let sa = sphere_of_arm(a);
-        for b in 0..na {
-            let sb = sphere_of_arm(b);
-            let block = h[sa * ns + sb] - h[sa * ns + sb + 1] - h[(sa + 1) * ns + sb]
-                + h[(sa + 1) * ns + sb + 1];
-            m[a * na + b] = dir[a].dot(block * dir[b]);
-        }
-    }
     let mut tension: Vec<f64> = rates.iter().map(|r| -r).collect();
-    cholesky_solve(&mut m, &mut tension, na)?;
+    solve_arm_tensions(na, coupling, &mut m, &mut tension)?;
     let mut force = vec![DVec3::ZERO; ns];
     for a in 0..na {
         let s = sphere_of_arm(a);

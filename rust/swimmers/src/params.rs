@@ -6,6 +6,17 @@ use crate::error::SwimmerError;
 pub const MAX_TABULATED_ARM_PER_RADIUS: f64 = 100.0;
 /// Largest `arm_extended / radius` for integrated steps.
 pub const MAX_ARM_PER_RADIUS: f64 = 1000.0;
+/// Smallest and largest sphere radius. The step is computed in units of the radius (and the
+/// viscosity drops out of the kinematics), so any length scale in between costs the same and
+/// gives the same motion scaled; the bounds keep the positions of any episode finite and its
+/// displacements normal floating-point numbers.
+pub const RADIUS_RANGE: (f64, f64) = (1e-280, 1e280);
+/// Most swimmers in one chain. A step costs O(N^2) with collocation and O(N^3) when RK4 decides
+/// a step near contact (about a second at 64): longer chains are refused, not left to hang.
+pub const MAX_SWIMMERS: usize = 64;
+/// Most RK4 substeps per step: at 4096 the RK4 error of a step (~1e-14 radii) is round-off,
+/// and more only multiply the cost (a step table of 65536 substeps takes minutes to build).
+pub const MAX_SUBSTEPS: usize = 4096;
 
 /// Which pair mobility couples two distinct spheres.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -125,6 +136,10 @@ impl SwimmerParams {
                 return Err(SwimmerError::NonPositive { name, value });
             }
         }
+        let (lo, hi) = RADIUS_RANGE;
+        if !(lo..=hi).contains(&self.radius) {
+            return Err(SwimmerError::OutOfRange { name: "radius", value: self.radius, low: lo, high: hi });
+        }
         if self.arm_contracted >= self.arm_extended {
             return Err(SwimmerError::ContractedNotShorter {
                 contracted: self.arm_contracted,
@@ -151,10 +166,29 @@ impl SwimmerParams {
                 hint: if self.tabulate { " for a tabulated pair (tabulate=False allows 1000)" } else { "" },
             });
         }
-        if self.substeps == 0 || self.substeps > 1 << 20 {
-            return Err(SwimmerError::BadSubsteps(self.substeps));
+        if self.substeps == 0 || self.substeps > MAX_SUBSTEPS {
+            return Err(SwimmerError::CountOutOfRange {
+                name: "substeps",
+                value: self.substeps as u64,
+                low: 1,
+                high: MAX_SUBSTEPS as u64,
+                hint: " (at 4096 the RK4 error of a step is round-off)",
+            });
         }
         Ok(())
+    }
+
+    /// The same swimmers in units of their sphere radius and viscosity (`radius = 1`,
+    /// `viscosity = 1`). Stokes flow is linear and the arms are prescribed, so the motion over
+    /// a step is the same in these units, scaled by the radius: every step is computed here.
+    pub fn in_radius_units(&self) -> SwimmerParams {
+        SwimmerParams {
+            radius: 1.0,
+            arm_extended: self.arm_extended / self.radius,
+            arm_contracted: self.arm_contracted / self.radius,
+            viscosity: 1.0,
+            ..*self
+        }
     }
 
     /// Arm length for an arm state (`true` = extended).

@@ -6,8 +6,10 @@
 //! piecewise Chebyshev series in `u = 1 / d` on `[0, 1 / d_min]`, so every gap up to infinity
 //! is covered. The node values come from the untabulated step map (`integrate`: the
 //! parameters' integrator, collocation by default); the interpolation error is far below that
-//! integration error (see `tests/table.rs`, which compares the table with a finer direct
-//! integration).
+//! integration error (`tabulated_step_map_matches_fine_integration` in `tests/physics.rs`
+//! compares the table with a finer direct integration). The table is built in radius units
+//! ([`SwimmerParams::in_radius_units`]): geometries equal up to a length scale share it, and
+//! its size does not depend on the scale.
 //!
 //! Each combination whose step can bring two spheres into contact also stores the contact
 //! threshold of the start gap (found by bisection with the same integrator): below it the
@@ -17,6 +19,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use rayon::prelude::*;
 
+use crate::error::SwimmerError;
 use crate::integrate::{self, Workspace};
 use crate::params::SwimmerParams;
 
@@ -72,26 +75,30 @@ impl StepTable {
         config * 8 + joint - 1
     }
 
-    /// Builds the table; the work is spread over rayon's pool.
-    pub fn build(params: &SwimmerParams) -> Self {
+    /// Builds the table for `params` in radius units (`radius = 1`); the work is spread over
+    /// rayon's pool. A contact inside the tabulated range (which would mean the contact
+    /// threshold search went wrong) is an error, not a table with a hole.
+    pub fn build(params: &SwimmerParams) -> Result<Self, SwimmerError> {
+        debug_assert_eq!(params.radius, 1.0, "the table is built in radius units");
         let series = (0..16 * 8)
             .into_par_iter()
             .map(|i| build_series(params, i / 8, i % 8 + 1))
-            .collect();
-        Self { series }
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { series })
     }
 
-    /// The shared table for `params`, built on first use and kept for the process.
-    pub fn shared(params: &SwimmerParams) -> Arc<StepTable> {
+    /// The shared table for `params` (in radius units), built on first use and kept for the
+    /// process.
+    pub fn shared(params: &SwimmerParams) -> Result<Arc<StepTable>, SwimmerError> {
         static CACHE: OnceLock<Mutex<Vec<(SwimmerParams, Arc<StepTable>)>>> = OnceLock::new();
         let cache = CACHE.get_or_init(|| Mutex::new(Vec::new()));
         let mut guard = cache.lock().unwrap_or_else(|e| e.into_inner());
         if let Some((_, t)) = guard.iter().find(|(p, _)| p == params) {
-            return t.clone();
+            return Ok(t.clone());
         }
-        let table = Arc::new(Self::build(params));
+        let table = Arc::new(Self::build(params)?);
         guard.push((*params, table.clone()));
-        table
+        Ok(table)
     }
 
     /// One step of combination (`config`, `joint`) from start gap `gap`.
@@ -150,13 +157,13 @@ fn direct(params: &SwimmerParams, config: usize, joint: usize, gap: f64) -> Opti
     let extended = [a[0], a[1], b[0], b[1]];
     let before = [0.0, params.arm_length(a[0]) + params.arm_length(a[1]) + gap];
     let mut rear = before;
-    let mut ws = Workspace::new(2);
+    let mut ws = Workspace::new(2).ok()?;
     ws.set_stroke(params, &extended, &[(joint % 3) as i64, (joint / 3) as i64]);
     integrate::step(params, &mut ws, &mut rear).ok()?;
     Some([rear[0] - before[0], rear[1] - before[1]])
 }
 
-fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Series {
+fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Result<Series, SwimmerError> {
     // Contact happens for start gaps below a threshold; find it by bisection.
     let floor = MIN_GAP_RADII * params.radius;
     let (mut d_contact, mut d_min) = (f64::NEG_INFINITY, floor);
@@ -197,11 +204,9 @@ fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Series {
             .map(|k| {
                 let theta = std::f64::consts::PI * (k as f64 + 0.5) / NODES as f64;
                 let u = lo + (hi - lo) * 0.5 * (1.0 + theta.cos());
-                direct(params, config, joint, 1.0 / u).unwrap_or_else(|| {
-                    panic!("contact inside the tabulated range: config {config}, joint {joint}, gap {}", 1.0 / u)
-                })
+                direct(params, config, joint, 1.0 / u).ok_or(SwimmerError::Contact { gap: 0, start: 1.0 / u, min: floor })
             })
-            .collect();
+            .collect::<Result<_, _>>()?;
         for j in 0..NODES {
             let mut c = [0.0; 2];
             for (k, v) in values.iter().enumerate() {
@@ -213,10 +218,10 @@ fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Series {
             coef[piece * NODES + j] = [c[0] * scale, c[1] * scale];
         }
     }
-    Series {
+    Ok(Series {
         d_contact,
         d_min,
         u_max,
         coef,
-    }
+    })
 }

@@ -4,19 +4,91 @@
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::chain::Chain;
+use crate::chain::{check_swimmer_count, Chain};
 use crate::error::SwimmerError;
+use crate::linalg::try_vec;
 use crate::params::SwimmerParams;
-
-/// Per-swimmer observation length: `[arm 1, arm 2, gap behind, gap ahead]`.
-pub const AGENT_OBS_DIM: usize = 4;
 
 /// Length of the joint state of `n` swimmers: `2n` arm states then `n - 1` gaps.
 pub const fn state_dim(n: usize) -> usize {
     3 * n - 1
 }
 
-/// Bounds, penalties, horizon and reset distribution of the task. Defaults are the paper's.
+/// Largest gap bound (`d_upper`, the reset range) in radii: positions then stay within a
+/// few million radii of the origin over any episode, where floating point still resolves a
+/// step's motion to 1e-9 radii (the coupling at such gaps is nil: it falls as 1 / d^2).
+pub const MAX_GAP_RADII: f64 = 1e6;
+
+/// Largest distance of a restored position from the origin, in radii: beyond it the float
+/// spacing of a position (1e-7 radii at 1e9) swamps a step's motion.
+pub const MAX_POSITION_RADII: f64 = 1e9;
+
+/// What each swimmer senses besides its own arms and the gaps to its neighbours.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Sensing {
+    /// The arm states of the neighbour behind and of the one ahead (0, 0 where there is
+    /// none): what a swimmer could sense of its neighbours' shape through the flow.
+    pub neighbour_arms: bool,
+    /// Whether there is a neighbour behind and one ahead (1 / 0): the swimmer's place in the
+    /// chain, a code that exists at every chain length (unlike a swimmer index).
+    pub chain_ends: bool,
+}
+
+/// What a field of an observation holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FieldKind {
+    /// An arm state: 1 extended, 0 contracted.
+    Arm,
+    /// A gap scaled by [`TaskParams::normalize_gap`] to `[0, 1]`.
+    Gap,
+    /// 1 or 0.
+    Flag,
+}
+
+/// One named column of a swimmer's observation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObsField {
+    /// Its name: `arm_1`, `arm_2`, `gap_behind`, `gap_ahead`, then with the sensing options
+    /// `behind_arm_1`, `behind_arm_2`, `ahead_arm_1`, `ahead_arm_2`, `has_behind`, `has_ahead`.
+    pub name: &'static str,
+    /// What it holds; every field lies in `[0, 1]`.
+    pub kind: FieldKind,
+    /// The value it takes where the swimmer has no neighbour on that side (None for the
+    /// swimmer's own arms).
+    pub absent: Option<f32>,
+}
+
+impl Sensing {
+    /// The observation's fields in column order.
+    pub fn fields(&self) -> Vec<ObsField> {
+        let f = |name, kind, absent| ObsField { name, kind, absent };
+        let mut v = vec![
+            f("arm_1", FieldKind::Arm, None),
+            f("arm_2", FieldKind::Arm, None),
+            // As if the missing neighbour were at d_upper.
+            f("gap_behind", FieldKind::Gap, Some(1.0)),
+            f("gap_ahead", FieldKind::Gap, Some(1.0)),
+        ];
+        if self.neighbour_arms {
+            for name in ["behind_arm_1", "behind_arm_2", "ahead_arm_1", "ahead_arm_2"] {
+                v.push(f(name, FieldKind::Arm, Some(0.0)));
+            }
+        }
+        if self.chain_ends {
+            v.push(f("has_behind", FieldKind::Flag, Some(0.0)));
+            v.push(f("has_ahead", FieldKind::Flag, Some(0.0)));
+        }
+        v
+    }
+
+    /// Length of one swimmer's observation.
+    pub fn obs_dim(&self) -> usize {
+        4 + 4 * self.neighbour_arms as usize + 2 * self.chain_ends as usize
+    }
+}
+
+/// Bounds, penalties, horizon, reset distribution and sensing of the task. Defaults are the
+/// paper's.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TaskParams {
     /// Gap at or below which the episode terminates (collision). Default 5.
@@ -38,6 +110,9 @@ pub struct TaskParams {
     /// Upper end of the reset gap range. Default 30, which covers the paper's evaluation
     /// start d = 20.
     pub reset_gap_high: f64,
+    /// What each swimmer senses besides its own arms and gaps. Default: nothing (the paper's
+    /// observation).
+    pub sensing: Sensing,
 }
 
 impl Default for TaskParams {
@@ -51,16 +126,20 @@ impl Default for TaskParams {
             max_steps: 16_384,
             reset_gap_low: 6.0,
             reset_gap_high: 30.0,
+            sensing: Sensing::default(),
         }
     }
 }
 
+/// Largest reward magnitude: the learning views hold rewards as float32.
+const MAX_REWARD: f64 = f32::MAX as f64;
+
 impl TaskParams {
-    /// Checks that every value is finite and the bounds are ordered
-    /// `0 < d_lower <= d_soft < d_upper` (`d_soft = d_lower`: no soft bound) and `d_lower < reset_gap_low <= reset_gap_high < d_upper`.
+    /// Checks that every value is finite, the rewards fit a float32 and the bounds are ordered
+    /// `0 < d_lower <= d_soft < d_upper` (`d_soft = d_lower`: no soft bound) and
+    /// `d_lower < reset_gap_low <= reset_gap_high < d_upper`.
     pub fn validate(&self) -> Result<(), SwimmerError> {
-        let bad = |msg: String| Err(SwimmerError::Task(msg));
-        for (name, v) in [
+        for (name, value) in [
             ("d_lower", self.d_lower),
             ("d_soft", self.d_soft),
             ("d_upper", self.d_upper),
@@ -69,36 +148,49 @@ impl TaskParams {
             ("reset_gap_low", self.reset_gap_low),
             ("reset_gap_high", self.reset_gap_high),
         ] {
-            if !v.is_finite() {
-                return bad(format!("{name} = {v}, expected a finite number"));
+            if !value.is_finite() {
+                return Err(SwimmerError::NotFinite { name, value });
+            }
+        }
+        for (name, value) in [("r_soft", self.r_soft), ("r_terminate", self.r_terminate)] {
+            if !(value.abs() <= MAX_REWARD) {
+                return Err(SwimmerError::OutOfRange { name, value, low: -MAX_REWARD, high: MAX_REWARD });
             }
         }
         if !(self.d_lower > 0.0) {
-            return bad(format!("d_lower = {}, expected > 0", self.d_lower));
+            return Err(SwimmerError::NonPositive { name: "d_lower", value: self.d_lower });
         }
-        if !(self.d_lower <= self.d_soft) {
-            return bad(format!(
-                "d_soft = {} must be >= d_lower = {} (equal: no soft bound)",
-                self.d_soft, self.d_lower
-            ));
-        }
-        if !(self.d_soft < self.d_upper) {
-            return bad(format!(
-                "d_soft = {} must be smaller than d_upper = {}",
-                self.d_soft, self.d_upper
-            ));
-        }
-        if !(self.d_lower < self.reset_gap_low
-            && self.reset_gap_low <= self.reset_gap_high
-            && self.reset_gap_high < self.d_upper)
-        {
-            return bad(format!(
-                "reset gap range [{}, {}] must satisfy d_lower = {} < reset_gap_low <= reset_gap_high < d_upper = {}",
-                self.reset_gap_low, self.reset_gap_high, self.d_lower, self.d_upper
-            ));
-        }
+        let order = |low_name, low: f64, high_name, high: f64, strict: bool| {
+            let ok = if strict { low < high } else { low <= high };
+            if ok {
+                Ok(())
+            } else {
+                Err(SwimmerError::Unordered { low_name, low, high_name, high, strict })
+            }
+        };
+        order("d_lower", self.d_lower, "d_soft", self.d_soft, false)?;
+        order("d_soft", self.d_soft, "d_upper", self.d_upper, true)?;
+        order("d_lower", self.d_lower, "reset_gap_low", self.reset_gap_low, true)?;
+        order("reset_gap_low", self.reset_gap_low, "reset_gap_high", self.reset_gap_high, false)?;
+        order("reset_gap_high", self.reset_gap_high, "d_upper", self.d_upper, true)?;
         if self.max_steps == 0 {
-            return bad("max_steps = 0, expected >= 1".to_string());
+            return Err(SwimmerError::CountOutOfRange { name: "max_steps", value: 0, low: 1, high: u64::MAX, hint: "" });
+        }
+        Ok(())
+    }
+
+    /// Checks the task against the swimmers' length scale: no random reset overlaps spheres,
+    /// and the gap bounds stay within [`MAX_GAP_RADII`].
+    pub fn validate_with(&self, swimmer: &SwimmerParams) -> Result<(), SwimmerError> {
+        self.validate()?;
+        // Every random reset must be a valid chain: no gap below two radii.
+        let min = 2.0 * swimmer.radius;
+        if self.reset_gap_low < min {
+            return Err(SwimmerError::Overlap { what: "reset_gap_low", distance: self.reset_gap_low, min });
+        }
+        let max = MAX_GAP_RADII * swimmer.radius;
+        if !(self.d_upper <= max) {
+            return Err(SwimmerError::OutOfRange { name: "d_upper", value: self.d_upper, low: self.d_soft, high: max });
         }
         Ok(())
     }
@@ -183,20 +275,11 @@ impl Task {
         seed: u64,
         stream: u64,
     ) -> Result<Self, SwimmerError> {
-        params.validate()?;
-        if n == 0 {
-            return Err(SwimmerError::NoSwimmers(n));
-        }
-        // Every random reset must be a valid chain: no gap below two radii.
-        if params.reset_gap_low < 2.0 * swimmer.radius {
-            return Err(SwimmerError::Task(format!(
-                "reset_gap_low = {} is below 2 radius = {}: random resets would place overlapping spheres",
-                params.reset_gap_low,
-                2.0 * swimmer.radius
-            )));
-        }
-        let gaps = vec![0.5 * (params.reset_gap_low + params.reset_gap_high); n - 1];
-        let arms = vec![[true, true]; n];
+        swimmer.validate()?;
+        params.validate_with(&swimmer)?;
+        check_swimmer_count(n)?;
+        let gaps = try_vec(n - 1, 0.5 * (params.reset_gap_low + params.reset_gap_high), "a task's gaps")?;
+        let arms = try_vec(n, [true, true], "a task's arms")?;
         let chain = Chain::new(swimmer, &gaps, &arms)?;
         let mut task = Self {
             chain,
@@ -205,7 +288,7 @@ impl Task {
             stream,
             steps: 0,
             over: false,
-            displacement: vec![0.0; n],
+            displacement: try_vec(n, 0.0, "a task's displacements")?,
             gaps,
             arms,
         };
@@ -283,7 +366,7 @@ impl Task {
     /// One step of the task for the swimmers' action codes.
     pub fn step(&mut self, actions: &[i64]) -> Result<Outcome, SwimmerError> {
         if self.over {
-            return Err(SwimmerError::EpisodeOver(self.stream as usize));
+            return Err(SwimmerError::EpisodeOver);
         }
         let mut out = Outcome::default();
         match self.chain.step(actions, &mut self.displacement) {
@@ -306,27 +389,41 @@ impl Task {
             }
             Err(e) => return Err(e),
         }
-        self.steps += 1;
+        self.steps = self.steps.saturating_add(1);
         out.truncated = !out.terminated && self.steps >= self.params.max_steps;
         self.over = out.terminated || out.truncated;
         Ok(out)
     }
 
-    /// Writes the per-swimmer observations (`N x AGENT_OBS_DIM`) and the joint state
-    /// (`state_dim(N)`). Arm states are 1 (extended) or 0; gaps are scaled by
-    /// [`TaskParams::normalize_gap`]; a swimmer without a neighbour behind or ahead sees 1
-    /// there, as if that neighbour were at `d_upper`.
+    /// Writes the per-swimmer observations (`N x obs_dim`, the fields of
+    /// [`Sensing::fields`] in order) and the joint state (`state_dim(N)`). Arm states are 1
+    /// (extended) or 0; gaps are scaled by [`TaskParams::normalize_gap`]; a swimmer without a
+    /// neighbour behind or ahead sees 1 there, as if that neighbour were at `d_upper`, 0 for
+    /// that neighbour's arms and 0 for its presence.
     pub fn observe(&self, agent_obs: &mut [f32], state: &mut [f32]) {
         let n = self.chain.n_swimmers();
+        let sensing = self.params.sensing;
+        let dim = sensing.obs_dim();
+        let arms = |k: usize| self.chain.arms(k).map(|a| a as u8 as f32);
         for k in 0..n {
-            let [a, b] = self.chain.arms(k);
-            let behind = if k > 0 { self.params.normalize_gap(self.chain.gap(k - 1)) } else { 1.0 };
-            let ahead =
-                if k + 1 < n { self.params.normalize_gap(self.chain.gap(k)) } else { 1.0 };
-            let o = &mut agent_obs[k * AGENT_OBS_DIM..(k + 1) * AGENT_OBS_DIM];
-            o.copy_from_slice(&[a as u8 as f32, b as u8 as f32, behind as f32, ahead as f32]);
-            state[2 * k] = a as u8 as f32;
-            state[2 * k + 1] = b as u8 as f32;
+            let (behind, ahead) = (k > 0, k + 1 < n);
+            let gap_behind = if behind { self.params.normalize_gap(self.chain.gap(k - 1)) } else { 1.0 };
+            let gap_ahead = if ahead { self.params.normalize_gap(self.chain.gap(k)) } else { 1.0 };
+            let o = &mut agent_obs[k * dim..(k + 1) * dim];
+            let own = arms(k);
+            o[..4].copy_from_slice(&[own[0], own[1], gap_behind as f32, gap_ahead as f32]);
+            let mut c = 4;
+            if sensing.neighbour_arms {
+                let none = [0.0; 2];
+                o[c..c + 2].copy_from_slice(&if behind { arms(k - 1) } else { none });
+                o[c + 2..c + 4].copy_from_slice(&if ahead { arms(k + 1) } else { none });
+                c += 4;
+            }
+            if sensing.chain_ends {
+                o[c] = behind as u8 as f32;
+                o[c + 1] = ahead as u8 as f32;
+            }
+            state[2 * k..2 * k + 2].copy_from_slice(&own);
         }
         for k in 0..n - 1 {
             state[2 * n + k] = self.params.normalize_gap(self.chain.gap(k)) as f32;
@@ -348,11 +445,28 @@ impl Task {
         }
     }
 
-    /// Restores a [`Task::snapshot`] of a task with the same number of swimmers.
+    /// Restores a [`Task::snapshot`] of a task with the same number of swimmers. A snapshot
+    /// this task could not have reached is refused (non-finite or far-away positions, a step
+    /// count past `max_steps`), and then nothing changes.
     pub fn restore(&mut self, s: &TaskSnapshot) -> Result<(), SwimmerError> {
         let n = self.chain.n_swimmers();
         if s.displacement.len() != n || s.extended.len() != n {
             return Err(SwimmerError::Length { what: "snapshot", got: s.extended.len(), expected: n });
+        }
+        for &value in &s.displacement {
+            if !value.is_finite() {
+                return Err(SwimmerError::NotFinite { name: "displacement", value });
+            }
+        }
+        let far = MAX_POSITION_RADII * self.chain.params().radius;
+        for &value in &s.rear {
+            if !(value.abs() <= far) {
+                return Err(SwimmerError::OutOfRange { name: "rear position", value, low: -far, high: far });
+            }
+        }
+        if s.steps > self.params.max_steps {
+            let max = self.params.max_steps;
+            return Err(SwimmerError::CountOutOfRange { name: "steps", value: s.steps, low: 0, high: max, hint: " (max_steps)" });
         }
         self.chain.set_positions(&s.rear, &s.extended)?;
         self.displacement.copy_from_slice(&s.displacement);
@@ -362,6 +476,32 @@ impl Task {
         self.rng.set_stream(s.rng_stream);
         self.rng.set_word_pos(s.rng_word_pos);
         Ok(())
+    }
+
+    /// The motion of the episode so far, without the generator: what a batch step saves to put
+    /// back if another system of the batch fails (writes `rear`, `extended` and
+    /// `displacement`, N each; returns the step count and whether the episode is over).
+    pub fn save_motion(&self, rear: &mut [f64], extended: &mut [[bool; 2]], displacement: &mut [f64]) -> (u64, bool) {
+        rear.copy_from_slice(self.chain.rear_positions());
+        for (k, e) in extended.iter_mut().enumerate() {
+            *e = self.chain.arms(k);
+        }
+        displacement.copy_from_slice(&self.displacement);
+        (self.steps, self.over)
+    }
+
+    /// Puts back what [`Task::save_motion`] saved of this task.
+    pub fn restore_motion(&mut self, rear: &[f64], extended: &[[bool; 2]], displacement: &[f64], steps: u64, over: bool) -> Result<(), SwimmerError> {
+        self.chain.set_positions(rear, extended)?;
+        self.displacement.copy_from_slice(displacement);
+        self.steps = steps;
+        self.over = over;
+        Ok(())
+    }
+
+    /// The stream of the generator (within its seed).
+    pub fn stream(&self) -> u64 {
+        self.stream
     }
 
     /// The chain being stepped.

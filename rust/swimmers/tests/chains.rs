@@ -67,13 +67,32 @@ fn three_and_four_swimmers_match_fine_integration() {
 }
 
 #[test]
-fn chains_of_five_and_eight_match_fine_integration() {
-    // Collocation serves chains of up to 8 swimmers (its buffers are sized per N at compile
-    // time); these sizes run the same generic code as 3 and 4 but with far more pairs.
-    for (n, seed) in [(5, 3), (8, 4)] {
-        let (worst, _) = compare_with_fine(n, 60, seed);
+fn chains_of_five_eight_and_sixteen_match_fine_integration() {
+    // Collocation serves chains of up to MAX_COLLOCATED_SWIMMERS (its buffers are sized per N
+    // at compile time); these sizes run the same generic code as 3 and 4 with far more pairs.
+    assert_eq!(swimmers::MAX_COLLOCATED_SWIMMERS, 16);
+    for (n, seed, steps) in [(5, 3, 60), (8, 4, 60), (16, 6, 12)] {
+        let (worst, _) = compare_with_fine(n, steps, seed);
         assert!(worst < STEP_TOL, "N = {n}: worst error {worst:e}");
     }
+}
+
+#[test]
+fn chains_longer_than_collocation_serves_step_with_rk4_and_the_longest_are_refused() {
+    // Past MAX_COLLOCATED_SWIMMERS every step is RK4 (the same as integrator = "rk4").
+    let n = swimmers::MAX_COLLOCATED_SWIMMERS + 1;
+    let arms = vec![[true, false]; n];
+    let gaps = vec![9.0; n - 1];
+    let acts: Vec<i64> = (0..n).map(|k| (k % 3) as i64).collect();
+    let mut a = Chain::new(direct(), &gaps, &arms).unwrap();
+    let mut b = Chain::new(SwimmerParams { integrator: Integrator::Rk4, ..direct() }, &gaps, &arms).unwrap();
+    let (mut da, mut db) = (vec![0.0; n], vec![0.0; n]);
+    a.step(&acts, &mut da).unwrap();
+    b.step(&acts, &mut db).unwrap();
+    assert_eq!(da, db);
+    assert!(da.iter().any(|d| d.abs() > 1e-3));
+    let e = Chain::new(direct(), &vec![9.0; swimmers::MAX_SWIMMERS], &vec![[true, true]; swimmers::MAX_SWIMMERS + 1]).unwrap_err();
+    assert!(matches!(e, SwimmerError::CountOutOfRange { name: "n_swimmers", value: 65, high: 64, .. }), "{e}");
 }
 
 #[test]

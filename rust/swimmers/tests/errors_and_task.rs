@@ -1,7 +1,7 @@
 //! Typed errors of the core and the task's reward, termination, truncation and resets.
 
 use swimmers::batch::for_each_system;
-use swimmers::{Chain, Outcome, SwimmerError, SwimmerParams, Task, TaskParams};
+use swimmers::{Chain, Outcome, SwimmerError, SwimmerParams, Task, TaskParams, TaskSnapshot};
 
 #[test]
 fn bad_parameters_are_typed_errors_naming_the_value() {
@@ -20,7 +20,9 @@ fn bad_parameters_are_typed_errors_naming_the_value() {
         SwimmerError::ContractedNotShorter { contracted, extended } if contracted == 10.0 && extended == 10.0
     ));
     assert!(matches!(bad(SwimmerParams { arm_contracted: 1.5, ..d }), SwimmerError::Overlap { .. }));
-    assert_eq!(bad(SwimmerParams { substeps: 0, ..d }), SwimmerError::BadSubsteps(0));
+    assert!(matches!(bad(SwimmerParams { substeps: 0, ..d }), SwimmerError::CountOutOfRange { name: "substeps", value: 0, .. }));
+    assert!(matches!(bad(SwimmerParams { substeps: 65536, ..d }), SwimmerError::CountOutOfRange { value: 65536, high: 4096, .. }));
+    assert!(matches!(bad(SwimmerParams { radius: 1e-300, ..d }), SwimmerError::OutOfRange { name: "radius", .. }));
     let e = Chain::new(d, &[1.0], &[[true, true]; 2]).unwrap_err();
     assert!(matches!(e, SwimmerError::Overlap { what: "gap", distance, .. } if distance == 1.0));
     assert!(e.to_string().contains("1"), "{e}");
@@ -43,16 +45,20 @@ fn unknown_action_codes_are_refused_without_moving() {
 #[test]
 fn inconsistent_task_bounds_are_refused() {
     let d = TaskParams::default();
-    for p in [
-        TaskParams { d_lower: 6.0, ..d },
-        TaskParams { d_soft: 80.0, ..d },
-        TaskParams { reset_gap_low: 4.0, ..d },
-        TaskParams { reset_gap_high: 70.0, ..d },
-        TaskParams { r_soft: f64::NAN, ..d },
-        TaskParams { max_steps: 0, ..d },
-    ] {
+    let cases: [(TaskParams, &str); 9] = [
+        (TaskParams { d_lower: 6.0, ..d }, "d_lower = 6 must be smaller than reset_gap_low = 6"),
+        (TaskParams { d_soft: 80.0, ..d }, "d_soft = 80 must be smaller than d_upper = 70"),
+        (TaskParams { reset_gap_low: 4.0, ..d }, "d_lower = 5 must be smaller than reset_gap_low = 4"),
+        (TaskParams { reset_gap_high: 70.0, ..d }, "reset_gap_high = 70 must be smaller than d_upper = 70"),
+        (TaskParams { r_soft: f64::NAN, ..d }, "r_soft must be a finite number, got NaN"),
+        (TaskParams { r_terminate: -1e39, ..d }, "r_terminate = -1000000000000000000000000000000000000000 is out of range"),
+        (TaskParams { max_steps: 0, ..d }, "max_steps = 0 is out of range"),
+        (TaskParams { d_upper: 2e6, reset_gap_high: 1e6, ..d }, "d_upper = 2000000 is out of range"),
+        (TaskParams { d_lower: 1.0, reset_gap_low: 1.5, ..d }, "reset_gap_low = 1.5 makes spheres overlap"),
+    ];
+    for (p, message) in cases {
         let e = Task::new(SwimmerParams::default(), p, 2, 0, 0).unwrap_err();
-        assert!(matches!(e, SwimmerError::Task(_)), "{p:?}: {e:?}");
+        assert!(e.to_string().starts_with(message), "{p:?}: {e}");
     }
 }
 
@@ -81,7 +87,7 @@ fn reward_follows_eq4() {
     t.reset(None, Some(&[69.95]), Some(&arms)).unwrap();
     let out = t.step(&[0, 2]).unwrap();
     assert!(t.chain().gap(0) >= 70.0 && out.terminated && out.reward == -1.0, "{out:?}");
-    assert_eq!(t.step(&[0, 0]).unwrap_err(), SwimmerError::EpisodeOver(0));
+    assert_eq!(t.step(&[0, 0]).unwrap_err(), SwimmerError::EpisodeOver);
     // Contact is a collision.
     t.reset(None, Some(&[5.5]), Some(&[[true, false], [false, true]])).unwrap();
     let out = t.step(&[2, 1]).unwrap();
@@ -189,4 +195,23 @@ fn a_soft_bound_equal_to_the_lower_one_removes_the_soft_band() {
     assert_eq!(p.reward(5.0, 5.0, 0.01), (p.r_terminate, true));
     let soft = TaskParams::default();
     assert_eq!(soft.reward(5.2, 5.2, 0.01), (soft.r_soft, false));
+}
+
+#[test]
+fn snapshots_a_task_could_not_reach_are_refused_and_change_nothing() {
+    let mut t = task();
+    t.step(&[1, 0]).unwrap();
+    let good = t.snapshot();
+    let cases: [(TaskSnapshot, &str); 5] = [
+        (TaskSnapshot { displacement: vec![f64::NAN, 0.0], ..good.clone() }, "displacement must be a finite number"),
+        (TaskSnapshot { displacement: vec![0.0, f64::INFINITY], ..good.clone() }, "displacement must be a finite number"),
+        (TaskSnapshot { steps: u64::MAX, ..good.clone() }, "steps = 18446744073709551615 is out of range"),
+        (TaskSnapshot { rear: vec![1e17, 1e17 + 40.0], ..good.clone() }, "rear position = 100000000000000000 is out of range"),
+        (TaskSnapshot { rear: vec![f64::NAN, 30.0], ..good.clone() }, "rear position = NaN is out of range"),
+    ];
+    for (bad, message) in cases {
+        let e = t.restore(&bad).unwrap_err();
+        assert!(e.to_string().starts_with(message), "{e}");
+        assert_eq!(t.snapshot(), good, "a refused restore changed the task");
+    }
 }

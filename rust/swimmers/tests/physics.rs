@@ -236,3 +236,46 @@ fn no_accepted_step_ends_with_spheres_overlapping() {
         c.set_positions(&rear, &ext).unwrap();
     }
 }
+
+#[test]
+fn the_motion_is_the_same_at_any_length_scale_and_viscosity() {
+    // Stokes flow is linear and the arms are prescribed: scaling every length by s scales
+    // every displacement by s, and the viscosity drops out. The kernel computes in radius
+    // units, so a scaled geometry also shares the step table (same cost to build and step).
+    let gaps = [7.3, 11.0];
+    let arms = [[true, false], [false, true], [true, true]];
+    let acts = [1, 2, 1];
+    let run = |p: SwimmerParams, n: usize| {
+        let s = p.radius;
+        let g: Vec<f64> = gaps[..n - 1].iter().map(|g| g * s).collect();
+        let mut c = Chain::new(p, &g, &arms[..n]).unwrap();
+        let mut d = vec![0.0; n];
+        c.step(&acts[..n], &mut d).unwrap();
+        (d, c.gap(0) / s)
+    };
+    for base in [SwimmerParams::default(), direct()] {
+        for n in [2, 3] {
+            let (unit, gap) = run(base, n);
+            for (s, mu) in [(1e-250, 1.0), (1e-3, 5e-324), (7.3, 1e308), (1e250, 3.0)] {
+                let p = SwimmerParams { radius: s, arm_extended: 10.0 * s, arm_contracted: 6.0 * s, viscosity: mu, ..base };
+                let (d, g) = run(p, n);
+                for k in 0..n {
+                    assert!((d[k] / s - unit[k]).abs() < 1e-12, "scale {s:e}, viscosity {mu:e}, N = {n}: {} vs {}", d[k] / s, unit[k]);
+                }
+                assert!((g - gap).abs() < 1e-12 * gap);
+            }
+        }
+    }
+    let scaled = SwimmerParams { radius: 0.01, arm_extended: 0.1, arm_contracted: 0.06, ..SwimmerParams::default() };
+    let a = swimmers::StepTable::shared(&scaled.in_radius_units()).unwrap();
+    let b = swimmers::StepTable::shared(&SwimmerParams::default().in_radius_units()).unwrap();
+    assert!(std::sync::Arc::ptr_eq(&a, &b), "a geometry equal up to scale builds no second table");
+}
+
+#[test]
+fn a_refused_step_leaves_the_displacement_buffer_as_it_was() {
+    let mut c = Chain::new(direct(), &[5.5], &[[true, false], [false, true]]).unwrap();
+    let mut d = [123.0, 456.0];
+    assert!(matches!(c.step(&[2, 1], &mut d), Err(SwimmerError::Contact { gap: 0, start, .. }) if start == 5.5));
+    assert_eq!(d, [123.0, 456.0]);
+}
