@@ -1,8 +1,10 @@
-"""The command lines' argument parser: a mistake prints one line naming it, not the usage."""
+"""What the command lines share: an argument parser whose errors come first and alone, the
+argument types they check, and the threads they run on."""
 
 from __future__ import annotations
 
 import argparse
+import os
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -12,3 +14,34 @@ class ArgumentParser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message}\n({self.prog} --help lists every option)\n")
+
+
+def nonnegative_int(text: str) -> int:
+    """An argparse type: an integer >= 0 (a seed)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
+
+
+MAX_THREADS = 256
+
+
+def check_threads(ap: argparse.ArgumentParser, threads: int) -> None:
+    """Refuses a thread count outside [1, MAX_THREADS] (libgomp aborts on absurd ones)."""
+    if not 1 <= threads <= MAX_THREADS:
+        ap.error(f"--threads must be an integer in [1, {MAX_THREADS}], got {threads}")
+
+
+def use_threads(threads: int) -> None:
+    """Runs torch and the Rust kernel's pool on `threads` threads (RAYON_NUM_THREADS, when
+    set, wins for the kernel; call it before the kernel's first batch step). Replays and
+    one-system loops are several times slower on more threads than they have work for, and
+    runs side by side oversubscribe the cores."""
+    os.environ.setdefault("RAYON_NUM_THREADS", str(threads))
+    import torch
+
+    torch.set_num_threads(threads)

@@ -4,7 +4,7 @@
 |---|---|
 | Agents | ``swimmer_0`` (back) ... ``swimmer_{N-1}`` (front); N = ``n_swimmers`` (default 2) |
 | Actions | ``Discrete(3)`` per swimmer: 0 idle, 1 toggle arm 1 (rear), 2 toggle arm 2 (front) |
-| Observations | ``Box(0, 1, (4,), float32)`` per swimmer: ``[arm 1, arm 2, gap behind, gap ahead]``; with ``sense_neighbour_arms=True`` ``(8,)``: then the arms of the neighbour behind and ahead |
+| Observations | ``Box(0, 1, (D,), float32)`` per swimmer: ``[arm 1, arm 2, gap behind, gap ahead]`` (D = 4); with ``sense_neighbour_arms=True`` then the arms of the neighbour behind and ahead (+4), with ``sense_chain_ends=True`` then whether there is a neighbour behind and ahead (+2); `marl.layout` names every column |
 | State | ``Box(0, 1, (3N - 1,), float32)``: every arm state (swimmer 0 arm 1, arm 2, swimmer 1 ...), then every gap |
 | Reward | Eq. 4 of Liu et al. 2023, the same team reward for every swimmer |
 | Termination | smallest gap <= ``d_lower`` (or spheres touching within a step), largest gap >= ``d_upper`` |
@@ -19,10 +19,12 @@ What each swimmer senses, by variant: by default its own two arm states and the 
 its neighbours, nothing else (no trace of a neighbour's stroke phase but what the gaps
 show). With ``sense_neighbour_arms=True`` also its neighbours' arm states (``[arm 1, arm 2]``
 of the swimmer behind, then of the one ahead; ``0, 0`` on a side without a neighbour), as a
-swimmer could sense a neighbour's shape through the flow it makes. The env's default is the
-paper's observation (off); `marl.train` trains its decentralized modes (ctde, ippo) with it on
-(``--sense-neighbour-arms``, default true), the variant in which ctde learns the
-centralized agent's gait.
+swimmer could sense a neighbour's shape through the flow it makes. With
+``sense_chain_ends=True`` also whether it has a neighbour behind and ahead: its place in the
+chain, defined at every chain length. The env's default is the paper's observation; the Rust
+core builds every variant. `marl.train` trains its decentralized modes (ctde, ippo) with the
+neighbours' arms sensed (``--sense-neighbour-arms``, default true), the variant in which
+ctde learns the centralized agent's gait.
 
 Reset: ``reset(seed, options)``; without options the arm states are uniformly random and each
 gap uniform in ``[reset_gap_low, reset_gap_high)`` (default [6, 30)). ``options={"gaps":
@@ -48,41 +50,9 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from marl import _kernel, joint
+from marl import joint
 from marl.config import SwimmerConfig
-
-# The observation and state layout is the kernel's (`Task::observe` in rust/swimmers).
-AGENT_OBS_DIM = _kernel.AGENT_OBS_DIM
-"""Length of a swimmer's own observation: [arm 1, arm 2, gap behind, gap ahead]."""
-OBS_GAP_COLUMNS = [2, 3]
-"""Where a swimmer's observation holds its gaps."""
-
-
-def state_dim(n: int) -> int:
-    """Length of the joint state of `n` swimmers: 2n arm states, then n - 1 gaps."""
-    return _kernel.state_dim(n)
-
-
-def state_arms(state: np.ndarray, n: int) -> np.ndarray:
-    """The arm states (..., n, 2) held by joint states (..., state_dim(n))."""
-    return state[..., : 2 * n].reshape(*state.shape[:-1], n, 2)
-
-
-def state_gap_columns(n: int) -> list[int]:
-    """Where the joint state holds the gaps."""
-    return list(range(2 * n, state_dim(n)))
-
-
-def with_neighbour_arms(obs: np.ndarray, state: np.ndarray, n: int) -> np.ndarray:
-    """Observations (..., N, 4) with the arm states of each swimmer's neighbours appended,
-    behind then ahead, 0, 0 where there is none: (..., N, 8). `state` (..., 3N - 1) holds the
-    arms."""
-    arms = state_arms(state, n)
-    behind = np.zeros_like(arms)
-    ahead = np.zeros_like(arms)
-    behind[..., 1:, :] = arms[..., :-1, :]
-    ahead[..., :-1, :] = arms[..., 1:, :]
-    return np.concatenate([obs, behind, ahead], axis=-1)
+from marl.layout import state_dim
 
 
 def parallel_env(**kwargs) -> "SwimmerParallelEnv":
@@ -100,6 +70,13 @@ def env(**kwargs):
 
 def _fresh_seed() -> int:
     return int(np.random.SeedSequence().generate_state(1, np.uint64)[0])
+
+
+def check_seed(seed) -> int:
+    """A reset seed as a Python int in [0, 2**64), or a ValueError naming it."""
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**64:
+        raise ValueError(f"seed must be an integer in [0, 2**64), got {seed!r}")
+    return int(seed)
 
 
 def check_action_code(agent: str, value) -> int:
@@ -123,13 +100,11 @@ def parse_reset_options(options, n_swimmers: int) -> dict:
     # Other keys are ignored, as PettingZoo's own API test expects of an env.
     out = {}
     if options.get("gaps") is not None:
-        try:
-            gaps = np.asarray(options["gaps"], dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"gaps must be {n_swimmers - 1} numbers, got {options['gaps']!r}") from e
-        if gaps.shape != (n_swimmers - 1,):
+        raw = np.asarray(options["gaps"], dtype=object).reshape(-1)
+        numbers = all(isinstance(g, (int, float, np.integer, np.floating)) and not isinstance(g, (bool, np.bool_)) for g in raw)
+        if raw.shape != (n_swimmers - 1,) or not numbers:
             raise ValueError(f"gaps must be {n_swimmers - 1} numbers, got {options['gaps']!r}")
-        out["gaps"] = gaps.tolist()
+        out["gaps"] = [float(g) for g in raw]
     if options.get("extended") is not None:
         ext = np.asarray(options["extended"], dtype=object)
         if ext.shape != (n_swimmers, 2) or not all(isinstance(v, (bool, np.bool_)) for v in ext.flat):
@@ -176,8 +151,6 @@ class SwimmerParallelEnv(ParallelEnv):
 
     # The core steps every system of its batch; this view is the batch of one.
     def _observe(self, obs: np.ndarray, state: np.ndarray) -> dict:
-        if self.config.sense_neighbour_arms:
-            obs = with_neighbour_arms(obs, state, self.config.n_swimmers)
         self._obs, self._state = obs[0], state[0]
         return {a: self._obs[k] for k, a in enumerate(self.agents)}
 
@@ -194,9 +167,7 @@ class SwimmerParallelEnv(ParallelEnv):
         if seed is None and not self._seeded:
             seed = _fresh_seed()
         if seed is not None:
-            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**64:
-                raise ValueError(f"seed must be an integer in [0, 2**64), got {seed!r}")
-            seed = int(seed)
+            seed = check_seed(seed)
             self._seeded = True
         self._kernel.reset_one(0, seed=seed, **ic)
         self.agents = list(self.possible_agents)
@@ -290,6 +261,7 @@ class JointActionEnv(gymnasium.Env):
         self.observation_space = self.parallel.state_space
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        seed = None if seed is None else check_seed(seed)  # numpy integers too, as parallel_env takes
         super().reset(seed=seed)
         _, infos = self.parallel.reset(seed=seed, options=options)
         return self.parallel.state(), infos

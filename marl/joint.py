@@ -1,4 +1,5 @@
-"""The centralized view: joint actions of N swimmers as one discrete choice.
+"""The centralized view: joint actions of N swimmers as one discrete choice (the Rust core's
+`swimmers::joint`, which this module wraps).
 
 Joint action index j in 0 .. 3^N - 2 encodes the per-swimmer codes (a_0, ..., a_{N-1}), each
 0 idle, 1 toggle arm 1, 2 toggle arm 2, as
@@ -15,9 +16,9 @@ bit 2k + j is arm j + 1 of swimmer k, 1 when extended (a pair has 16 configurati
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
+
+from marl import _kernel
 
 
 def n_joint_actions(n_swimmers: int) -> int:
@@ -30,31 +31,7 @@ def decode(joint, n_swimmers: int) -> np.ndarray:
     j = np.asarray(joint)
     if not np.issubdtype(j.dtype, np.integer):
         raise ValueError(f"joint actions must be integers, got dtype {j.dtype}")
-    n = n_joint_actions(n_swimmers)
-    if j.size and (j.min() < 0 or j.max() >= n):
-        bad = j[(j < 0) | (j >= n)].flat[0]
-        raise ValueError(f"joint action {bad} is out of range: expected 0 <= a < {n}")
-    if n_swimmers <= _TABLED:
-        return _codes(n_swimmers)[j]
-    return _digits(j, n_swimmers)
-
-
-_TABLED = 8
-"""Up to this many swimmers `decode` looks the codes up in a table of every joint action
-(3^8 - 1 rows): a lookup is a third of the digit arithmetic's cost for one env's step."""
-
-
-@functools.cache
-def _codes(n_swimmers: int) -> np.ndarray:
-    table = _digits(np.arange(n_joint_actions(n_swimmers)), n_swimmers)
-    table.flags.writeable = False
-    return table
-
-
-def _digits(j: np.ndarray, n_swimmers: int) -> np.ndarray:
-    # numpy's row-major digits put swimmer 0 last: reverse them.
-    digits = np.unravel_index(j.astype(np.int64) + 1, (3,) * n_swimmers)
-    return np.stack(digits[::-1], axis=-1).astype(np.int64)
+    return _kernel.decode_joint(np.asarray(j, dtype=np.int64), n_swimmers)
 
 
 def encode(actions) -> np.ndarray:
@@ -62,13 +39,9 @@ def encode(actions) -> np.ndarray:
     a = np.asarray(actions)
     if not np.issubdtype(a.dtype, np.integer) or a.ndim == 0:
         raise ValueError(f"actions must be an integer array (..., N), got {a.dtype} of shape {a.shape}")
-    if a.size and (a.min() < 0 or a.max() > 2):
-        raise ValueError(f"action codes must be 0, 1 or 2, got {a[(a < 0) | (a > 2)].flat[0]}")
-    n = a.shape[-1]
-    code = np.ravel_multi_index(tuple(a[..., k] for k in reversed(range(n))), (3,) * n)
-    if np.any(code == 0):
+    if a.size and np.any(np.all(a == 0, axis=-1)):
         raise ValueError("the joint action 'all idle' is excluded from the centralized action set")
-    return code - 1
+    return _kernel.encode_joint(np.asarray(a, dtype=np.int64))
 
 
 def arm_config(arms) -> np.ndarray:

@@ -14,7 +14,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Unbounded
 from torchrl.envs import Transform
 
-from marl.env import state_gap_columns
+from marl.layout import state_gap_columns
 from marl.torchrl_env import GROUP
 
 

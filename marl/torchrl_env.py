@@ -3,13 +3,15 @@
 ``SwimmerEnv(batch_size=B)`` steps B independent systems in one Rust call per step (GIL
 released, spread over the cores). It is the same task as `marl.env.SwimmerParallelEnv`,
 system for system: system i draws its resets from the core's ChaCha8 stream i of the seed, so
-system 0 replays the PettingZoo env reset with the same seed.
+system 0 replays the PettingZoo env reset with the same seed. ``seed`` may also be a list of G
+seeds for G equal groups of systems (system j of group g on stream j of seed g): each group
+then replays a batch of its own, as the replicas of a replicated training run do.
 
 Keys (TorchRL's multi-agent convention, group ``"swimmer"`` of N agents):
 
 | key | shape | |
 |---|---|---|
-| ``("swimmer", "observation")`` | [B, N, 4] float32 ([B, N, 8] with ``sense_neighbour_arms``) | per-swimmer observation (see `marl.env`) |
+| ``("swimmer", "observation")`` | [B, N, D] float32 | per-swimmer observation (`marl.layout`: D = 4, + 4 with ``sense_neighbour_arms``, + 2 with ``sense_chain_ends``) |
 | ``("swimmer", "action")`` | [B, N] int64 | per-swimmer action 0/1/2 (``joint_action=False``) |
 | ``"action"`` | [B] int64 | joint action index, `marl.joint` order (``joint_action=True``) |
 | ``("swimmer", "reward")`` | [B, N, 1] float32 | the team reward, for every swimmer |
@@ -31,9 +33,10 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import CatFrames, Compose, EnvBase, TransformedEnv
 
-from marl import joint
+from marl import joint, torchrl_private
 from marl.config import SwimmerConfig
-from marl.env import parse_reset_options, state_dim, with_neighbour_arms
+from marl.env import check_seed, parse_reset_options
+from marl.layout import state_dim
 
 GROUP = "swimmer"
 
@@ -53,15 +56,16 @@ class SwimmerEnv(EnvBase):
     ):
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
-        seed = _check_seed(seed)
+        seed = [check_seed(s) for s in seed] if isinstance(seed, (list, tuple)) else check_seed(seed)
         if not isinstance(joint_action, (bool, np.bool_)):
             raise ValueError(f"joint_action must be True or False, got {joint_action!r}")
-        super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.config = SwimmerConfig.from_kwargs(**config)
+        _check_float32(self.config)
+        super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.joint_action = bool(joint_action)
         self.n_swimmers = n = self.config.n_swimmers
         self._kernel = self.config.task_batch(batch_size, seed)
-        self._pending_seed: int | None = int(seed)
+        self._pending_seed = seed
         self._pending_restore: dict | None = None
         B = batch_size
         dev = self.device
@@ -109,8 +113,6 @@ class SwimmerEnv(EnvBase):
     def _output(self, terminated, truncated, obs, state, reward=None, displacement=None) -> TensorDict:
         """The tensordict of a reset (no reward) or a step, from the kernel's arrays."""
         B, n = self.batch_size[0], self.n_swimmers
-        if self.config.sense_neighbour_arms:
-            obs = with_neighbour_arms(obs, state, n)
         te = torch.from_numpy(terminated).unsqueeze(-1)
         tr = torch.from_numpy(truncated).unsqueeze(-1)
         done = te | tr
@@ -137,15 +139,12 @@ class SwimmerEnv(EnvBase):
         # Every entry above has its spec's shape, dtype and device: the unchecked constructor
         # is safe. The tensordicts carry the env's device (without one they would be moved to
         # it at every step).
-        root[GROUP] = TensorDict._new_unsafe(group, batch_size=torch.Size((B, n)), device=dev)
-        return TensorDict._new_unsafe(root, batch_size=self.batch_size, device=dev)
+        root[GROUP] = torchrl_private.unchecked_tensordict(group, torch.Size((B, n)), dev)
+        return torchrl_private.unchecked_tensordict(root, self.batch_size, dev)
 
-    @classmethod
-    def _complete_done(cls, done_spec, data):
-        # `_step` and `_reset` emit every done key of the spec in its final shape, so TorchRL's
-        # pass that fills in missing ones has nothing to do. Skipping it, as TorchRL's own
-        # TransformedEnv does, saves about a fifth of a step at B = 1024.
-        return data
+    # `_step` and `_reset` emit every done key of the spec in its final shape, so TorchRL's
+    # pass that fills in missing ones has nothing to do.
+    _complete_done = classmethod(torchrl_private.no_done_completion)
 
     def _reset_output(self) -> TensorDict:
         zeros = np.zeros(self.batch_size[0], bool)
@@ -177,19 +176,17 @@ class SwimmerEnv(EnvBase):
         a = tensordict.get(key, None)
         if a is None:
             raise ValueError(f"the tensordict has no action at {key!r} (joint_action={self.joint_action})")
-        if self.joint_action:
-            codes = joint.decode(a.cpu().numpy(), self.n_swimmers)
-        else:
-            if a.dtype.is_floating_point or a.dtype == torch.bool:
-                raise ValueError(f"actions must be an integer tensor, got dtype {a.dtype}")
-            codes = a.cpu().numpy().astype(np.int64, copy=False)
-        res = self._kernel.step(np.ascontiguousarray(codes))
+        if a.dtype.is_floating_point or a.dtype == torch.bool:
+            raise ValueError(f"actions must be an integer tensor, got dtype {a.dtype}")
+        codes = np.ascontiguousarray(a.cpu().numpy().astype(np.int64, copy=False))
+        # A joint action is decoded by the core (`marl.joint` order).
+        res = self._kernel.step_joint(codes) if self.joint_action else self._kernel.step(codes)
         return self._output(res.terminated, res.truncated, res.observation, res.state, res.reward, res.displacement)
 
     def _set_seed(self, seed: int | None) -> None:
         # The next reset re-seeds every system (stream = index); later resets continue.
         if seed is not None:
-            self._pending_seed = _check_seed(seed)
+            self._pending_seed = check_seed(seed)
 
     # -- extras -------------------------------------------------------------------------
     def reset_to(self, gaps=None, extended=None, seed: int | None = None, indices=None) -> TensorDictBase:
@@ -198,7 +195,7 @@ class SwimmerEnv(EnvBase):
         every system, as after a reset (done flags false)."""
         ic = parse_reset_options({"gaps": gaps, "extended": extended}, self.n_swimmers)
         if seed is not None:
-            seed = _check_seed(seed)
+            seed = check_seed(seed)
         for i in self._indices(indices):
             self._kernel.reset_one(int(i), seed=seed, **ic)
         return self._reset_output()
@@ -267,11 +264,24 @@ def restart_history(env: EnvBase, td: TensorDictBase, indices) -> TensorDictBase
     transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]
     for t in transforms:
         if isinstance(t, CatFrames):
-            td = t._reset(reset, td)
+            td = torchrl_private.restart_frames(t, reset, td)
     return td
 
 
-def _check_seed(seed) -> int:
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**64:
-        raise ValueError(f"seed must be an integer in [0, 2**64), got {seed!r}")
-    return int(seed)
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+_FLOAT32_TINY = float(np.finfo(np.float32).tiny)
+
+
+def _check_float32(config: SwimmerConfig) -> None:
+    """This env holds rewards and displacements as float32: refuse settings whose rewards
+    would overflow to inf (penalties, or steps of lengths beyond 1e38) or whose displacements
+    would vanish below float32's normal range (lengths below ~1e-30), which the float64
+    PettingZoo env serves."""
+    biggest = max(abs(config.r_soft), abs(config.r_terminate), config.n_swimmers * config.arm_extended)
+    if not biggest <= _FLOAT32_MAX:
+        raise ValueError(f"the rewards of these settings reach {biggest:.3g}, beyond float32 ({_FLOAT32_MAX:.3g}), "
+                         "which the TorchRL env holds them in: smaller penalties or lengths (marl.env keeps float64)")
+    smallest = 1e-6 * config.radius  # a displacement of a millionth of a radius must stay a normal float32
+    if not smallest >= _FLOAT32_TINY:
+        raise ValueError(f"radius = {config.radius:.3g} makes displacements smaller than float32 resolves "
+                         f"(expected radius >= {_FLOAT32_TINY * 1e6:.3g}; marl.env keeps float64)")

@@ -150,14 +150,12 @@ def test_joint_action_encoding():
     assert codes.tolist() == [[1, 0], [2, 0], [0, 1], [1, 1], [2, 1], [0, 2], [1, 2], [2, 2]]
     np.testing.assert_array_equal(joint.encode(codes), np.arange(8))
     assert joint.n_joint_actions(3) == 26
-    # Through the lookup table (N <= 8) and past it (N = 9): every code 0-2, "all idle" absent.
+    # Chains of any length the core decodes: every code 0-2, "all idle" absent.
     for n in (3, 8, 9):
         j = np.arange(joint.n_joint_actions(n))
         codes = joint.decode(j, n)
         assert codes.shape == (len(j), n) and codes.min() == 0 and codes.max() == 2
         np.testing.assert_array_equal(joint.encode(codes), j)
-    codes = joint.decode(np.arange(8), 2)
-    codes[:] = 0  # a copy of the table's rows: the next call is unchanged
     assert joint.decode(np.int64(0), 2).tolist() == [1, 0]
     with pytest.raises(ValueError, match="-1"):
         joint.decode(np.array([0, -1]), 2)

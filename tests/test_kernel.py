@@ -85,7 +85,7 @@ def test_bad_inputs_raise_value_error():
     with pytest.raises(ValueError):
         sw.step([[0, 1]])
     assert sw.gaps()[0, 0] == 10.0, "nothing moved"
-    with pytest.raises(ValueError, match="d_soft = 6 must be >= d_lower = 6.5"):
+    with pytest.raises(ValueError, match="d_lower = 6.5 must be at most d_soft = 6"):
         _kernel.TaskBatch(1, d_lower=6.5, reset_gap_low=7.0)
     with pytest.raises(ValueError, match="batch"):
         _kernel.TaskBatch(0)
@@ -161,10 +161,10 @@ def test_python_config_and_kernel_defaults_agree():
     from marl.config import SwimmerConfig
 
     kernel = _kernel.defaults()
-    python = {k: v for k, v in dataclasses.asdict(SwimmerConfig()).items() if k in kernel}
-    assert python == kernel
-    assert set(kernel) == set(SwimmerConfig().kernel_kwargs()), "every kernel setting is a config field and back"
-    assert [_kernel.state_dim(n) for n in (1, 2, 3)] == [2, 5, 8] and _kernel.AGENT_OBS_DIM == 4
+    python = SwimmerConfig().kernel_kwargs()
+    assert python == kernel and list(python) == list(kernel), "the config's fields are the core's settings, in its order"
+    assert [f.name for f in dataclasses.fields(SwimmerConfig)] == ["n_swimmers", *kernel]
+    assert [_kernel.state_dim(n) for n in (1, 2, 3)] == [2, 5, 8]
 
 
 def test_unknown_or_mistyped_kernel_settings_name_themselves():
@@ -172,7 +172,7 @@ def test_unknown_or_mistyped_kernel_settings_name_themselves():
         _kernel.TaskBatch(1, 2, radiu=1.0)
     with pytest.raises(ValueError, match='unknown setting "d_lower"'):
         _kernel.Swimmers(np.array([[10.0]]), np.ones((1, 2, 2), bool), d_lower=5.0)
-    with pytest.raises(ValueError, match="radius must be a number, got abc"):
+    with pytest.raises(ValueError, match="radius must be a number, got 'abc'"):
         _kernel.TaskBatch(1, 2, radius="abc")
 
 

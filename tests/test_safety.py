@@ -12,7 +12,8 @@ import torch
 
 from marl import _kernel
 from marl.io import atomic_write_text, remove_stale_temps
-from marl.run_folder import load_checkpoint, load_policy
+from marl.policy import load_policy
+from marl.run_folder import load_checkpoint
 
 
 class _Payload:
@@ -49,9 +50,9 @@ def test_atomic_writes_follow_the_umask_and_stale_temps_are_removed(tmp_path):
     assert not stale.exists() and (tmp_path / "config.json").exists()
 
 
-@pytest.mark.parametrize("n", [100_000, 2**62])
-def test_huge_chains_are_refused_with_the_memory_they_would_need(n):
-    with pytest.raises(ValueError, match="GiB"):
+@pytest.mark.parametrize("n", [65, 100_000, 2**62, 2**70])
+def test_chains_longer_than_the_kernel_serves_are_refused_naming_the_bound(n):
+    with pytest.raises(ValueError, match=rf"n_swimmers must be an integer in \[1, 64\], got {n}"):
         _kernel.TaskBatch(1, n)
 
 
