@@ -75,12 +75,14 @@ def networks_alone(compile_: bool, steps: int = 640, obs_encoding: str | None = 
     gap features; ``obs_encoding="raw"`` is Table 1's plain observation; 128-128-64 tanh
     MLPs) on minibatches of 256, with a stand-in loss and the run's optimizer and clipping: no
     distribution, no TensorDict, no PPO terms."""
-    from marl import models, ppo
-    from marl.train_config import TrainConfig
+    import dataclasses
+
+    from marl import algorithms, ppo
+    from marl.train_config import TrainConfig, swimmer_config
 
     cfg = TrainConfig()
-    encoding = cfg.obs_encoding if obs_encoding is None else obs_encoding
-    actor, critic = models.build("centralized", 2, cfg.hidden, encoding, 5.0, 70.0)
+    cfg = dataclasses.replace(cfg, obs_encoding=cfg.obs_encoding if obs_encoding is None else obs_encoding)
+    actor, critic = algorithms.make(cfg, swimmer_config(cfg)).networks()
     anet, cnet = actor.module[0].module, critic.module
     params = list(anet.parameters()) + list(cnet.parameters())
     optim = ppo.make_optimizer(params, cfg.learning_rate, compile_)
@@ -116,17 +118,18 @@ def collection_step_us(mode: str, n_envs: int, repeats: int) -> float:
 
     from torchrl.collectors import Collector
 
-    from marl import models
+    from marl import algorithms
     from marl.torchrl_env import SwimmerEnv
     from marl.train_config import parse_args, swimmer_config
 
     cfg = parse_args(["--preset", "paper", "--mode", mode, "--n-envs", str(n_envs)])[0]
     sc = swimmer_config(cfg)
-    env = SwimmerEnv(batch_size=n_envs, seed=0, joint_action=mode == "centralized",
+    algorithm = algorithms.make(cfg, sc)
+    env = SwimmerEnv(batch_size=n_envs, seed=0, joint_action=algorithm.joint_action,
                      **{**dataclasses.asdict(sc), "max_steps": cfg.train_episode_steps})
-    actor, _ = models.build_for(cfg, sc)
+    actor, _ = algorithm.networks()
     steps = 4096 if n_envs == 1 else 256
-    collector = Collector(env, models.sampler(actor), frames_per_batch=steps * n_envs, total_frames=-1,
+    collector = Collector(env, algorithm.collection_policy(actor), frames_per_batch=steps * n_envs, total_frames=-1,
                           track_traj_ids=False, auto_register_policy_transforms=False)
     batches = iter(collector)
     next(batches)
@@ -142,15 +145,15 @@ def collection_step_us(mode: str, n_envs: int, repeats: int) -> float:
 def evaluation_s(mode: str) -> float:
     """Seconds of one training-time evaluation (`marl.evaluate.evaluate_policy`, the default
     settings) of an untrained actor."""
-    from marl import models
+    from marl import algorithms
     from marl.evaluate import evaluate_policy
     from marl.train_config import parse_args, swimmer_config
 
     cfg = parse_args(["--mode", mode])[0]
-    sc = swimmer_config(cfg)
-    actor, _ = models.build_for(cfg, sc)
+    algorithm = algorithms.make(cfg, swimmer_config(cfg))
+    actor, _ = algorithm.networks()
     t0 = time.perf_counter()
-    evaluate_policy(actor, cfg, sc, 0)
+    evaluate_policy(algorithm, actor, 0)
     return time.perf_counter() - t0
 
 

@@ -34,7 +34,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from marl import joint, models  # noqa: E402
+from marl import algorithms, joint  # noqa: E402
 from marl.joint import arm_config, config_arms  # noqa: E402
 from marl.evaluate import detect_stages, paper_start  # noqa: E402
 from marl.torchrl_env import GROUP, SwimmerEnv, restart_history, stack_observations  # noqa: E402
@@ -57,7 +57,7 @@ def action_codes(mode: str) -> np.ndarray:
     """The joint actions a mode chooses among, as per-swimmer codes (A, 2): the centralized
     agent's 8 (joint action j is row j), and for the decentralized modes also both idle (row 8)."""
     codes = joint.decode(np.arange(joint.n_joint_actions(2)), 2)
-    return codes if mode == "centralized" else np.vstack([codes, [[0, 0]]])
+    return codes if algorithms.get(mode).joint_action else np.vstack([codes, [[0, 0]]])
 
 
 def lookahead(sc, V, grid, gamma, configs: np.ndarray, gaps: np.ndarray, codes: np.ndarray) -> np.ndarray:
@@ -81,9 +81,11 @@ def load(path: Path):
     if cfg.n_swimmers != 2:
         raise ValueError(f"this diagnostic is for runs of two swimmers, got n_swimmers {cfg.n_swimmers}")
     sc = swimmer_config(cfg)
-    actor, critic = models.build_for(cfg, sc)
+    actor, critic = algorithms.make(cfg, sc).networks()
     load_module_state(actor, ck["actor"])
-    has_critic = "critic" in ck and cfg.mode != "ippo"  # ippo's critics see observations, not the state
+    # The values here are of the joint state: a critic that reads only a swimmer's own
+    # observation (ippo's) is not compared.
+    has_critic = "critic" in ck and algorithms.get(cfg.mode).centralized_critic
     if has_critic:
         load_module_state(critic, ck["critic"])
     return cfg, sc, actor, (critic if has_critic else None), ck.get("frames")
@@ -93,7 +95,8 @@ def replay(actor, mode: str, sc, steps: int):
     """Deterministic replay from the paper's start: configs, gaps, inputs (T+1: what the
     critic reads, the joint state and the swimmers' observations), actions (rows of
     `action_codes(mode)`), rewards (T)."""
-    base = SwimmerEnv(batch_size=1, seed=0, joint_action=(mode == "centralized"), **dataclasses.asdict(sc))
+    joint_action = algorithms.get(mode).joint_action
+    base = SwimmerEnv(batch_size=1, seed=0, joint_action=joint_action, **dataclasses.asdict(sc))
     env = stack_observations(base, actor.obs_frames)
     rows = {tuple(c): i for i, c in enumerate(action_codes(mode))}
     td = restart_history(env, base.reset_to(**paper_start(2)), None)
@@ -102,7 +105,7 @@ def replay(actor, mode: str, sc, steps: int):
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(steps):
             td = actor(td)
-            if mode == "centralized":
+            if joint_action:
                 actions.append(int(td["action"][0]))
             else:
                 actions.append(rows[tuple(int(a) for a in td[GROUP, "action"][0])])

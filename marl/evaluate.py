@@ -1,6 +1,6 @@
 """Evaluation of a policy as in the paper: a replay from all arms extended at d = 20.
 
-    python -m marl.evaluate RUN_DIR [--deterministic] [--steps N] [--checkpoint best.pt]
+    python -m marl.evaluate RUN_DIR [--deterministic] [--steps N] [--checkpoint best.pt] [--n-swimmers M]
 
 prints JSON (progress goes to stderr). Keys: ``run``, ``checkpoint`` (best.pt, or last.pt
 when the run has not been evaluated yet and ``--checkpoint`` is not given), ``mode``,
@@ -14,6 +14,9 @@ do), ``stages`` (each with ``name``, ``start``, ``end``) and ``lag`` (the front 
 the back one by k steps when a_front(t) = a_back(t - k) for the N-G stroke 1, 2, 1, 2, k mod
 4; a list, neighbour by neighbour, for N > 2; None unless both swim it). Decentralized
 policies act per swimmer from their own observations. The reward is always the paper's.
+``--n-swimmers M`` replays a policy that acts at any chain length (`marl.policy`) in a chain of
+M. The replay runs on one thread (``--threads``): a one-system replay is several times slower
+on more.
 """
 
 from __future__ import annotations
@@ -25,16 +28,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from marl import models
-from marl.cli import ArgumentParser
+from marl.cli import ArgumentParser, check_threads, nonnegative_int, use_threads
 from marl.config import SwimmerConfig
-from marl.env import state_arms
-from marl.run_folder import find_checkpoint, load_policy
+from marl.layout import state_arms
 from marl.strokes import lag_between, single_swimmer_speed
-from marl.torchrl_env import SwimmerEnv, restart_history, stack_observations
 
 PAPER_GAP = 20.0
 
@@ -53,10 +51,20 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
 
     A loop of its own rather than `EnvBase.rollout`: it records the kernel's float64 gaps
     (the TensorDict holds them scaled, in float32) and restarts a finished system from the
-    paper's start, where rollout's partial reset would draw a random one."""
-    base = SwimmerEnv(batch_size=batch, seed=seed, joint_action=(mode == "centralized"), **dataclasses.asdict(config))
-    # An actor with memory reads its swimmers' last observations (`marl.models.build`).
+    paper's start, where rollout's partial reset would draw a random one. A TorchRL
+    `ProbabilisticActor` acts as `marl.models.sampler` (the same actions, its network
+    unrolled); any other TensorDict policy acts as it is."""
+    import torch
+    from torchrl.modules import ProbabilisticActor
+
+    from marl import algorithms, models
+    from marl.torchrl_env import SwimmerEnv, restart_history, stack_observations
+
+    base = SwimmerEnv(batch_size=batch, seed=seed, joint_action=algorithms.get(mode).joint_action, **dataclasses.asdict(config))
+    # An actor with memory reads its swimmers' last observations (`marl.algorithms`).
     env = stack_observations(base, getattr(actor, "obs_frames", 1))
+    if isinstance(actor, ProbabilisticActor):
+        actor = models.sampler(actor, deterministic=deterministic)
     n = config.n_swimmers
     start = paper_start(n)
     td = restart_history(env, base.reset_to(**start), None)
@@ -65,9 +73,10 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
     live = np.ones(batch, bool)
     ended = np.zeros(batch, bool)
     terminated = np.zeros(batch, bool)
-    kind = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
     from tqdm import tqdm
 
+    kind = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with torch.no_grad(), set_exploration_type(kind):
         for _ in tqdm(range(steps), disable=not progress, unit="step", file=sys.stderr, leave=False):
             td = actor(td)
@@ -157,15 +166,19 @@ def summarize(trace: dict, config: SwimmerConfig) -> dict:
     return out
 
 
-def evaluate_policy(actor, cfg, sc: SwimmerConfig, index: int) -> dict:
-    """The evaluation of a training run (`marl.train_config.TrainConfig` `cfg`): a
-    deterministic and `cfg.eval_episodes` stochastic replays of `cfg.eval_steps` steps from the
-    paper's start, on their own RNG so that evaluating does not change the training run. The
-    actor acts as `marl.models.sampler` (the same actions, at a third to half of the cost)."""
+def evaluate_policy(algorithm, actor, index: int) -> dict:
+    """The evaluation of a training run (its `marl.algorithms.Algorithm`, with the run's
+    `TrainConfig` and task): a deterministic and `eval_episodes` stochastic replays of
+    `eval_steps` steps from the paper's start, on their own RNG so that evaluating does not
+    change the training run. The actor acts as the algorithm's evaluation and collection
+    policies (`marl.models.sampler`: the same actions, at a third to half of the cost)."""
+    import torch
+
+    cfg, sc = algorithm.cfg, algorithm.sc
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed * 100_003 + index)
-        det = summarize(rollout(models.sampler(actor, deterministic=True), cfg.mode, sc, cfg.eval_steps, True), sc)
-        sto = rollout(models.sampler(actor), cfg.mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
+        det = summarize(rollout(algorithm.evaluation_policy(actor), cfg.mode, sc, cfg.eval_steps, True), sc)
+        sto = rollout(algorithm.collection_policy(actor), cfg.mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
     returns = sto["reward"].sum(0)
     ratios = sto["displacement"].mean(-1).sum(0) / np.maximum(sto["alive"].sum(0), 1) / det["single_displacement_per_step"]
     return {
@@ -187,26 +200,38 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--deterministic", action="store_true", help="take the most likely action (default: sample)")
     ap.add_argument("--steps", type=int, default=16384, help="steps of the replay (default: one episode, 16384)")
     ap.add_argument("--checkpoint", default=None, help="checkpoint file in RUN_DIR (default best.pt, last.pt if the run has no best.pt yet)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the stochastic replay")
+    ap.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the stochastic replay")
+    ap.add_argument("--n-swimmers", type=int, default=None, help="replay in a chain of this many swimmers (an actor that acts at any length)")
+    ap.add_argument("--threads", type=int, default=1, help="torch and kernel threads (default 1)")
     args = ap.parse_args(argv)
-    if args.steps < 8:
-        ap.error(f"--steps must be >= 8, got {args.steps}")
+    if not 8 <= args.steps <= 2**24:
+        ap.error(f"--steps must be an integer in [8, 16777216], got {args.steps}")
+    check_threads(ap, args.threads)
+    from marl.run_folder import find_checkpoint
+
     try:
         path = find_checkpoint(args.run_dir, args.checkpoint)
     except FileNotFoundError as e:
         ap.error(str(e))
     print(f"evaluating {path}", file=sys.stderr)
+    use_threads(args.threads)
+    import torch
+
+    from marl.policy import load_policy
+
     torch.manual_seed(args.seed)
     try:
-        actor, mode, config = load_policy(path)
+        actor, cfg, config = load_policy(path, args.n_swimmers)
     except ValueError as e:
         ap.error(str(e))
-    trace = rollout(actor, mode, config, args.steps, args.deterministic, seed=args.seed, progress=True)
-    result = {"run": str(args.run_dir), "checkpoint": path.name, "mode": mode, "deterministic": args.deterministic}
+    trace = rollout(actor, cfg.mode, config, args.steps, args.deterministic, seed=args.seed, progress=True)
+    result = {"run": str(args.run_dir), "checkpoint": path.name, "mode": cfg.mode, "deterministic": args.deterministic,
+              "n_swimmers": config.n_swimmers}
     result.update(summarize(trace, config))
     json.dump(result, sys.stdout, indent=2)
     print()
     return 0
+
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ import torch
 from marl.cli import ArgumentParser
 from marl.evaluate import paper_start, rollout, summarize
 from marl.io import atomic_write_bytes, read_csv
-from marl.run_folder import find_checkpoint, load_policy
+from marl.run_folder import find_checkpoint
 
 STAGE_COLOURS = {"approach": "#fde2c8", "synchronization": "#d4ecd4"}
 
@@ -143,14 +143,14 @@ def fig_s2(run_dir: Path, out: Path) -> Path:
     return _save(fig, out / "figS2_evaluation.png")
 
 
-def gait_gif(actor, mode: str, config, switch: int | None, steps: int, out: Path) -> Path:
+def gait_gif(actor, cfg, config, switch: int | None, steps: int, out: Path) -> Path:
     """The swimmers through the PettingZoo env, `steps` steps centred on the switch."""
     from PIL import Image, ImageDraw
 
     from marl.env import parallel_env
     from marl.policy import Policy
 
-    policy = Policy(actor, mode, config, deterministic=True)
+    policy = Policy(actor, cfg, config, deterministic=True)
     env = parallel_env(**policy.env_config(), render_mode="rgb_array")
     obs, infos = env.reset(options=paper_start(policy.n_swimmers))
     policy.reset()
@@ -163,8 +163,7 @@ def gait_gif(actor, mode: str, config, switch: int | None, steps: int, out: Path
             img = Image.fromarray(env.render()[::2, ::2])
             ImageDraw.Draw(img).text((4, 2), f"step {t}  gap {infos[policy.agents[0]]['gaps'][0]:.2f}", fill=(0, 0, 0))
             frames.append(img.convert("P", palette=Image.ADAPTIVE, colors=16))
-        state = env.state() if mode == "centralized" else None
-        obs, _, _, _, infos = env.step(policy.act(obs, state=state))
+        obs, _, _, _, infos = env.step(policy.act(obs, state=env.state()))
     if not frames:
         raise ValueError(f"the episode ended before step {first}, where the animation would start")
     buf = io.BytesIO()
@@ -188,20 +187,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.steps < 16 or args.episodes < 1 or args.gif_steps < 2:
         ap.error(f"--steps must be >= 16, --episodes >= 1, --gif-steps >= 2; got {args.steps}, {args.episodes}, {args.gif_steps}")
     try:
-        actor, mode, config = load_policy(find_checkpoint(args.run_dir))
+        from marl.policy import load_policy
+
+        actor, cfg, config = load_policy(find_checkpoint(args.run_dir))
     except (FileNotFoundError, ValueError) as e:
         ap.error(str(e))
     args.out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
-    det = rollout(actor, mode, config, args.steps, True)
-    sto = rollout(actor, mode, config, args.steps, False, batch=args.episodes, seed=args.seed)
+    det = rollout(actor, cfg.mode, config, args.steps, True)
+    sto = rollout(actor, cfg.mode, config, args.steps, False, batch=args.episodes, seed=args.seed)
     summary = summarize(det, config)
     files = [
         fig2(det, summary, args.out),
         fig3(det, sto, summary["single_displacement_per_step"], args.out),
         fig_s1(args.run_dir, args.out),
         fig_s2(args.run_dir, args.out),
-        gait_gif(actor, mode, config, summary["switch_step"], args.gif_steps, args.out),
+        gait_gif(actor, cfg, config, summary["switch_step"], args.gif_steps, args.out),
     ]
     json.dump({"run": str(args.run_dir), "files": [str(p) for p in files]}, sys.stdout, indent=2)
     print()

@@ -1,20 +1,16 @@
-"""Actor and critic networks of the three training modes, built from TorchRL modules.
+"""The building blocks of the training modes' networks (`marl.algorithms` assembles them),
+from TorchRL modules, and the collection sampler.
 
-- ``centralized`` (the paper): one actor MLP on the joint ``"state"`` with 3^N - 1 logits
-  (the joint actions of `marl.joint`), one critic MLP on ``"state"``.
-- ``ctde``: per-swimmer actors (`MultiAgentMLP`, decentralized, own parameters) on
-  ``("swimmer", "observation")`` with 3 logits each; a centralized critic on ``"state"``
-  whose value every swimmer shares.
-- ``ippo``: per-swimmer actors as in ctde and per-swimmer critics on their own observation.
+- `encoder`: the observation as it is (``raw``) or with radial-basis features of its gaps
+  (``rbf``, `GapFeatures`);
+- `joint_mlp`: an encoder and an MLP (on the joint state, or applied to each swimmer's row
+  alike); `per_swimmer`: an encoder and TorchRL's decentralized `MultiAgentMLP` (one parameter
+  set per swimmer, or one shared reading a one-hot `SwimmerIndex`);
+- `SharedValue` (a joint-state value handed to every swimmer), `AgentSpecificState` (MAPPO's
+  critic input), `ValueNorm` (MAPPO's value normalization, `normalized`);
+- `sampler`: the actor as the collector's policy, its network unrolled.
 
 Hidden layers are the paper's 128, 128, 64 with tanh unless the config says otherwise.
-Options of the decentralized modes, the pieces of the MAPPO recipe (Yu et al. 2022):
-``share_actor`` (one actor network for every swimmer, a one-hot swimmer index appended to
-its observation), ``critic_input="state+obs"`` (ctde: the agent-specific global state, the
-joint state with the swimmer's own observation and index, through one critic network) and
-``value_norm`` (any mode: the critic predicts returns normalized by their running mean and
-standard deviation, `ValueNorm`). ``obs_frames`` > 1 is the length of a swimmer's stacked
-observation (its last k observations, TorchRL's `CatFrames`; the newest last).
 """
 
 from __future__ import annotations
@@ -23,15 +19,9 @@ import torch
 import torch.nn.functional as F
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.modules import MLP, MultiAgentMLP, ProbabilisticActor, ValueOperator
+from torchrl.modules import MLP, MultiAgentMLP, ProbabilisticActor
 
-from marl import joint
-from marl.env import AGENT_OBS_DIM, OBS_GAP_COLUMNS, state_dim, state_gap_columns
-from marl.torchrl_env import GROUP
-
-MODES = ("centralized", "ctde", "ippo")
-CRITIC_INPUTS = ("state", "state+obs")
-
+from marl import torchrl_private
 
 class GapFeatures(nn.Module):
     """Appends radial-basis features of the gaps to an observation.
@@ -107,7 +97,7 @@ class ValueNorm(nn.Module):
         return self.mean + self.std * self.net(*x)
 
 
-class _AgentSpecificState(nn.Module):
+class AgentSpecificState(nn.Module):
     """The critic input of MAPPO's agent-specific global state: swimmer k's row is the joint
     state, k's own observation and k's one-hot index, (state (..., S), obs (..., N, D)) ->
     (..., N, S + D + N), read by one network shared by the swimmers."""
@@ -123,7 +113,7 @@ class _AgentSpecificState(nn.Module):
         return self.net(self.index(torch.cat([s, self.obs_enc(obs)], dim=-1)))
 
 
-class _SharedValue(nn.Module):
+class SharedValue(nn.Module):
     """A value of the joint state handed to every swimmer: (..., S) -> (..., N, 1).
 
     Not `MultiAgentMLP(centralized=True)`: that critic reads the swimmers' observations
@@ -139,7 +129,8 @@ class _SharedValue(nn.Module):
         return v.unsqueeze(-2).expand(*v.shape[:-1], self.n_agents, 1)
 
 
-def _encoder(kind: str, gap_columns: list[int], d_lower: float, d_upper: float) -> tuple[nn.Module, int]:
+def encoder(kind: str, gap_columns: list[int], d_lower: float, d_upper: float) -> tuple[nn.Module, int]:
+    """The input encoder of `kind` ("raw" or "rbf") and how many features it adds."""
     if kind == "raw":
         return nn.Identity(), 0
     if kind == "rbf":
@@ -148,102 +139,36 @@ def _encoder(kind: str, gap_columns: list[int], d_lower: float, d_upper: float) 
     raise ValueError(f"obs_encoding must be 'raw' or 'rbf', got {kind!r}")
 
 
-def _agents_mlp(n_in: int, n_out: int, n: int, cells: list[int], share: bool) -> MultiAgentMLP:
+def agents_mlp(n_in: int, n_out: int, n: int, cells, share: bool) -> MultiAgentMLP:
+    """TorchRL's decentralized `MultiAgentMLP` of tanh layers `cells` over `n` swimmers."""
     return MultiAgentMLP(
         n_agent_inputs=n_in,
         n_agent_outputs=n_out,
         n_agents=n,
         centralized=False,
         share_params=share,
-        num_cells=cells,
+        num_cells=list(cells),
         activation_class=nn.Tanh,
     )
 
 
-def _per_swimmer(encoder: nn.Module, obs_dim: int, n_out: int, n: int, cells: list[int], share: bool = False) -> nn.Module:
+def per_swimmer(encoder: nn.Module, obs_dim: int, n_out: int, n: int, cells, share: bool = False) -> nn.Module:
     """An encoder and a decentralized MultiAgentMLP: one set of parameters per swimmer, or
     one set for all (`share`) reading the swimmer's one-hot index besides its observation."""
     if share:
-        return nn.Sequential(encoder, SwimmerIndex(n), _agents_mlp(obs_dim + n, n_out, n, cells, True))
-    return nn.Sequential(encoder, _agents_mlp(obs_dim, n_out, n, cells, False))
+        return nn.Sequential(encoder, SwimmerIndex(n), agents_mlp(obs_dim + n, n_out, n, cells, True))
+    return nn.Sequential(encoder, agents_mlp(obs_dim, n_out, n, cells, False))
 
 
-def _joint(encoder: nn.Module, n_in: int, n_out: int, cells: list[int]) -> nn.Module:
-    """An encoder and an MLP on the joint state."""
-    return nn.Sequential(encoder, MLP(in_features=n_in, out_features=n_out, num_cells=cells, activation_class=nn.Tanh))
+def joint_mlp(encoder: nn.Module, n_in: int, n_out: int, cells) -> nn.Module:
+    """An encoder and an MLP on the last dimension: on the joint state, or on each swimmer's
+    row alike (one network for every swimmer, at any chain length)."""
+    return nn.Sequential(encoder, MLP(in_features=n_in, out_features=n_out, num_cells=list(cells), activation_class=nn.Tanh))
 
 
-def check_options(mode: str, obs_frames: int, share_actor: bool, critic_input: str) -> None:
-    """Raises ValueError (naming the command-line flag) for options that `mode` has no use for."""
-    if critic_input not in CRITIC_INPUTS:
-        raise ValueError(f"--critic-input must be one of {list(CRITIC_INPUTS)}, got {critic_input!r}")
-    if critic_input != "state" and mode != "ctde":
-        raise ValueError(f"--critic-input {critic_input} sets ctde's critic; --mode {mode} has its own")
-    if mode == "centralized" and (share_actor or obs_frames != 1):
-        flag = "--share-actor" if share_actor else f"--obs-frames {obs_frames}"
-        raise ValueError(f"{flag} applies to the per-swimmer actors of ctde and ippo; --mode centralized reads the joint state")
-
-
-def build_for(cfg, sc):
-    """`build` with the settings of a `TrainConfig` and its `SwimmerConfig`."""
-    return build(cfg.mode, cfg.n_swimmers, cfg.hidden, cfg.obs_encoding, sc.d_lower, sc.d_upper, sc.agent_obs_dim,
-                 obs_frames=cfg.obs_frames, share_actor=cfg.share_actor, critic_input=cfg.critic_input, value_norm=cfg.value_norm)
-
-
-def build(mode: str, n_swimmers: int, hidden: tuple[int, ...], obs_encoding: str, d_lower: float, d_upper: float, agent_obs_dim: int = AGENT_OBS_DIM,
-          obs_frames: int = 1, share_actor: bool = False, critic_input: str = "state", value_norm: bool = False):
-    """Returns (actor, critic): a `ProbabilisticActor` and a value `TensorDictModule`.
-    `agent_obs_dim` is the length of one observation of a swimmer (its gaps are columns 2,
-    3); the actors read `obs_frames` of them stacked."""
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    check_options(mode, obs_frames, share_actor, critic_input)
-    n = n_swimmers
-    n_state = state_dim(n)
-    cells = list(hidden)
-    state_gaps = state_gap_columns(n)
-    # The newest frame's gaps (CatFrames puts the newest observation last).
-    obs_gaps = [c + (obs_frames - 1) * agent_obs_dim for c in OBS_GAP_COLUMNS]
-    agent_obs_dim = agent_obs_dim * obs_frames
-    norm = ValueNorm if value_norm else (lambda net: net)
-    # The agent observations of the actors (and ippo critics).
-    agent_enc, agent_extra = _encoder(obs_encoding, obs_gaps, d_lower, d_upper)
-    state_enc, state_extra = _encoder(obs_encoding, state_gaps, d_lower, d_upper)
-    if mode == "centralized":
-        net = _joint(state_enc, n_state + state_extra, joint.n_joint_actions(n), cells)
-        actor_module = TensorDictModule(net, in_keys=["state"], out_keys=["logits"])
-        actor = ProbabilisticActor(
-            actor_module,
-            in_keys=["logits"],
-            out_keys=["action"],
-            distribution_class=torch.distributions.Categorical,
-            return_log_prob=True,
-        )
-    else:
-        net = _per_swimmer(agent_enc, agent_obs_dim + agent_extra, 3, n, cells, share_actor)
-        actor_module = TensorDictModule(net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "logits")])
-        actor = ProbabilisticActor(
-            actor_module,
-            in_keys={"logits": (GROUP, "logits")},
-            out_keys=[(GROUP, "action")],
-            distribution_class=torch.distributions.Categorical,
-            return_log_prob=True,
-            log_prob_key=(GROUP, "action_log_prob"),
-        )
-    if mode == "centralized":
-        critic = ValueOperator(norm(_joint(state_enc, n_state + state_extra, 1, cells)), in_keys=["state"])
-    elif mode == "ctde" and critic_input == "state+obs":
-        mlp = _agents_mlp(n_state + state_extra + agent_obs_dim + agent_extra + n, 1, n, cells, True)
-        net = norm(_AgentSpecificState(state_enc, agent_enc, mlp, n))
-        critic = TensorDictModule(net, in_keys=["state", (GROUP, "observation")], out_keys=[(GROUP, "state_value")])
-    elif mode == "ctde":
-        net = _SharedValue(norm(_joint(state_enc, n_state + state_extra, 1, cells)), n)
-        critic = TensorDictModule(net, in_keys=["state"], out_keys=[(GROUP, "state_value")])
-    else:
-        net = norm(_per_swimmer(agent_enc, agent_obs_dim + agent_extra, 1, n, cells))
-        critic = TensorDictModule(net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")])
-    actor.obs_frames = obs_frames  # what `marl.evaluate` and `marl.policy` stack for it
-    return actor, critic
+def normalized(net: nn.Module, value_norm: bool) -> nn.Module:
+    """The value network as it is, or wrapped in `ValueNorm`."""
+    return ValueNorm(net) if value_norm else net
 
 
 class _Draw(nn.Module):
@@ -285,7 +210,7 @@ def _unrolled(net: nn.Module) -> list[nn.Module]:
     `nn.Identity`, a decentralized `MultiAgentMLP` of Linear and Tanh layers as its
     `_AgentLayers`; any other network is one module."""
     if isinstance(net, MultiAgentMLP) and not net.centralized and net.agent_dim == -2:
-        layers = _unrolled(net._empty_net)
+        layers = _unrolled(torchrl_private.agent_network(net))
         if all(isinstance(m, nn.Tanh) or (isinstance(m, nn.Linear) and m.bias is not None) for m in layers):
             return [_AgentLayers(net, layers)]
     if not isinstance(net, nn.Sequential):
@@ -301,11 +226,12 @@ class _AgentLayers:
 
     def __init__(self, net: MultiAgentMLP, layers: list[nn.Module]):
         self.n, self.shared = net.n_agents, net.share_params
-        names = {id(m): name for name, m in net._empty_net.named_modules()}
+        names = {id(m): name for name, m in torchrl_private.agent_network(net).named_modules()}
+        params = torchrl_private.agent_parameters(net)
         self.layers = []  # (weight, bias) of a Linear layer, None for a Tanh
         for m in layers:
             key = tuple(names[id(m)].split("."))
-            self.layers.append((net.params[(*key, "weight")], net.params[(*key, "bias")]) if isinstance(m, nn.Linear) else None)
+            self.layers.append((params[(*key, "weight")], params[(*key, "bias")]) if isinstance(m, nn.Linear) else None)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-2]

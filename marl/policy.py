@@ -9,16 +9,19 @@
     observations, infos = env.reset(options=paper_start(policy.n_swimmers))
     policy.reset()                                   # at each episode start
     while env.agents:
-        actions = policy.act(observations)           # centralized runs: act(observations, state=env.state())
+        actions = policy.act(observations, state=env.state())   # the state: centralized runs only
         observations, rewards, terminations, truncations, infos = env.step(actions)
 
 In the decentralized modes (ctde, ippo) swimmer k's action is computed from swimmer k's own
-observation only (its actor has its own parameters and sees nothing else); the centralized
-mode (the paper's agent) needs the joint state and picks a joint action, which `act` splits
-into the swimmers' codes. ``reset()`` clears whatever the policy remembers of the episode
-(an actor trained with ``--obs-frames k`` reads each swimmer's last k observations, which
-the policy keeps per swimmer; at an episode's start they are its first observation repeated,
-as TorchRL's `CatFrames` pads them in training).
+observation only; the centralized mode (the paper's agent) needs the joint state and picks a
+joint action, which `act` splits into the swimmers' codes. ``reset()`` clears whatever the
+policy remembers of the episode (an actor trained with ``--obs-frames k`` reads each swimmer's
+last k observations, which the policy keeps per swimmer; at an episode's start they are its
+first observation repeated, as TorchRL's `CatFrames` pads them in training).
+
+Chains of another length: a run whose actor acts at any length (``--share-actor true
+--swimmer-index false``: one network reading only the swimmer's own observation) acts in a
+chain of M swimmers, ``load(run, n_swimmers=M)``; any other run refuses, naming why.
 """
 
 from __future__ import annotations
@@ -29,27 +32,67 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from marl import joint
+from marl import algorithms, joint, models
 from marl.config import SwimmerConfig
-from marl.run_folder import find_checkpoint, load_policy
+from marl.layout import state_dim
+from marl.run_folder import find_checkpoint, load_checkpoint, load_module_state
+from marl.train_config import TrainConfig, config_from_dict, swimmer_config
+
+
+def load_policy(path: Path, n_swimmers: int | None = None) -> tuple:
+    """(actor, TrainConfig, SwimmerConfig) of a best.pt or last.pt, the actor built for a
+    chain of `n_swimmers` (default the run's own) and the task config at that length. A run
+    whose actor is tied to its own length refuses another (ValueError saying why)."""
+    ck = load_checkpoint(path)
+    cfg = config_from_dict(ck["config"])
+    algorithm = algorithms.get(cfg.mode)
+    m = cfg.n_swimmers if n_swimmers is None else n_swimmers
+    if m != cfg.n_swimmers:
+        check_length(cfg, m)
+    cfg_m = dataclasses.replace(cfg, n_swimmers=m)
+    sc = swimmer_config(cfg_m)
+    actor, _ = algorithm(cfg_m, sc).networks()
+    load_module_state(actor, ck["actor"])
+    actor.eval()
+    return actor, cfg, sc
+
+
+def check_length(cfg: TrainConfig, m: int) -> None:
+    """Raises ValueError unless the run's actor acts in a chain of `m` swimmers."""
+    if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or not 2 <= m <= 64:
+        raise ValueError(f"n_swimmers must be an integer in [2, 64], got {m!r}")
+    if m == cfg.n_swimmers or algorithms.get(cfg.mode).any_length(cfg):
+        return
+    why = ("its actor reads the joint state and picks joint actions of that many swimmers" if algorithms.get(cfg.mode).joint_action
+           else "its actor reads a one-hot swimmer index" if cfg.share_actor
+           else "each swimmer has its own actor network")
+    raise ValueError(f"this run's policy was trained with {cfg.n_swimmers} swimmers and acts with that many only ({why}); "
+                     f"a policy for any chain length is trained with --mode ctde|ippo --share-actor true --swimmer-index false")
 
 
 class Policy:
     """The actor of a run, acting on the PettingZoo env's observation dicts."""
 
-    def __init__(self, actor, mode: str, config: SwimmerConfig, deterministic: bool = True):
-        self.actor, self.mode, self.config = actor, mode, config
+    def __init__(self, actor, cfg: TrainConfig, config: SwimmerConfig, deterministic: bool = True):
+        self.actor, self.train_config, self.config = actor, cfg, config
+        self.mode = cfg.mode
+        self.algorithm = algorithms.get(cfg.mode)
         self.deterministic = bool(deterministic)
         self.n_swimmers = config.n_swimmers
-        # The network that gives the logits (the actor's first module, without its
-        # TensorDict wrapping: a step of a plain loop costs a tenth of the wrapped one's).
-        self._logits = actor.module[0].module
-        self.agents = [f"swimmer_{k}" for k in range(self.n_swimmers)]
+        # The actor's network unrolled (`marl.models.sampler`): a step of a plain loop costs a
+        # tenth of the TensorDict-wrapped actor's, and a network shared by the swimmers reads
+        # any number of rows.
+        self._logits = models.sampler(actor).module.logits
         self.frames = int(getattr(actor, "obs_frames", 1))
         self._history: np.ndarray | None = None  # (N, frames, obs), the newest last
 
+    @property
+    def agents(self) -> list[str]:
+        return [f"swimmer_{k}" for k in range(self.n_swimmers)]
+
     def env_config(self) -> dict:
-        """Keyword arguments of `marl.env.parallel_env` for the task the run trained on."""
+        """Keyword arguments of `marl.env.parallel_env` for the task the policy acts in (the
+        run's, at the policy's chain length)."""
         return dataclasses.asdict(self.config)
 
     def reset(self) -> None:
@@ -58,18 +101,38 @@ class Policy:
 
     def act(self, observations: dict, state=None) -> dict:
         """Each swimmer's action code (0 idle, 1 / 2 toggle arm 1 / 2) from the env's
-        observation dict; the centralized mode also needs ``state=env.state()``."""
-        if self.mode == "centralized":
+        observation dict (every swimmer of the chain, ``swimmer_0`` ...); the centralized mode
+        also needs ``state=env.state()`` (the others ignore it)."""
+        if not isinstance(observations, dict):
+            raise ValueError(f"observations must be the env's dict of agent -> observation, got {type(observations).__name__}")
+        agents = self._agents_of(observations)
+        n = len(agents)
+        if self.algorithm.joint_action:
             if state is None:
                 raise ValueError("a centralized policy acts on the joint state: call act(observations, state=env.state())")
-            self._get(observations, self.agents[0])
-            j = self._choose(_vector(state, (3 * self.n_swimmers - 1,), "state"))
-            codes = joint.decode(np.int64(j), self.n_swimmers)
+            codes = joint.decode(np.int64(self._choose(_vector(state, (state_dim(n),), "state"))), n)
         else:
-            # (N, obs): row k goes through swimmer k's own network only.
-            obs = np.stack([_vector(self._get(observations, a), (self.config.agent_obs_dim,), a) for a in self.agents])
+            # (N, obs): row k goes through swimmer k's own network (or the shared one) only.
+            obs = np.stack([_vector(observations[a], (self.config.agent_obs_dim,), a) for a in agents])
             codes = self._choose(self._remember(obs))
-        return {a: int(codes[k]) for k, a in enumerate(self.agents)}
+        return {a: int(codes[k]) for k, a in enumerate(agents)}
+
+    def _agents_of(self, observations: dict) -> list[str]:
+        """The swimmers of the observation dict, in order; a chain of another length than the
+        policy's only where its actor acts at any length."""
+        given = sorted(observations, key=str)
+        if set(given) == set(self.agents):
+            return self.agents
+        n = len(given)
+        chain = [f"swimmer_{k}" for k in range(n)]
+        if set(given) != set(chain) or n < 2:
+            missing = [a for a in self.agents if a not in observations]
+            raise ValueError(f"observations lack {missing}: expected the keys {self.agents}, got {given}" if missing
+                             else f"observations must name swimmer_0 ... swimmer_{{N-1}} of one chain, got {given}")
+        check_length(self.train_config, n)  # a chain of another length: only an actor for any length acts in it
+        if self._history is not None and self._history.shape[0] != n:
+            raise ValueError(f"observations of {n} swimmers in an episode of {self._history.shape[0]}: call reset() first")
+        return chain
 
     def _remember(self, obs: np.ndarray) -> np.ndarray:
         """(N, obs) -> (N, frames x obs): each swimmer's own last observations, oldest first."""
@@ -90,13 +153,6 @@ class Policy:
             return logits.argmax(-1).numpy()
         return torch.distributions.Categorical(logits=logits).sample().numpy()
 
-    def _get(self, observations: dict, agent: str):
-        if not isinstance(observations, dict):
-            raise ValueError(f"observations must be the env's dict of agent -> observation, got {type(observations).__name__}")
-        if agent not in observations:
-            raise ValueError(f"observations lack {agent!r}: expected the keys {self.agents}, got {sorted(observations)}")
-        return observations[agent]
-
 
 def _vector(value, shape: tuple, name: str) -> np.ndarray:
     v = np.asarray(value, dtype=np.float32)
@@ -105,10 +161,16 @@ def _vector(value, shape: tuple, name: str) -> np.ndarray:
     return v
 
 
-def load(run_dir, deterministic: bool = True, checkpoint: str | None = None) -> Policy:
+def load(run_dir, deterministic: bool = True, checkpoint: str | None = None, n_swimmers: int | None = None,
+         threads: int | None = 1) -> Policy:
     """The policy of the run in `run_dir` (best.pt, or last.pt before its first evaluation;
-    `checkpoint` names another file). `deterministic` takes each swimmer's most likely
-    action (as ``marl.evaluate --deterministic``); otherwise actions are sampled with torch's
-    global generator (seed it with ``torch.manual_seed``)."""
-    actor, mode, config = load_policy(find_checkpoint(Path(run_dir), checkpoint))
-    return Policy(actor, mode, config, deterministic)
+    `checkpoint` names another file), for a chain of `n_swimmers` (default the run's; another
+    length needs an actor that acts at any length). `deterministic` takes each swimmer's most
+    likely action (as ``marl.evaluate --deterministic``); otherwise actions are sampled with
+    torch's global generator (seed it with ``torch.manual_seed``). `threads` sets torch's
+    threads (one-observation forwards are several times faster on one than on many; None
+    leaves them as they are)."""
+    if threads is not None:
+        torch.set_num_threads(threads)
+    actor, cfg, config = load_policy(find_checkpoint(Path(run_dir), checkpoint), n_swimmers)
+    return Policy(actor, cfg, config, deterministic)

@@ -1,24 +1,27 @@
-"""The PPO pieces of `marl.train`: TorchRL's losses set up for each mode, the GAE estimates,
-Adam and its schedule, the (compiled) gradient step, and the tracker of training episodes."""
+"""The PPO pieces of `marl.train` that every mode shares: the settings of TorchRL's losses,
+the GAE estimates, Adam and its schedule, the (compiled) gradient step, and the tracker of
+training episodes. Each mode's loss itself is its `marl.algorithms` class's."""
 
 from __future__ import annotations
 
 from collections import deque
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from torch.optim.lr_scheduler import LambdaLR
-from torchrl.objectives import ClipPPOLoss, ValueEstimators
-from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
+from torchrl.objectives import ValueEstimators
 
-from marl.torchrl_env import GROUP
-from marl.train_config import TrainConfig
+if TYPE_CHECKING:
+    from marl.train_config import TrainConfig
 
 
-def build_loss(cfg: TrainConfig, actor, critic):
+def loss_settings(cfg: TrainConfig) -> dict:
+    """Keyword arguments of TorchRL's PPO losses (ClipPPOLoss and its multi-agent
+    subclasses) for a run's settings."""
     # functional=False: the networks are used as they are (no parameter swapping), which
     # halves the cost of a minibatch of these small networks.
-    common = dict(
+    return dict(
         clip_epsilon=cfg.clip_coef,
         # Without a bonus the loss leaves the entropy out: compiled, TorchRL would otherwise
         # also draw a Monte Carlo estimate of it at every step. The update logs the policy's
@@ -30,20 +33,6 @@ def build_loss(cfg: TrainConfig, actor, critic):
         normalize_advantage=True,
         functional=False,
     )
-    if cfg.mode == "centralized":
-        loss = ClipPPOLoss(actor, critic, **common)
-    else:
-        cls = MAPPOLoss if cfg.mode == "ctde" else IPPOLoss
-        loss = cls(actor, critic, **common)
-        loss.set_keys(
-            action=(GROUP, "action"),
-            sample_log_prob=(GROUP, "action_log_prob"),
-            value=(GROUP, "state_value"),
-            reward=(GROUP, "reward"),
-            done=(GROUP, "done"),
-            terminated=(GROUP, "terminated"),
-        )
-    return loss
 
 
 def make_estimator(loss, cfg: TrainConfig):
@@ -175,7 +164,7 @@ class EpisodeTracker:
         self.count = 0
         self.terminations = 0
 
-    def update(self, data, mode: str) -> None:
+    def update(self, data) -> None:
         reward = data["next", "reward"][..., 0].double() / self.scale  # [B, T], the paper's units
         shaping = data.get(("next", "shaping"), None)
         if shaping is not None:

@@ -1,35 +1,40 @@
-"""Run folders: what `marl.train` writes and how it is read back.
+"""Run folders: what `marl.train` writes and how it is read back, as data.
 
 A run folder holds config.json (the `TrainConfig`), metrics.csv (a row per update), eval.csv
 (a row per evaluation), TensorBoard events under tb/, last.pt and best.pt, each written
-atomically (`marl.io`). provenance.json records the code of each stretch of the run (`record_provenance`). A
-checkpoint is a dict of plain data read with
-``torch.load(weights_only=True)``: ``config`` (the TrainConfig as a dict), ``actor`` (its
-state_dict), ``frames``; best.pt adds ``eval`` (the evaluation that made it best); last.pt adds
-``critic``, ``optim``, ``tracker``, ``env`` (the kernel's state: arrays), ``torch_rng``,
-``updates``, ``best``, ``elapsed``, ``metrics`` and ``evals`` -- everything a resumed run needs.
+atomically (`marl.io`); provenance.json records the code of each stretch of the run
+(`record_provenance`); .lock is held by the process writing the folder (`RunLock`). A
+checkpoint is a dict of plain data read with ``torch.load(weights_only=True)``: ``config``
+(the TrainConfig as a dict), ``actor`` (its state_dict), ``frames``; best.pt adds ``eval`` (the
+evaluation that made it best); last.pt adds ``critic``, ``optim``, ``tracker``, ``env`` (the
+kernel's state: arrays), ``torch_rng``, ``updates``, ``best``, ``elapsed``, ``metrics`` and
+``evals``: everything a resumed run needs.
+
+Reading a run's settings needs neither torch nor the trainer; reading a checkpoint needs
+torch (its tensors) and checks what it reads: a file that is not a whole checkpoint, a config
+that is not a valid one, or weights that are not finite are ValueErrors of one line.
 """
 
 from __future__ import annotations
 
 import io
 import json
+import os
 import subprocess
 import time
 from collections import deque
 from pathlib import Path
 
-import numpy as np
-import torch
-
-from marl import models
 from marl.io import atomic_write_bytes, atomic_write_text, write_csv  # noqa: F401 (write_csv: part of the run-folder API)
-from marl.train_config import config_from_dict, swimmer_config
+from marl.torchrl_private import load_module_state, module_state  # noqa: F401 (part of the run-folder API)
 
 
 def to_plain(obj):
     """`obj` with numpy arrays as tensors and numpy scalars as Python numbers: what
     ``torch.load(weights_only=True)`` reads back without running any pickled code."""
+    import numpy as np
+    import torch
+
     if isinstance(obj, np.ndarray):
         return torch.from_numpy(np.ascontiguousarray(obj))
     if isinstance(obj, np.generic):
@@ -45,23 +50,45 @@ def to_plain(obj):
 
 def save_checkpoint(path: Path, obj: dict) -> None:
     """Writes a checkpoint atomically, as plain data (`to_plain`)."""
+    import torch
+
     buf = io.BytesIO()
     torch.save(to_plain(obj), buf)
     atomic_write_bytes(path, buf.getvalue())
 
 
 def load_checkpoint(path: Path, map_location="cpu") -> dict:
-    """A best.pt or last.pt, read with ``weights_only=True``: a run folder is data, and a
-    checkpoint that would run code when unpickled is refused (ValueError)."""
+    """A best.pt or last.pt, read with ``weights_only=True`` and checked: a run folder is data,
+    and a checkpoint that would run code when unpickled, an empty or truncated file, a config
+    that is not a valid `TrainConfig` or non-finite weights are refused (ValueError)."""
+    import torch
+
+    from marl.train_config import config_from_dict, validate
+
+    path = Path(path)
+    size = path.stat().st_size  # FileNotFoundError for a missing file, as before
+    if size == 0:
+        raise ValueError(f"{path} is empty (0 bytes): not a checkpoint (a run killed while its first checkpoint was written?)")
     try:
         ck = torch.load(path, map_location=map_location, weights_only=True)
-    except FileNotFoundError:
-        raise
-    except Exception as e:  # torch raises UnpicklingError (or others) for what it refuses
-        raise ValueError(
-            f"{path} is not a checkpoint this version reads safely (tensors, numbers, strings, lists "
-            f"and dicts only; checkpoints from before this rule held pickled numpy arrays): {str(e).strip().splitlines()[0]}"
-        ) from None
+    except Exception as e:  # torch raises UnpicklingError, RuntimeError, EOFError ... for what it refuses
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        kind = "truncated or not a checkpoint" if not isinstance(e, __import__("pickle").UnpicklingError) else (
+            "not a checkpoint this version reads safely (tensors, numbers, strings, lists and dicts only; "
+            "checkpoints from before this rule held pickled numpy arrays)")
+        raise ValueError(f"{path} is {kind}: {first}") from None
+    if not isinstance(ck, dict) or not isinstance(ck.get("config"), dict) or not isinstance(ck.get("actor"), dict):
+        raise ValueError(f"{path} is not a marl checkpoint: expected a dict with 'config' and 'actor'")
+    try:
+        validate(config_from_dict(ck["config"]))
+    except ValueError as e:
+        raise ValueError(f"{path} holds an invalid config: {e}") from None
+    for part in ("actor", "critic"):
+        for name, t in ck.get(part, {}).items():
+            if not isinstance(t, torch.Tensor):
+                raise ValueError(f"{path}: {part}.{name} is not a tensor")
+            if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+                raise ValueError(f"{path}: {part}.{name} holds non-finite weights (NaN or inf): the run diverged or the file was altered")
     if "env" in ck:
         ck["env"] = {k: v.numpy() for k, v in ck["env"].items()}
     return ck
@@ -79,32 +106,64 @@ def find_checkpoint(run_dir: Path, name: str | None = None) -> Path:
     raise FileNotFoundError(missing)
 
 
-_PLACEHOLDER = "._empty_net."
-"""TorchRL's MultiAgentMLP with shared parameters keeps them in ``params`` and runs them through
-a parameterless copy of its network, ``_empty_net``; a torch.compile'd call leaves them
-attached to that copy, so its state_dict grows a second set of the same tensors."""
+def read_config(run_dir: Path):
+    """The `TrainConfig` of a run folder's config.json, checked (ValueError naming what is
+    wrong; FileNotFoundError where there is none). Needs neither torch nor the trainer."""
+    from marl.train_config import config_from_dict, validate
+
+    path = Path(run_dir) / "config.json"
+    try:
+        saved = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path} is not valid JSON ({e})") from None
+    try:
+        cfg = config_from_dict(saved)
+        validate(cfg)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+    return cfg
 
 
-def module_state(module: torch.nn.Module) -> dict:
-    """The module's state_dict without those duplicates (what a checkpoint saves)."""
-    return {k: v for k, v in module.state_dict().items() if _PLACEHOLDER not in k}
+class RunLock:
+    """The one writer of a run folder: an exclusive lock (``flock``) on ``<folder>/.lock``,
+    which the system releases when its process ends however it ends (a crashed or killed run
+    leaves nothing stuck). A second writer is refused with the holder's pid."""
+
+    def __init__(self, run_dir: Path):
+        self.path = Path(run_dir) / ".lock"
+        self._fd: int | None = None
+
+    def acquire(self) -> "RunLock":
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 200).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise RunFolderBusy(f"{self.path.parent} is being written by another process ({holder}): "
+                                "wait for it to finish, stop it, or use another --out") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"pid {os.getpid()}, since {time.strftime('%Y-%m-%dT%H:%M:%S%z')}".encode())
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the descriptor releases the flock
+            self._fd = None
+
+    def __enter__(self) -> "RunLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
 
 
-def load_module_state(module: torch.nn.Module, state: dict) -> None:
-    """Loads a saved state strictly, leaving out the duplicates that checkpoints written before
-    `module_state` may hold."""
-    module.load_state_dict({k: v for k, v in state.items() if _PLACEHOLDER not in k})
-
-
-def load_policy(path: Path):
-    """(actor, mode, SwimmerConfig) from a best.pt or last.pt of a run."""
-    ck = load_checkpoint(path)
-    cfg = config_from_dict(ck["config"])
-    sc = swimmer_config(cfg)
-    actor, _ = models.build_for(cfg, sc)
-    load_module_state(actor, ck["actor"])
-    actor.eval()
-    return actor, cfg.mode, sc
+class RunFolderBusy(ValueError):
+    """Another process holds the run folder's lock."""
 
 
 def code_version() -> dict:
@@ -128,6 +187,7 @@ def record_provenance(run_dir: Path, frames: int) -> dict:
     """Appends this process's stretch of a run to run_dir/provenance.json: the commit, whether
     the checkout was modified, torch's and TorchRL's versions, the step it starts from and the
     time. A run resumed under other code has two stretches with different commits."""
+    import torch
     import torchrl
 
     path = Path(run_dir) / "provenance.json"

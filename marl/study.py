@@ -101,7 +101,7 @@ def parse_study_args(argv: list[str] | None):
                 point = ["--mode", mode, "--n-swimmers", str(n), "--seed", str(seed)]
                 from marl.train_config import parse_args
 
-                cfg, _, _ = parse_args([*train_flags, *point])  # every flag checked here, errors first
+                cfg, _, _, _ = parse_args([*train_flags, *point])  # every flag checked here, errors first
                 grid.append((f"{mode}-n{n}-s{seed}", cfg, [*train_flags, *point]))
     return args, train_flags, grid
 
@@ -156,19 +156,19 @@ def run_one(run_dir: str, train_flags: list[str], total_steps: int, eval_steps: 
     code, last = _train(cmd, log)
     if code != 0:
         raise RuntimeError(f"marl.train exited with status {code}: {last[:300]}")
-    import torch
+    from marl.cli import use_threads
 
+    use_threads(1)
     from marl.evaluate import rollout
     from marl.evaluate import summarize as summarize_replay
-    from marl.run_folder import load_policy
+    from marl.policy import load_policy
 
-    torch.set_num_threads(1)
     result = {}
     for name, ck in (("best", "best.pt"), ("final", "last.pt")):
         # As `python -m marl.evaluate RUN_DIR --deterministic --checkpoint CK` (in this worker).
-        actor, mode, config = load_policy(run_dir / ck)
-        trace = rollout(actor, mode, config, eval_steps, deterministic=True)
-        result[name] = {"run": str(run_dir), "checkpoint": ck, "mode": mode, "deterministic": True, **summarize_replay(trace, config)}
+        actor, cfg, config = load_policy(run_dir / ck)
+        trace = rollout(actor, cfg.mode, config, eval_steps, deterministic=True)
+        result[name] = {"run": str(run_dir), "checkpoint": ck, "mode": cfg.mode, "deterministic": True, **summarize_replay(trace, config)}
     atomic_write_text(run_dir / "evaluation.json", json.dumps(result, indent=2) + "\n")
     return result
 

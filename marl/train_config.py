@@ -1,11 +1,9 @@
 """A training run's settings: `TrainConfig` (every field a flag of ``python -m marl.train``), the
 presets, their validation, and the command line that builds them.
 
-Each field's docstring is its ``--help`` text. The command line is argparse over the
-dataclass rather than tyro: tyro's error panels run to a dozen lines, where a mistake here
-prints one line naming it (`marl.cli`), and its flags would change the documented syntax
-(``--hidden 128,128,64``, ``--compile false``). `swimmer_config` gives the environment a run
-trains on (the paper's task with the run's reset range).
+Each field's docstring is its ``--help`` text. `swimmer_config` gives the environment a run
+trains on (the paper's task with the run's reset range and sensing). Reading and checking
+settings needs neither torch nor the trainer: a run folder's config.json is data.
 """
 
 from __future__ import annotations
@@ -14,12 +12,11 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import torch
-
-from marl import models
+from marl import algorithms
 from marl.cli import ArgumentParser
 from marl.config import SwimmerConfig
 
@@ -30,7 +27,7 @@ class TrainConfig:
     paper's Table 1 is ``--preset paper``."""
 
     mode: str = "centralized"
-    """centralized (joint actions, the paper), ctde (MAPPO) or ippo."""
+    """centralized (joint actions, the paper), ctde (MAPPO) or ippo (`marl.algorithms`)."""
     preset: str = "default"
     """default or paper: the base values that explicit flags then override."""
     total_steps: int = 6_000_000
@@ -85,9 +82,9 @@ class TrainConfig:
     """Training episodes are truncated (bootstrapped, not terminated) after this many steps
     so that the random resets keep visiting every gap; the task and its evaluation keep the
     paper's 16,384. A truncation that bootstraps leaves the optimal policy unchanged."""
-    reset_gap_low: float = 6.0
+    reset_gap_low: float = SwimmerConfig.reset_gap_low
     """Random resets draw gaps from [reset_gap_low, reset_gap_high)."""
-    reset_gap_high: float = 30.0
+    reset_gap_high: float = SwimmerConfig.reset_gap_high
     """Upper end of the reset gaps."""
     d_soft: float = SwimmerConfig.d_soft
     """The task's soft bound (`SwimmerConfig.d_soft`): below this gap the reward is r_soft
@@ -99,6 +96,9 @@ class TrainConfig:
     seeds), without it ctde stays on the plateau or swims in phase (docs/RESULTS.md). The
     centralized agent reads the joint state, which holds every arm anyway: it learns the same
     either way."""
+    sense_chain_ends: bool = SwimmerConfig.sense_chain_ends
+    """ctde / ippo: each swimmer also senses whether it has a neighbour behind and ahead
+    (`SwimmerConfig.sense_chain_ends`): its place in the chain at any chain length."""
     obs_frames: int = 1
     """ctde / ippo: each swimmer's actor (and ippo critic) reads its last k observations,
     stacked by TorchRL's CatFrames (padded at an episode's start with its first one); 1 is
@@ -106,6 +106,14 @@ class TrainConfig:
     share_actor: bool = False
     """ctde / ippo: one actor network for every swimmer, which also reads a one-hot swimmer
     index (MAPPO's parameter sharing); off: each swimmer its own network."""
+    swimmer_index: bool = True
+    """ctde / ippo with --share-actor true: the shared actor reads a one-hot swimmer index;
+    false: only the swimmer's own observation, so that the policy acts in a chain of any
+    length (`marl.policy.load` then runs it at another N; ippo's critic is shared alike)."""
+    init_actor: str = ""
+    """A run folder (its best.pt) or a checkpoint whose actor starts this run's: a curriculum,
+    such as a pair's policy continued in a chain of three. The actor must act at any length
+    (--share-actor true --swimmer-index false) or have been trained at this N."""
     critic_input: str = "state"
     """ctde's critic: state (the joint state, one value for the team) or state+obs (MAPPO's
     agent-specific global state: the joint state, the swimmer's own observation and index,
@@ -121,12 +129,10 @@ class TrainConfig:
     """Stochastic evaluation replays (run as one batch)."""
     threads: int = 1
     """CPU threads of torch and of the Rust kernel's pool (RAYON_NUM_THREADS, when set, wins
-    for the kernel). One is within 3 % of two on a quiet 2-core machine and does not collapse
-    when other runs share it; all threads did (159 - 760 against 9.3 k env steps/s)."""
+    for the kernel). Runs side by side should each get one (docs/RESULTS.md)."""
     compile: bool = True
-    """Compile each gradient step (loss, backward, clipping, Adam) with torch.compile: about
-    a third faster on a CPU, after a warm-up of some seconds. Changes nothing that is learned
-    beyond float rounding."""
+    """Compile each gradient step (loss, backward, clipping, Adam) with torch.compile, after a
+    warm-up of some seconds. Changes nothing that is learned beyond float rounding."""
 
 
 PRESETS = {
@@ -139,40 +145,92 @@ PRESETS = {
 RESUMABLE = {"total_steps", "device", "compile", "threads"}
 
 
-def config_from_dict(saved: dict) -> TrainConfig:
-    """The TrainConfig of a saved run (config.json or a checkpoint's "config")."""
+ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": SwimmerConfig.d_soft, "sense_chain_ends": False,
+                "swimmer_index": True, "init_actor": ""}
+"""Fields added after the first runs, with the value that runs saved before them had (None:
+the run's gae_lambda)."""
+
+
+def config_from_dict(saved) -> TrainConfig:
+    """The TrainConfig of a saved run (config.json or a checkpoint's "config"), checked as
+    input: a non-dict, an unknown key or a value of the wrong type is a ValueError naming it."""
+    if not isinstance(saved, dict):
+        raise ValueError(f"a run's config must be a dict of settings, got {type(saved).__name__}")
     saved = dict(saved)
-    saved.setdefault("value_lambda", saved.get("gae_lambda", TrainConfig.gae_lambda))  # runs from before the field
-    saved.setdefault("sense_neighbour_arms", False)  # runs from before the field: the paper's observation
-    saved.setdefault("d_soft", SwimmerConfig.d_soft)
-    return TrainConfig(**{k: (tuple(v) if k == "hidden" else v) for k, v in saved.items()})
+    fields = _fields()
+    unknown = sorted(set(saved) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown setting(s) {unknown} in a run's config: expected some of {sorted(fields)}")
+    for k, v in ADDED_FIELDS.items():
+        saved.setdefault(k, saved.get("gae_lambda", TrainConfig.gae_lambda) if v is None else v)
+    missing = sorted(set(fields) - set(saved))
+    if missing:
+        raise ValueError(f"a run's config lacks {missing}")
+    return TrainConfig(**{k: _typed(k, v) for k, v in saved.items()})
+
+
+def _typed(name: str, value):
+    """A saved value checked against its field's type (ints where floats are expected are
+    taken; bools never count as numbers)."""
+    kind = type(_fields()[name].default)
+    ok = {
+        bool: isinstance(value, bool),
+        int: isinstance(value, int) and not isinstance(value, bool),
+        float: isinstance(value, (int, float)) and not isinstance(value, bool),
+        str: isinstance(value, str),
+        tuple: isinstance(value, (list, tuple)) and all(isinstance(v, int) and not isinstance(v, bool) for v in value),
+    }[kind]
+    if not ok:
+        raise ValueError(f"setting {name} = {value!r} is not {'a list of integers' if kind is tuple else 'a ' + kind.__name__}")
+    return tuple(value) if kind is tuple else float(value) if kind is float else value
 
 
 def _fields():
     return {f.name: f for f in dataclasses.fields(TrainConfig)}
 
 
-def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path | None, Path | None]:
-    ap = ArgumentParser(prog="python -m marl.train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+DESCRIPTION = """\
+Trains the swimmers with PPO: the paper's centralized agent (one policy over the joint state and
+the joint actions), ctde (per-swimmer actors, a critic on the joint state: MAPPO) or ippo
+(per-swimmer actors and critics), into a run folder that marl.evaluate, marl.policy and
+marl.figures read and --resume continues.
+
+  python -m marl.train --mode centralized|ctde|ippo [--n-swimmers N] [--seed S] [--out DIR]
+  python -m marl.train --preset paper ...        # the paper's Table 1
+  python -m marl.train --resume RUN_DIR [--total-steps N]
+
+Every setting below is a flag (--learning-rate 3e-4, --hidden 128,128,64, --compile false)."""
+
+
+def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path | None, Path | None, bool]:
+    """(config, --out, --resume, --accept-config-changes) from a command line; errors exit
+    with status 2 and one line naming the bad value. Imports neither torch nor TorchRL."""
+    ap = ArgumentParser(prog="python -m marl.train", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=None, help="run folder (default runs/<mode>-<timestamp>)")
     ap.add_argument("--resume", type=Path, default=None, help="continue the run in this folder")
+    ap.add_argument("--accept-config-changes", action="store_true",
+                    help="with --resume: continue although config.json was edited since last.pt (the edit wins)")
     docs = _docs()
     for name, f in _fields().items():
         flag = "--" + name.replace("_", "-")
-        ap.add_argument(flag, dest=name, default=None, help=f"{docs.get(name, '')} (default {f.default!r})".replace("%", "%%"))
+        extra = {"choices": list(algorithms.MODES)} if name == "mode" else {"choices": sorted(PRESETS)} if name == "preset" else {}
+        ap.add_argument(flag, dest=name, default=None, help=f"{docs.get(name, '')} (default {f.default!r})".replace("%", "%%"), **extra)
     args = ap.parse_args(argv)
     given = {k: v for k, v in vars(args).items() if k in _fields() and v is not None}
     try:
         if args.resume is not None:
-            cfg = config_from_dict(json.loads((args.resume / "config.json").read_text()))
+            path = args.resume / "config.json"
+            try:
+                saved = json.loads(path.read_text())
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{path} is not valid JSON ({e})") from None
+            cfg = config_from_dict(saved)
             bad = sorted(set(given) - RESUMABLE)
             if bad:
                 raise ValueError(f"a resumed run keeps its settings; only {sorted(RESUMABLE)} may change, got {bad}")
             cfg = dataclasses.replace(cfg, **{k: _convert(k, v) for k, v in given.items()})
         else:
             preset = given.get("preset", "default")
-            if preset not in PRESETS:
-                raise ValueError(f"--preset must be one of {sorted(PRESETS)}, got {preset!r}")
             base = {k: v for k, v in PRESETS[preset].items()}
             base.update({k: _convert(k, v) for k, v in given.items()})
             cfg = TrainConfig(**base)
@@ -181,7 +239,9 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path | None, Path |
         ap.error(f"--resume {args.resume}: {e.strerror}: {e.filename}")
     except ValueError as e:
         ap.error(str(e))
-    return cfg, args.out, args.resume
+    if args.accept_config_changes and args.resume is None:
+        ap.error("--accept-config-changes goes with --resume")
+    return cfg, args.out, args.resume, args.accept_config_changes
 
 
 def _docs() -> dict:
@@ -220,63 +280,71 @@ def _convert(name: str, value):
             return int(v)
         if kind is float:
             return float(value)
-    except ValueError:
+    except (ValueError, OverflowError):
         expected = "integers like 128,128,64" if name == "hidden" else "true or false" if kind is bool else kind.__name__
         raise ValueError(f"--{name.replace('_', '-')} expects {expected}, got {value!r}") from None
     return value
 
 
+COUNTS = {
+    # name: (low, high): sizes whose cost is absurd are refused up front.
+    "total_steps": (1, 10**12), "steps_per_update": (1, 2**24), "minibatch_size": (1, 2**24), "epochs": (1, 1000),
+    "n_envs": (1, 2**16), "n_swimmers": (2, 64), "obs_frames": (1, 64), "eval_every": (1, 10**12),
+    "eval_steps": (1, 2**20), "eval_episodes": (1, 1024), "train_episode_steps": (1, 2**40), "threads": (1, 256),
+}
+MAX_LAYER = 4096
+"""Largest hidden layer (a 4096 x 4096 layer is 64 MiB of float32 weights)."""
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
 def validate(cfg: TrainConfig) -> None:
-    """Raises ValueError naming the first bad setting."""
-    if cfg.mode not in models.MODES:
-        raise ValueError(f"--mode must be one of {list(models.MODES)}, got {cfg.mode!r}")
-    for name in ("total_steps", "steps_per_update", "minibatch_size", "epochs", "n_envs", "n_swimmers", "obs_frames", "eval_every", "eval_steps", "eval_episodes", "train_episode_steps", "threads"):
+    """Raises ValueError naming the first bad setting (types too: a config may come from a
+    file). Light: no torch, no kernel table."""
+    for f in dataclasses.fields(TrainConfig):
+        _typed(f.name, getattr(cfg, f.name) if f.name != "hidden" else list(cfg.hidden))
+    algorithms.get(cfg.mode)  # the mode exists
+    for name, (lo, hi) in COUNTS.items():
         v = getattr(cfg, name)
-        if not isinstance(v, int) or v < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {v!r}")
-    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or not 0 <= cfg.seed < 2**63:
+        if not lo <= v <= hi:
+            raise ValueError(f"{_flag(name)} must be an integer in [{lo}, {hi}], got {v!r}")
+    if not 0 <= cfg.seed < 2**63:
         raise ValueError(f"--seed must be an integer in [0, 2**63), got {cfg.seed!r}")
-    if cfg.n_swimmers < 2:
-        raise ValueError(f"--n-swimmers must be >= 2 for a cooperative task, got {cfg.n_swimmers}")
     if cfg.steps_per_update % cfg.n_envs:
         raise ValueError(f"--steps-per-update ({cfg.steps_per_update}) must be a multiple of --n-envs ({cfg.n_envs})")
     if cfg.minibatch_size > cfg.steps_per_update:
         raise ValueError(f"--minibatch-size ({cfg.minibatch_size}) exceeds --steps-per-update ({cfg.steps_per_update})")
-    for name, lo, hi in (("learning_rate", 0, math.inf), ("gamma", 0, 1), ("gae_lambda", 0, 1), ("value_lambda", 0, 1), ("clip_coef", 0, math.inf), ("max_grad_norm", 0, math.inf)):
+    for name, lo, hi in (("learning_rate", 0, 1.0), ("gamma", 0, 1), ("gae_lambda", 0, 1), ("value_lambda", 0, 1), ("clip_coef", 0, 10.0), ("max_grad_norm", 0, 1e6)):
         v = getattr(cfg, name)
         if not (lo < v <= hi) or not math.isfinite(v):
-            raise ValueError(f"--{name.replace('_', '-')} must lie in ({lo}, {hi}], got {v!r}")
-    if not (math.isfinite(cfg.shaping_coef) and cfg.shaping_coef >= 0):
-        raise ValueError(f"--shaping-coef must be a finite number >= 0, got {cfg.shaping_coef!r}")
-    if not (math.isfinite(cfg.reward_scale) and cfg.reward_scale > 0):
-        raise ValueError(f"--reward-scale must be a positive number, got {cfg.reward_scale!r}")
-    for name in ("ent_coef", "vf_coef"):
+            raise ValueError(f"{_flag(name)} must lie in ({lo}, {hi}], got {v!r}")
+    for name, hi in (("shaping_coef", 1e6), ("ent_coef", 1e3), ("vf_coef", 1e3)):
         v = getattr(cfg, name)
-        if not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"--{name.replace('_', '-')} must be a finite number >= 0, got {v!r}")
-    if not cfg.hidden or any(h < 1 for h in cfg.hidden):
-        raise ValueError(f"--hidden must list positive layer sizes, got {cfg.hidden!r}")
+        if not (math.isfinite(v) and 0 <= v <= hi):
+            raise ValueError(f"{_flag(name)} must be a number in [0, {hi:g}], got {v!r}")
+    if not (math.isfinite(cfg.reward_scale) and 1e-6 <= cfg.reward_scale <= 1e6):
+        raise ValueError(f"--reward-scale must be a number in [1e-06, 1e+06], got {cfg.reward_scale!r}")
+    if not cfg.hidden or len(cfg.hidden) > 8 or any(not 1 <= h <= MAX_LAYER for h in cfg.hidden):
+        raise ValueError(f"--hidden must list 1 to 8 layer sizes in [1, {MAX_LAYER}], got {cfg.hidden!r}")
     if cfg.lr_schedule not in ("constant", "linear"):
         raise ValueError(f"--lr-schedule must be 'constant' or 'linear', got {cfg.lr_schedule!r}")
-    if not isinstance(cfg.compile, bool):
-        raise ValueError(f"--compile must be true or false, got {cfg.compile!r}")
-    models.check_options(cfg.mode, cfg.obs_frames, cfg.share_actor, cfg.critic_input)
-    for name in ("share_actor", "value_norm", "sense_neighbour_arms"):
-        if not isinstance(getattr(cfg, name), bool):
-            raise ValueError(f"--{name.replace('_', '-')} must be true or false, got {getattr(cfg, name)!r}")
     if cfg.obs_encoding not in ("raw", "rbf"):
         raise ValueError(f"--obs-encoding must be 'raw' or 'rbf', got {cfg.obs_encoding!r}")
-    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"--device {cfg.device}: no CUDA device is available here")
-    if not (cfg.device == "cpu" or cfg.device.startswith("cuda")):
+    if cfg.preset not in PRESETS:
+        raise ValueError(f"--preset must be one of {sorted(PRESETS)}, got {cfg.preset!r}")
+    if not (cfg.device == "cpu" or cfg.device == "cuda" or (cfg.device.startswith("cuda:") and cfg.device[5:].isdigit())):
         raise ValueError(f"--device must be cpu or cuda[:N], got {cfg.device!r}")
-    swimmer_config(cfg)  # the env settings are checked by the core
+    algorithms.get(cfg.mode).check(cfg)
+    from marl import _kernel
+
+    _kernel.check_settings(cfg.n_swimmers, **swimmer_config(cfg).kernel_kwargs())
 
 
-def swimmer_config(cfg: TrainConfig) -> SwimmerConfig:
+def swimmer_config(cfg: TrainConfig, n_swimmers: int | None = None) -> SwimmerConfig:
     """The environment of a run: the paper's task, with the run's reset range, soft bound and
-    sensing."""
-    sc = SwimmerConfig(n_swimmers=cfg.n_swimmers, reset_gap_low=cfg.reset_gap_low, reset_gap_high=cfg.reset_gap_high,
-                       d_soft=cfg.d_soft, sense_neighbour_arms=cfg.sense_neighbour_arms)
-    sc.task_batch(1, 0)  # raises ValueError on inconsistent settings
-    return sc
+    sensing (at `n_swimmers`, default the run's)."""
+    return SwimmerConfig(n_swimmers=cfg.n_swimmers if n_swimmers is None else n_swimmers, reset_gap_low=cfg.reset_gap_low,
+                         reset_gap_high=cfg.reset_gap_high, d_soft=cfg.d_soft, sense_neighbour_arms=cfg.sense_neighbour_arms,
+                         sense_chain_ends=cfg.sense_chain_ends)

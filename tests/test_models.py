@@ -1,10 +1,21 @@
 """The networks' input features."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
-from marl import models
+from marl import algorithms, models
+from marl.train_config import TrainConfig, swimmer_config
+
+
+def build(mode, n=2, hidden=(16, 16), obs_encoding="rbf", sense_neighbour_arms=False, **options):
+    """The (actor, critic) of a mode's algorithm for a config with these settings."""
+    cfg = dataclasses.replace(TrainConfig(), mode=mode, n_swimmers=n, hidden=hidden, obs_encoding=obs_encoding,
+                              sense_neighbour_arms=sense_neighbour_arms, **options)
+    algorithms.get(mode).check(cfg)
+    return algorithms.make(cfg, swimmer_config(cfg)).networks()
 
 
 def test_gap_features_are_gaussians_and_never_subnormal():
@@ -63,9 +74,8 @@ def test_mappo_options_share_the_actor_and_give_each_swimmer_its_own_value():
     """share_actor: one parameter set for every swimmer, told apart by the swimmer index;
     critic_input="state+obs": one network whose value differs between the swimmers; both
     still decentralized in execution (a row's logits read only that swimmer's observation)."""
-    kw = dict(hidden=(16, 16), obs_encoding="rbf", d_lower=5.0, d_upper=70.0, agent_obs_dim=4)
-    own, _ = models.build("ctde", 2, **kw, obs_frames=3)
-    shared, critic = models.build("ctde", 2, **kw, share_actor=True, critic_input="state+obs", value_norm=True, obs_frames=3)
+    own, _ = build("ctde", obs_frames=3)
+    shared, critic = build("ctde", share_actor=True, critic_input="state+obs", value_norm=True, obs_frames=3)
     n_own = sum(p.numel() for p in own.parameters())
     n_shared = sum(p.numel() for p in shared.parameters())
     assert n_shared < 0.6 * n_own  # one MLP (with 2 more inputs, the index) instead of two
@@ -85,9 +95,9 @@ def test_mappo_options_share_the_actor_and_give_each_swimmer_its_own_value():
     assert v.shape == (5, 2, 1) and not torch.allclose(v[:, 0], v[:, 1])
     assert models.value_norm_of(critic) is not None and models.value_norm_of(own) is None
     with pytest.raises(ValueError, match="state\\+obs"):
-        models.build("ippo", 2, **kw, critic_input="state+obs")
+        build("ippo", critic_input="state+obs")
     with pytest.raises(ValueError, match="centralized"):
-        models.build("centralized", 2, **kw, share_actor=True)
+        build("centralized", share_actor=True)
 
 
 def test_checkpoints_of_a_shared_network_load_after_a_compiled_call():
@@ -98,14 +108,14 @@ def test_checkpoints_of_a_shared_network_load_after_a_compiled_call():
 
     from marl.run_folder import load_module_state, module_state
 
-    kw = dict(hidden=(16, 16), obs_encoding="rbf", d_lower=5.0, d_upper=70.0, agent_obs_dim=4, share_actor=True, critic_input="state+obs")
-    _, critic = models.build("ctde", 2, **kw)
+    kw = dict(share_actor=True, critic_input="state+obs")
+    _, critic = build("ctde", **kw)
     td = TensorDict({"state": torch.rand(5, 5), ("swimmer", "observation"): torch.rand(5, 2, 4)}, batch_size=[5])
     before = len(critic.state_dict())
     torch.compile(lambda td: critic(td))(td.clone())
     grown = critic.state_dict()
     assert len(grown) > before, "the compiled call should leave the duplicates (else this test tests nothing)"
-    _, fresh = models.build("ctde", 2, **kw)
+    _, fresh = build("ctde", **kw)
     with pytest.raises(RuntimeError, match="_empty_net"):
         fresh.load_state_dict(grown)
     assert len(module_state(critic)) == before
@@ -127,13 +137,13 @@ def test_collection_sampler_draws_what_the_actor_draws(mode, encoding, share):
     from marl.torchrl_env import GROUP
 
     n, batch = 2, 300
-    actor, _ = models.build(mode, n, (16, 16), encoding, 5.0, 70.0, share_actor=share)
+    actor, _ = build(mode, n, obs_encoding=encoding, share_actor=share)
     sampler = models.sampler(actor)
     if mode == "centralized":
         td = TensorDict({"state": torch.randn(batch, 3 * n - 1)}, batch_size=[batch])
         keys = ["logits", "action", "action_log_prob"]
     else:
-        obs = torch.randn(batch, n, models.AGENT_OBS_DIM)
+        obs = torch.randn(batch, n, 4)
         td = TensorDict({GROUP: TensorDict({"observation": obs}, batch_size=[batch, n])}, batch_size=[batch])
         keys = [(GROUP, "logits"), (GROUP, "action"), (GROUP, "action_log_prob")]
     assert sorted(map(str, sampler.out_keys)) == sorted(map(str, actor.out_keys))
@@ -157,7 +167,7 @@ def test_collection_sampler_draws_what_the_actor_draws(mode, encoding, share):
         for p in actor.parameters():
             p.add_(0.5)
         assert not torch.allclose(sampler(td.clone())[keys[0]], before)
-        other, _ = models.build(mode, n, (16, 16), encoding, 5.0, 70.0, share_actor=share)
+        other, _ = build(mode, n, obs_encoding=encoding, share_actor=share)
         actor.load_state_dict(other.state_dict())
         torch.manual_seed(4)
         want = other(td.clone())
@@ -174,17 +184,21 @@ def test_evaluations_replay_the_sampler_as_they_would_the_actor(mode, frames):
     import dataclasses
 
     from marl.evaluate import evaluate_policy, rollout
-    from marl.train_config import TrainConfig, swimmer_config
 
     cfg = dataclasses.replace(TrainConfig(), mode=mode, obs_frames=frames, eval_steps=400, eval_episodes=3, seed=2)
     sc = swimmer_config(cfg)
     torch.manual_seed(0)
-    actor, _ = models.build_for(cfg, sc)
-    got = evaluate_policy(actor, cfg, sc, 5)
+    algorithm = algorithms.make(cfg, sc)
+    actor, _ = algorithm.networks()
+    got = evaluate_policy(algorithm, actor, 5)
+    from tensordict.nn import TensorDictSequential
+
+    itself = TensorDictSequential(actor)  # the ProbabilisticActor as it is (rollout passes it through)
+    itself.obs_frames = actor.obs_frames if hasattr(actor, "obs_frames") else 1
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed * 100_003 + 5)
-        det = rollout(actor, mode, sc, cfg.eval_steps, True)
-        sto = rollout(actor, mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
+        det = rollout(itself, mode, sc, cfg.eval_steps, True)
+        sto = rollout(itself, mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
     torch.manual_seed(cfg.seed * 100_003 + 5)
     fast = rollout(models.sampler(actor), mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
     for k in ("reward", "gaps", "arms", "alive"):

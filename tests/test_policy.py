@@ -45,7 +45,7 @@ def runs(tmp_path_factory):
 def _fit_stroke(policy, steps=300):
     """The policy's actor, fitted by cross-entropy to the N-G stroke on random inputs."""
     gen = torch.Generator().manual_seed(0)
-    net, n = policy._logits, policy.n_swimmers
+    net, n = policy.actor.module[0].module, policy.n_swimmers
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
     for _ in range(steps):
         if policy.mode == "centralized":
@@ -154,7 +154,7 @@ def test_stochastic_acting_samples_the_actors_distribution(runs):
     obs = {a: np.full(policy.config.agent_obs_dim, 0.5, np.float32) for a in policy.agents}
     torch.manual_seed(0)
     draws = np.array([[policy.act(obs)[a] for a in policy.agents] for _ in range(400)])
-    logits = policy._logits(torch.from_numpy(np.stack([obs[a] for a in policy.agents])))
+    logits = policy.actor.module[0].module(torch.from_numpy(np.stack([obs[a] for a in policy.agents])))
     p = torch.softmax(logits, -1).detach().numpy()
     for k in range(policy.n_swimmers):
         freq = np.bincount(draws[:, k], minlength=3) / len(draws)

@@ -168,19 +168,20 @@ def test_compiled_gradient_steps_match_eager_ones():
     same parameter updates as eager PyTorch, up to float rounding."""
     import copy
 
-    from marl import models, ppo
-    from marl.train_config import TrainConfig
+    from marl import algorithms, ppo
+    from marl.train_config import TrainConfig, swimmer_config
     from marl.torchrl_env import SwimmerEnv
     from torchrl.collectors import Collector
 
     torch.manual_seed(0)
     cfg = TrainConfig()
-    actor, critic = models.build("centralized", 2, cfg.hidden, cfg.obs_encoding, 5.0, 70.0)
+    algorithm = algorithms.make(cfg, swimmer_config(cfg))
+    actor, critic = algorithm.networks()
     env = SwimmerEnv(batch_size=16, seed=1, joint_action=True)
     data = next(iter(Collector(env, actor, frames_per_batch=1024, total_frames=-1, auto_register_policy_transforms=False)))
     runs = []
     for compiled in (False, True):
-        loss = ppo.build_loss(cfg, copy.deepcopy(actor), copy.deepcopy(critic))
+        loss = algorithm.loss(copy.deepcopy(actor), copy.deepcopy(critic))
         with torch.no_grad():
             ppo.make_estimator(loss, cfg)(batch := data.clone())
         optim = ppo.make_optimizer(loss.parameters(), cfg.learning_rate, compiled)
@@ -205,13 +206,13 @@ def test_the_paper_preset_is_table_1():
     environment (raw observations, unscaled rewards, whole 16,384-step episodes)."""
     from marl.train_config import parse_args
 
-    cfg, _, _ = parse_args(["--preset", "paper"])
+    cfg, _, _, _ = parse_args(["--preset", "paper"])
     table1 = dict(learning_rate=1e-4, lr_schedule="constant", steps_per_update=16384, minibatch_size=256, epochs=10,
                   gamma=0.9997, clip_coef=0.2, hidden=(128, 128, 64), ent_coef=0.0, shaping_coef=0.0)
     assert {k: getattr(cfg, k) for k in table1} == table1
     assert (cfg.n_envs, cfg.obs_encoding, cfg.reward_scale, cfg.train_episode_steps) == (1, "raw", 1.0, 16384)
     assert cfg.value_lambda == cfg.gae_lambda  # one GAE, as a plain PPO
-    explicit, _, _ = parse_args(["--preset", "paper", "--learning-rate", "2e-4"])
+    explicit, _, _, _ = parse_args(["--preset", "paper", "--learning-rate", "2e-4"])
     assert explicit.learning_rate == 2e-4 and explicit.lr_schedule == "constant"
 
 
@@ -221,18 +222,19 @@ def test_value_targets_and_advantages_can_use_their_own_lambdas():
     TorchRL's step-by-step recursion (its default here) gives."""
     import dataclasses
 
-    from marl import models, ppo
-    from marl.train_config import TrainConfig
+    from marl import algorithms, ppo
+    from marl.train_config import TrainConfig, swimmer_config
     from marl.torchrl_env import SwimmerEnv
     from torchrl.collectors import Collector
     from torchrl.objectives.value import GAE
 
     torch.manual_seed(0)
     cfg = dataclasses.replace(TrainConfig(), gae_lambda=0.9, value_lambda=0.99)
-    actor, critic = models.build("centralized", 2, cfg.hidden, cfg.obs_encoding, 5.0, 70.0)
+    algorithm = algorithms.make(cfg, swimmer_config(cfg))
+    actor, critic = algorithm.networks()
     env = SwimmerEnv(batch_size=8, seed=2, joint_action=True)
     data = next(iter(Collector(env, actor, frames_per_batch=512, total_frames=-1, auto_register_policy_transforms=False)))
-    loss = ppo.build_loss(cfg, actor, critic)
+    loss = algorithm.loss(actor, critic)
     with torch.no_grad():
         both = ppo.make_estimator(loss, cfg)(data.clone())
         ref = {lam: GAE(gamma=cfg.gamma, lmbda=lam, value_network=critic)(data.clone()) for lam in (0.9, 0.99)}
@@ -249,22 +251,23 @@ def test_the_multi_agent_estimates_are_torchrl_s_recursion(mode):
     that end by truncation and by termination within the batch."""
     import dataclasses
 
-    from marl import models, ppo
-    from marl.train_config import TrainConfig
+    from marl import algorithms, ppo
+    from marl.train_config import TrainConfig, swimmer_config
     from marl.torchrl_env import SwimmerEnv
     from torchrl.collectors import Collector
     from torchrl.objectives import ValueEstimators
 
     torch.manual_seed(0)
-    cfg = dataclasses.replace(TrainConfig(), mode=mode, gae_lambda=0.9, value_lambda=0.99)
-    actor, critic = models.build(mode, 2, cfg.hidden, cfg.obs_encoding, 5.0, 70.0)
+    cfg = dataclasses.replace(TrainConfig(), mode=mode, gae_lambda=0.9, value_lambda=0.99, sense_neighbour_arms=False)
+    algorithm = algorithms.make(cfg, swimmer_config(cfg))
+    actor, critic = algorithm.networks()
     env = SwimmerEnv(batch_size=4, seed=2, joint_action=False, max_steps=150)
     data = next(iter(Collector(env, actor, frames_per_batch=2048, total_frames=-1, auto_register_policy_transforms=False)))
     assert data["next", "truncated"].any() and data["next", "terminated"].any()
     with torch.no_grad():
-        got = ppo.make_estimator(ppo.build_loss(cfg, actor, critic), cfg)(data.clone())
+        got = ppo.make_estimator(algorithm.loss(actor, critic), cfg)(data.clone())
         for lam, key in ((0.9, "advantage"), (0.99, "value_target")):
-            ref = ppo.build_loss(cfg, actor, critic)
+            ref = algorithm.loss(actor, critic)
             ref.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=lam, vectorized=False)
             torch.testing.assert_close(got[key], ref.value_estimator(data.clone())[key])
 
@@ -297,7 +300,7 @@ def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
                     terminations += int(terminated[b, t, 0])
         nxt = {"reward": reward, "shaping": shaping, "done": done, "terminated": terminated}
         data = TensorDict({"next": TensorDict({k: torch.from_numpy(v) for k, v in nxt.items()}, [B, T])}, [B, T])
-        tracker.update(data, "centralized")
+        tracker.update(data)
         assert tracker.count == len(ended) and tracker.terminations == terminations
         np.testing.assert_allclose(list(tracker.last), ended[-100:], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(tracker.running.numpy(), running, rtol=1e-9, atol=1e-9)
@@ -315,7 +318,7 @@ def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
         (["--gamma", "1.5"], "1.5"),
         (["--preset", "fast"], "fast"),
         (["--device", "cuda:7"] if not torch.cuda.is_available() else ["--device", "tpu"], "device"),
-        (["--reset-gap-low", "3"], "reset gap range"),
+        (["--reset-gap-low", "3"], "d_lower = 5 must be smaller than reset_gap_low = 3"),
         (["--compile", "maybe"], "maybe"),
         (["--lr-schedule", "cosine"], "cosine"),
         (["--value-lambda", "0"], "value-lambda"),
@@ -352,4 +355,6 @@ def test_help_lists_every_setting(capsys):
     out = capsys.readouterr().out
     for f in dataclasses.fields(TrainConfig):
         assert "--" + f.name.replace("_", "-") in out, f.name
-    assert "within 3 % of two" in out
+    assert "--mode {centralized,ctde,ippo}" in out.split("\n\n")[0], "the usage line names the modes"
+    assert out.split("\n\n")[1].startswith("Trains the swimmers with PPO"), "--help opens with what the command does"
+    assert "Runs side by side should each get one" in out

@@ -1,0 +1,37 @@
+"""IPPO: per-swimmer actors and per-swimmer critics, each on its swimmer's own observation
+(de Witt et al. 2020), TorchRL's `IPPOLoss`."""
+
+from __future__ import annotations
+
+from marl.algorithms.decentralized import Decentralized
+
+
+class Ippo(Decentralized):
+    """Each swimmer's critic reads what its actor reads; the team reward is every swimmer's."""
+
+    name = "ippo"
+    centralized_critic = False
+
+    @classmethod
+    def check(cls, cfg) -> None:
+        super().check(cfg)
+        if cfg.critic_input != "state":
+            raise ValueError(f"--critic-input {cfg.critic_input} sets ctde's critic; --mode ippo has its own")
+
+    def critic(self, obs_encoder, obs_size: int):
+        from tensordict.nn import TensorDictModule
+
+        from marl import models
+        from marl.torchrl_env import GROUP
+
+        cfg, n = self.cfg, self.sc.n_swimmers
+        if self.any_length(cfg):  # one critic for every swimmer, defined at any length as the actor
+            net = models.joint_mlp(obs_encoder, obs_size, 1, cfg.hidden)
+        else:
+            net = models.per_swimmer(obs_encoder, obs_size, 1, n, cfg.hidden)
+        return TensorDictModule(models.normalized(net, cfg.value_norm), in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")])
+
+    def loss(self, actor, critic):
+        from torchrl.objectives.multiagent import IPPOLoss
+
+        return self.multi_agent_loss(IPPOLoss, actor, critic)

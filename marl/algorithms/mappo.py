@@ -1,0 +1,46 @@
+"""CTDE: centralized training, decentralized execution (MAPPO, Yu et al. 2022): per-swimmer
+actors on their own observations, a critic on the joint state, TorchRL's `MAPPOLoss`."""
+
+from __future__ import annotations
+
+from marl.algorithms.decentralized import Decentralized
+
+CRITIC_INPUTS = ("state", "state+obs")
+
+
+class Mappo(Decentralized):
+    """The critic reads the joint state (``critic_input="state"``: one value for the team, the
+    centralized agent's critic) or MAPPO's agent-specific global state (``"state+obs"``: the
+    joint state, the swimmer's own observation and its one-hot index, one network shared by
+    the swimmers)."""
+
+    name = "ctde"
+
+    @classmethod
+    def check(cls, cfg) -> None:
+        super().check(cfg)
+        if cfg.critic_input not in CRITIC_INPUTS:
+            raise ValueError(f"--critic-input must be one of {list(CRITIC_INPUTS)}, got {cfg.critic_input!r}")
+
+    def critic(self, obs_encoder, obs_size: int):
+        from tensordict.nn import TensorDictModule
+
+        from marl import models
+        from marl.layout import state_dim, state_gap_columns
+        from marl.torchrl_env import GROUP
+
+        cfg, sc = self.cfg, self.sc
+        n = sc.n_swimmers
+        enc, extra = models.encoder(cfg.obs_encoding, state_gap_columns(n), sc.d_lower, sc.d_upper)
+        n_state = state_dim(n) + extra
+        if cfg.critic_input == "state+obs":
+            mlp = models.agents_mlp(n_state + obs_size + n, 1, n, cfg.hidden, share=True)
+            net = models.normalized(models.AgentSpecificState(enc, obs_encoder, mlp, n), cfg.value_norm)
+            return TensorDictModule(net, in_keys=["state", (GROUP, "observation")], out_keys=[(GROUP, "state_value")])
+        net = models.SharedValue(models.normalized(models.joint_mlp(enc, n_state, 1, cfg.hidden), cfg.value_norm), n)
+        return TensorDictModule(net, in_keys=["state"], out_keys=[(GROUP, "state_value")])
+
+    def loss(self, actor, critic):
+        from torchrl.objectives.multiagent import MAPPOLoss
+
+        return self.multi_agent_loss(MAPPOLoss, actor, critic)
