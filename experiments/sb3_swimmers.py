@@ -19,15 +19,18 @@ the same replay and the same numbers as `marl.train`'s evaluations, always on th
 
 - ``metrics.csv``: one row per evaluation: steps, training wall time, ratio to a lone swimmer,
   lag, smallest and largest gap of the last quarter;
-- ``last.zip`` (after every evaluation) and ``best.zip`` (the best evaluation ratio so far),
-  SB3's own format, and ``state.json`` (steps, wall time, best ratio, the first steps and wall
-  time at which the ratio reached 1.05 and 1.2, the commit each stretch of the run ran);
-- ``result.json`` at the end: the same whole-episode deterministic replay of best.zip and
-  last.zip that `marl.evaluate` makes of a run folder, and the time to learn.
+- ``last.pt`` (after every evaluation) and ``best.pt`` (the best evaluation ratio so far):
+  the policy's and the optimizer's state as tensors and the step and update counts, read back
+  with ``torch.load(weights_only=True)`` (SB3's own zip carries a cloudpickle payload that runs
+  code when loaded: a run folder here is data only), and ``state.json`` (steps, wall time, best
+  ratio, the first steps and wall time at which the ratio reached 1.05 and 1.2, the commit
+  each stretch of the run ran);
+- ``result.json`` at the end: the same whole-episode deterministic replay of best.pt and
+  last.pt that `marl.evaluate` makes of a run folder, and the time to learn.
 
-Run the same command again to resume an interrupted run from last.zip (SB3 restores the
-policy, the optimizer and the step count; the environment restarts from a fresh reset, so a
-resumed run is not bit-identical to an uninterrupted one).
+Run the same command again to resume an interrupted run from last.pt (a fresh SB3 PPO of the
+same settings gets the saved policy, optimizer and counts; the environment restarts from a
+fresh reset, so a resumed run is not bit-identical to an uninterrupted one).
 """
 
 from __future__ import annotations
@@ -93,21 +96,43 @@ def evaluate(model, steps: int) -> dict:
 
 
 def _save(model, path: Path) -> None:
+    """The model's state as plain data: tensors and numbers, no pickled code."""
     buf = io.BytesIO()
-    model.save(buf)
+    torch.save({"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict(),
+                "num_timesteps": int(model.num_timesteps), "n_updates": int(model._n_updates)}, buf)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def new_model(physics: str, seed: int):
+    """SB3 PPO at Table 1 on a fresh env."""
+    from stable_baselines3 import PPO
+
+    return PPO("MlpPolicy", make_env(physics), policy_kwargs=POLICY_KWARGS, device="cpu", seed=seed, verbose=0, **TABLE1)
+
+
+def _load(path: Path, physics: str, seed: int):
+    """A model of Table 1 with the state `_save` wrote (ValueError for a file that is not
+    plain data: a crafted checkpoint runs nothing)."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise ValueError(f"{path} is not a checkpoint of plain data: {(str(e).strip().splitlines() or [type(e).__name__])[0]}") from None
+    model = new_model(physics, seed)
+    model.policy.load_state_dict(state["policy"])
+    model.policy.optimizer.load_state_dict(state["optimizer"])
+    model.num_timesteps, model._n_updates = int(state["num_timesteps"]), int(state["n_updates"])
+    return model
 
 
 def train(physics: str, seed: int, total_steps: int, out: Path, eval_every: int = 200_000, eval_steps: int = 4096,
           final_eval_steps: int | None = None) -> dict:
     """Trains (or resumes) the run in `out`; returns result.json's content. The final replays
     last `final_eval_steps` (default a whole episode)."""
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
 
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
-    state_path, last = out / "state.json", out / "last.zip"
+    state_path, last = out / "state.json", out / "last.pt"
     settings = {"physics": physics, "seed": seed, "total_steps": total_steps, "eval_every": eval_every, "eval_steps": eval_steps}
     if last.exists() and state_path.exists():
         state = json.loads(state_path.read_text())
@@ -115,12 +140,12 @@ def train(physics: str, seed: int, total_steps: int, out: Path, eval_every: int 
         if fixed(state["settings"]) != fixed(settings):
             raise ValueError(f"{out} holds a run with other settings {state['settings']}; got {settings}")
         state["settings"] = settings
-        model = PPO.load(last, env=make_env(physics), device="cpu")
+        model = _load(last, physics, seed)
         print(f"resuming from {last} at {model.num_timesteps} steps")
     else:
         state = {"settings": settings, "steps": 0, "wall_s": 0.0, "best_ratio": None,
                  "first": {str(t): None for t in THRESHOLDS}}
-        model = PPO("MlpPolicy", make_env(physics), policy_kwargs=POLICY_KWARGS, device="cpu", seed=seed, verbose=0, **TABLE1)
+        model = new_model(physics, seed)
     # Each stretch of the run (a resume starts one) records the code it ran.
     state.setdefault("code", []).append({**code_version(), "from_steps": int(model.num_timesteps)})
     rows = [r for r in read_csv(out / "metrics.csv") if int(r["steps"]) <= model.num_timesteps]
@@ -154,7 +179,7 @@ def train(physics: str, seed: int, total_steps: int, out: Path, eval_every: int 
                 state["first"][str(t)] = {"steps": steps, "wall_s": round(wall, 1)}
         if state["best_ratio"] is None or ratio > state["best_ratio"]:
             state["best_ratio"] = ratio
-            _save(model, out / "best.zip")
+            _save(model, out / "best.pt")
         _save(model, last)
         state.update(steps=steps, wall_s=round(wall, 1))
         atomic_write_text(state_path, json.dumps(state, indent=2) + "\n")
@@ -169,7 +194,7 @@ def train(physics: str, seed: int, total_steps: int, out: Path, eval_every: int 
     result = {"settings": settings, "steps": model.num_timesteps, "train_wall_s": state["wall_s"],
               "time_to": state["first"], "sb3_ppo": TABLE1, "code": state["code"]}
     for name in ("best", "final"):
-        m = PPO.load(out / ("best.zip" if name == "best" else "last.zip"), device="cpu")
+        m = _load(out / ("best.pt" if name == "best" else "last.pt"), physics, seed)
         result[name] = evaluate(m, final_eval_steps or sc.max_steps)
     atomic_write_text(out / "result.json", json.dumps(result, indent=2, default=float) + "\n")
     return result

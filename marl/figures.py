@@ -31,9 +31,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from marl.cli import ArgumentParser
+from marl.cli import ArgumentParser, check_threads, nonnegative_int, use_threads
 from marl.evaluate import paper_start, rollout, summarize
 from marl.io import atomic_write_bytes, read_csv
 from marl.run_folder import find_checkpoint
@@ -182,10 +181,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=2000, help="steps of the replays (default 2000)")
     ap.add_argument("--episodes", type=int, default=8, help="stochastic replays (default 8)")
     ap.add_argument("--gif-steps", type=int, default=120, help="frames of the animation (default 120)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the stochastic replays")
+    ap.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the stochastic replays")
+    ap.add_argument("--threads", type=int, default=1, help="torch and kernel threads (default 1)")
     args = ap.parse_args(argv)
-    if args.steps < 16 or args.episodes < 1 or args.gif_steps < 2:
-        ap.error(f"--steps must be >= 16, --episodes >= 1, --gif-steps >= 2; got {args.steps}, {args.episodes}, {args.gif_steps}")
+    if not (16 <= args.steps <= 2**20 and 1 <= args.episodes <= 1024 and 2 <= args.gif_steps <= 10_000):
+        ap.error(f"--steps must be in [16, 1048576], --episodes in [1, 1024], --gif-steps in [2, 10000]; got {args.steps}, {args.episodes}, {args.gif_steps}")
+    check_threads(ap, args.threads)
+    use_threads(args.threads)
     try:
         from marl.policy import load_policy
 
@@ -193,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, ValueError) as e:
         ap.error(str(e))
     args.out.mkdir(parents=True, exist_ok=True)
+    import torch
+
     torch.manual_seed(args.seed)
     det = rollout(actor, cfg.mode, config, args.steps, True)
     sto = rollout(actor, cfg.mode, config, args.steps, False, batch=args.episodes, seed=args.seed)

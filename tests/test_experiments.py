@@ -136,7 +136,7 @@ def test_the_quoted_fig4_numbers_still_hold(tmp_path):
 def test_sb3_run_logs_checkpoints_resumes_and_refuses_other_settings(tmp_path, monkeypatch):
     """SB3 PPO on the project's env with marl.train's evaluation: a short run (Table 1 with a
     shorter rollout so that it takes seconds) logs one row per evaluation and writes best/last
-    checkpoints and result.json; run again with more steps it resumes from last.zip; a
+    checkpoints (data only) and result.json; run again with more steps it resumes from last.pt; a
     different seed in the same folder is refused with the settings named."""
     sys.path.insert(0, str(ROOT / "experiments"))
     import sb3_swimmers
@@ -146,7 +146,7 @@ def test_sb3_run_logs_checkpoints_resumes_and_refuses_other_settings(tmp_path, m
     res = sb3_swimmers.train("rust", 0, 512, out, eval_every=256, eval_steps=64, final_eval_steps=64)
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert [int(r["steps"]) for r in rows] == [256, 512]
-    assert {"best.zip", "last.zip", "state.json", "result.json"} <= {p.name for p in out.iterdir()}
+    assert {"best.pt", "last.pt", "state.json", "result.json"} <= {p.name for p in out.iterdir()}
     assert res["steps"] == 512 and res["best"]["steps"] == 64
     # The best checkpoint is the best evaluation's: its replay scores that evaluation's ratio.
     best = max(float(r["det_ratio_to_single"]) for r in rows)
@@ -160,6 +160,22 @@ def test_sb3_run_logs_checkpoints_resumes_and_refuses_other_settings(tmp_path, m
     assert all(c["commit"] == code_version()["commit"] for c in res["code"])
     with pytest.raises(ValueError, match="'seed': 0"):
         sb3_swimmers.train("rust", 1, 768, out, eval_every=256, eval_steps=64, final_eval_steps=64)
+    # A resume reads data only: a crafted last.pt whose unpickling would run code is refused
+    # and runs nothing.
+    import os
+
+    import torch
+
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    torch.save({"policy": Payload()}, out / "last.pt")
+    with pytest.raises(ValueError, match="not a checkpoint of plain data"):
+        sb3_swimmers.train("rust", 0, 1024, out, eval_every=256, eval_steps=64, final_eval_steps=64)
+    assert not marker.exists()
 
 
 def test_time_to_learn_reads_marl_sb3_and_benchmarl_folders_alike(tmp_path):

@@ -162,3 +162,334 @@ def test_bad_training_arguments_print_the_error_first(tmp_path, capsys, args, ne
     assert err.startswith("python -m marl.train: error: ") and needle in err.splitlines()[0], err
     assert len(err.splitlines()) <= 2, "the error is not buried under the usage block"
     assert not (tmp_path / "x").exists()
+
+
+# -- Physics settings at their edges: a ValueError or a valid step, never a panic, a hang or an abort.
+
+SCALES = [1e-250, 1e-3, 1e250]
+
+
+@pytest.mark.parametrize("scale", SCALES)
+def test_a_geometry_equal_up_to_a_length_scale_swims_the_same_scaled(scale):
+    """Every length x scale: the same motion scaled, the same observations and rewards per unit
+    length (the step is computed in radius units, so it also builds no table of its own)."""
+    from marl.env import parallel_env
+
+    lengths = dict(radius=1.0, arm_extended=10.0, arm_contracted=6.0, d_lower=5.0, d_soft=6.0, d_upper=70.0,
+                   reset_gap_low=6.0, reset_gap_high=30.0)
+    runs = []
+    for s in (1.0, scale):
+        e = parallel_env(**{k: v * s for k, v in lengths.items()})
+        obs, _ = e.reset(seed=0, options={"gaps": [20.0 * s], "extended": [[True, True]] * 2})
+        trace = []
+        for t in range(12):
+            obs, rew, *_ = e.step({"swimmer_0": [1, 2][t % 2], "swimmer_1": [2, 1][t % 2]})
+            trace.append((rew["swimmer_0"] / s, obs["swimmer_0"].copy()))
+        runs.append(trace)
+    for (r1, o1), (r2, o2) in zip(*runs):
+        assert r2 == pytest.approx(r1, rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(o2, o1, atol=1e-6)
+
+
+@pytest.mark.parametrize("viscosity", [1e308, 5e-324, 2.424462017082182e307])
+def test_extreme_viscosities_give_the_motion_of_any_other(viscosity):
+    """The viscosity drops out of the kinematics (it scales the forces only): no panic, no
+    NaN, the same steps as at viscosity 1, tabulated or integrated; a batch step either
+    happens for every system or for none (before, a refused step left steps() at [1, 0])."""
+    acts = np.array([[1, 2, 0], [2, 0, 1]], np.int64)
+    for tabulate in (True, False):
+        got = _kernel.TaskBatch(2, 3, 1, viscosity=viscosity, tabulate=tabulate)
+        ref = _kernel.TaskBatch(2, 3, 1, tabulate=tabulate)
+        a, b = got.step(acts), ref.step(acts)
+        np.testing.assert_array_equal(got.steps(), [1, 1])
+        np.testing.assert_allclose(a.displacement, b.displacement, rtol=1e-12, atol=1e-15)
+        assert np.all(np.isfinite(got.displacement()))
+    from marl.env import parallel_env
+
+    e = parallel_env(viscosity=viscosity)
+    e.reset(seed=0)
+    _, rew, *_ = e.step({"swimmer_0": 1, "swimmer_1": 2})
+    assert np.isfinite(rew["swimmer_0"])
+
+
+@pytest.mark.parametrize("kw, needle", [
+    ({"substeps": 65536}, "substeps = 65536 is out of range"),
+    ({"r_soft": -1e39}, "r_soft = "),
+    ({"r_terminate": 4e38}, "r_terminate = "),
+    ({"radius": 1e-300, "arm_extended": 1e-299, "arm_contracted": 6e-300}, "radius = "),
+    ({"d_upper": 2e7, "reset_gap_high": 30.0}, "d_upper = 20000000 is out of range"),
+    ({"max_steps": 2**70}, "max_steps must be an integer"),
+    ({"substeps": True}, "substeps must be an integer"),
+    ({"radius": True}, "radius must be a number, got True"),
+    ({"max_steps": True}, "max_steps must be an integer"),
+    ({"sense_neighbour_arms": "yes"}, "sense_neighbour_arms must be True or False, got 'yes'"),
+    ({"sense_neighbour_arms": None}, "sense_neighbour_arms must be True or False, got None"),
+    ({"sense_neighbour_arms": 1.0}, "sense_neighbour_arms must be True or False, got 1.0"),
+    ({"tabulate": 1}, "tabulate must be True or False, got 1"),
+])
+def test_settings_out_of_what_the_kernel_serves_are_value_errors_naming_them(kw, needle):
+    from marl.env import parallel_env
+
+    with pytest.raises(ValueError, match=None) as e:
+        parallel_env(**kw)
+    assert needle in str(e.value), e.value
+
+
+@pytest.mark.parametrize("args, needle", [((2**70,), "batch must be an integer"), ((True,), "batch must be an integer"),
+                                          ((1, 2**70), "n_swimmers must be an integer"), ((1, 2, -1), "seed must be an integer"),
+                                          ((1, 2, 2**64), "seed must be an integer"), ((4, 2, [1, 2, 3]), "3 seeds for a batch of 4")])
+def test_sizes_and_seeds_beyond_their_range_are_value_errors_not_overflow_errors(args, needle):
+    with pytest.raises(ValueError, match=needle):
+        _kernel.TaskBatch(*args)
+
+
+def test_float32_views_refuse_rewards_they_cannot_hold():
+    from marl.torchrl_env import SwimmerEnv
+
+    with pytest.raises(ValueError, match="beyond float32"):
+        SwimmerEnv(radius=1e40, arm_extended=1e41, arm_contracted=6e40, d_lower=5e40, d_soft=6e40, d_upper=7e41,
+                   reset_gap_low=6e40, reset_gap_high=3e41)
+    with pytest.raises(ValueError, match="smaller than float32 resolves"):
+        SwimmerEnv(radius=1e-40, arm_extended=1e-39, arm_contracted=6e-40, d_lower=5e-40, d_soft=6e-40, d_upper=7e-39,
+                   reset_gap_low=6e-40, reset_gap_high=3e-39)
+
+
+def test_an_allocation_the_machine_cannot_give_is_an_error_not_an_abort(tmp_path):
+    """Under a 2 GiB address-space limit, a batch that passes the size check but cannot be
+    allocated is a ValueError (the process used to abort with exit 134)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import resource; resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))\n"
+        "from marl import _kernel\n"
+        "try:\n    _kernel.TaskBatch(20000, 64)\nexcept ValueError as e:\n    print('refused:', e)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "refused: could not allocate" in r.stdout, (r.returncode, r.stdout, r.stderr[-2000:])
+
+
+@pytest.mark.parametrize("key, value, needle", [
+    ("displacement", np.nan, "displacement must be a finite number"),
+    ("displacement", np.inf, "displacement must be a finite number"),
+    ("steps", 2**64 - 1, "steps = 18446744073709551615 is out of range"),
+    ("rear", 1e17, "rear position = "),
+])
+def test_set_state_refuses_states_a_task_cannot_reach_and_changes_nothing(key, value, needle):
+    tb = _kernel.TaskBatch(3, 2, 0)
+    tb.step(np.ones((3, 2), np.int64))
+    good = tb.get_state()
+    bad = {k: v.copy() for k, v in good.items()}
+    if key == "rear":
+        bad["rear"][1] += value
+    else:
+        bad[key][1] = value
+    with pytest.raises(ValueError, match=needle):
+        tb.set_state(bad)
+    for k, v in tb.get_state().items():
+        np.testing.assert_array_equal(v, good[k])
+
+
+def test_reset_seeds_and_gaps_are_strict():
+    from marl.env import JointActionEnv, parallel_env
+
+    e = parallel_env()
+    with pytest.raises(ValueError, match="gaps must be 1 numbers, got '20'"):
+        e.reset(options={"gaps": "20"})
+    with pytest.raises(ValueError, match="gaps must be 1 numbers"):
+        e.reset(options={"gaps": [True]})
+    j = JointActionEnv()
+    s, _ = j.reset(seed=np.int64(7))  # as parallel_env takes it
+    s2, _ = parallel_env().reset(seed=7)
+    with pytest.raises(ValueError, match="seed must be an integer"):
+        j.reset(seed=-1)
+
+
+def test_fuzzed_settings_and_steps_give_a_value_error_or_a_valid_step():
+    """Seeded and bounded in time: settings drawn from the edges (scales, viscosities, bounds,
+    penalties, counts, wrong kinds) and random steps. Every outcome is a ValueError at
+    construction or steps whose rewards and observations are finite and in range."""
+    import time
+
+    from marl.env import parallel_env
+
+    rng = np.random.default_rng(12345)
+    # (values the kernel serves, values it must refuse): a key takes a refused one 1 time in 8.
+    edges = {
+        "radius": ([1e-280, 1e-30, 0.01, 1.0, 3.7, 1e30, 1e280], [0.0, -1.0, np.nan, np.inf, True, "1", 1e-300]),
+        "viscosity": ([5e-324, 1e-300, 1.0, 1e300, 1e308], [0.0, np.inf, -2.0]),
+        "arm_ratio": ([2.5, 10.0, 100.0, 1000.0], [1001.0]),
+        "contracted": ([0.2, 0.6, 0.9], [1.0, 1.1]),
+        "substeps": ([1, 2, 256, 4096], [4097, 0, 2**70, True]),
+        "max_steps": ([1, 3, 16384, 2**63], [0, 2**70]),
+        "r_soft": ([-0.3, 0.0, 1e38, -3.4e38], [3.5e38, np.nan]),
+        "n": ([1, 2, 3, 5, 17, 64], [65, 0]),
+        "integrator": (["collocation", "rk4"], ["euler"]),
+        "tabulate": ([True, False], [1, None]),
+    }
+
+    def pick(k):
+        good, bad = edges[k]
+        values = bad if rng.random() < 1 / 8 else good
+        return values[rng.integers(len(values))]
+
+    deadline, cases, valid = time.monotonic() + 25.0, 0, 0
+    while time.monotonic() < deadline and cases < 400:
+        cases += 1
+        radius = pick("radius")
+        scale = radius if isinstance(radius, float) and np.isfinite(radius) and radius > 0 else 1.0
+        ratio, n = pick("arm_ratio"), pick("n")
+        kw = dict(n_swimmers=n, radius=radius, viscosity=pick("viscosity"), arm_extended=ratio * scale,
+                  arm_contracted=pick("contracted") * ratio * scale, substeps=pick("substeps"), max_steps=pick("max_steps"),
+                  r_soft=pick("r_soft"), integrator=pick("integrator"), tabulate=pick("tabulate"),
+                  d_lower=5 * scale * ratio / 10, d_soft=6 * scale * ratio / 10, d_upper=70 * scale * ratio / 10,
+                  reset_gap_low=6 * scale * ratio / 10, reset_gap_high=30 * scale * ratio / 10)
+        # Keep the test bounded: step tables (a second each) only for the default geometry, whose
+        # table is shared by every scale and viscosity; no RK4 steps of long chains.
+        if (ratio, kw["arm_contracted"] / (ratio * scale)) != (10.0, 0.6) and kw["tabulate"] is True:
+            kw["tabulate"] = False
+        if n > 8 and kw["integrator"] == "rk4":
+            kw["integrator"] = "collocation"
+        try:
+            with __import__("warnings").catch_warnings():
+                __import__("warnings").simplefilter("ignore", RuntimeWarning)
+                e = parallel_env(**kw)
+            e.reset(seed=int(rng.integers(2**32)))
+        except ValueError:
+            continue
+        valid += 1
+        for _ in range(int(rng.integers(1, 8))):
+            if not e.agents:
+                e.reset()
+            obs, rew, term, trunc, infos = e.step({a: int(rng.integers(3)) for a in e.agents})
+            assert all(np.isfinite(r) for r in rew.values()), kw
+            assert all(np.all((o >= 0) & (o <= 1)) for o in obs.values()), kw
+    assert cases >= 40 and valid >= 15, (cases, valid)
+
+
+# -- Run folders: one writer, and everything read back checked as input.
+
+TINY = ["--steps-per-update", "1024", "--n-envs", "16", "--minibatch-size", "256", "--epochs", "1",
+        "--eval-every", "1024", "--eval-steps", "32", "--eval-episodes", "1", "--compile", "false"]
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """A two-update run, trained once for the tests that damage copies of it."""
+    from conftest import _run_main
+
+    out = tmp_path_factory.mktemp("runs") / "run"
+    _run_main("marl.train", "--total-steps", "2048", "--out", out, *TINY)
+    return out
+
+
+def _copy(run, tmp_path):
+    import shutil
+
+    dst = tmp_path / "copy"
+    shutil.copytree(run, dst)
+    return dst
+
+
+@pytest.mark.slow
+def test_a_second_writer_of_a_run_folder_is_refused_and_a_killed_one_leaves_no_stale_lock(tmp_path, run_main):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "marl.train", "--total-steps", "10000000", *TINY, "--out", str(out)]
+    first = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        while not (out / "last.pt").exists() and time.time() < deadline and first.poll() is None:
+            time.sleep(0.05)
+        assert (out / "last.pt").exists(), "the first writer did not get going"
+        r = run_main("marl.train", "--total-steps", "4096", *TINY, "--out", out, check=False)
+        assert r.returncode == 2 and "already holds a run" in r.stderr
+        # --resume of the live folder: refused by the lock, and nothing of it deleted.
+        temps = list(out.glob(".*.tmp"))
+        r = run_main("marl.train", "--resume", out, check=False)
+        assert r.returncode == 2 and "is being written by another process (pid" in r.stderr, r.stderr
+        assert all(t.exists() for t in temps)
+        assert first.poll() is None, "the writer was disturbed"
+    finally:
+        first.send_signal(signal.SIGKILL)
+        first.communicate(timeout=60)
+    # kill -9 releases the lock with the process: the run resumes.
+    r = run_main("marl.train", "--resume", out, "--total-steps", str(torch.load(out / "last.pt", weights_only=True)["frames"] + 1024))
+    assert r.returncode == 0
+
+
+def test_an_empty_or_truncated_checkpoint_is_one_clear_line(finished_run, tmp_path, run_main):
+    run = _copy(finished_run, tmp_path)
+    (run / "best.pt").write_bytes(b"")
+    r = run_main("marl.evaluate", run, "--steps", "16", check=False)
+    assert r.returncode == 2 and "is empty (0 bytes): not a checkpoint" in r.stderr and "Traceback" not in r.stderr
+    data = (finished_run / "best.pt").read_bytes()
+    (run / "best.pt").write_bytes(data[: len(data) // 2])
+    r = run_main("marl.evaluate", run, "--steps", "16", check=False)
+    assert r.returncode == 2 and "is truncated or not a checkpoint" in r.stderr and len(r.stderr.strip().splitlines()) <= 3
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda c: {**c, "colour": "red"}, "unknown setting(s) ['colour']"),
+    (lambda c: [1, 2, 3], "must be a dict of settings, got list"),
+    (lambda c: {**c, "hidden": "abc"}, "setting hidden = 'abc' is not a list of integers"),
+    (lambda c: {**c, "learning_rate": "fast"}, "setting learning_rate = 'fast' is not a float"),
+    (lambda c: {**c, "hidden": [10**7, 10**7]}, "--hidden must list 1 to 8 layer sizes in [1, 4096]"),
+    (lambda c: {**c, "obs_frames": 10**9}, "--obs-frames must be an integer in [1, 64]"),
+    (lambda c: {**c, "threads": 10**6}, "--threads must be an integer in [1, 256]"),
+    (lambda c: {**c, "n_envs": True}, "setting n_envs = True is not a int"),
+])
+def test_a_config_json_that_is_not_a_valid_config_is_refused_naming_what(finished_run, tmp_path, run_main, edit, needle):
+    import json
+
+    run = _copy(finished_run, tmp_path)
+    (run / "config.json").write_text(json.dumps(edit(json.loads((run / "config.json").read_text()))))
+    r = run_main("marl.train", "--resume", run, check=False)
+    assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+    from marl.run_folder import read_config
+
+    with pytest.raises(ValueError, match=None) as e:
+        read_config(run)
+    assert needle in str(e.value)
+
+
+def test_an_edited_config_is_refused_on_resume_unless_accepted(finished_run, tmp_path, run_main):
+    import json
+
+    run = _copy(finished_run, tmp_path)
+    cfg = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**cfg, "learning_rate": 0.5}))
+    r = run_main("marl.train", "--resume", run, "--total-steps", "3072", check=False)
+    assert r.returncode == 2 and "learning_rate: 0.0003 in last.pt, 0.5 in config.json" in r.stderr, r.stderr
+    r = run_main("marl.train", "--resume", run, "--total-steps", "3072", "--accept-config-changes")
+    assert torch.load(run / "last.pt", weights_only=True)["config"]["learning_rate"] == 0.5
+
+
+def test_a_checkpoint_with_non_finite_weights_or_an_invalid_config_is_refused(finished_run, tmp_path):
+    from marl.run_folder import save_checkpoint
+
+    ck = load_checkpoint(finished_run / "best.pt")
+    name = next(iter(ck["actor"]))
+    save_checkpoint(tmp_path / "nan.pt", {**ck, "actor": {**ck["actor"], name: ck["actor"][name] * float("nan")}})
+    with pytest.raises(ValueError, match=f"actor.{name} holds non-finite weights"):
+        load_policy(tmp_path / "nan.pt")
+    save_checkpoint(tmp_path / "cfg.pt", {**ck, "config": {**ck["config"], "hidden": [0]}})
+    with pytest.raises(ValueError, match="holds an invalid config: --hidden"):
+        load_policy(tmp_path / "cfg.pt")
+
+
+def test_an_unwritable_run_folder_is_one_clear_line(tmp_path, run_main):
+    (tmp_path / "file").write_text("not a folder")
+    r = run_main("marl.train", "--total-steps", "1024", *TINY, "--out", tmp_path / "file" / "run", check=False)
+    assert r.returncode == 2 and "cannot write into" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("module", ["marl.evaluate", "marl.figures"])
+def test_a_negative_seed_is_an_argument_error(finished_run, tmp_path, run_main, module):
+    extra = ["--out", str(tmp_path / "f")] if module == "marl.figures" else []
+    r = run_main(module, finished_run, "--seed", "-1", *extra, check=False)
+    assert r.returncode == 2 and "expected an integer >= 0, got '-1'" in r.stderr and "Traceback" not in r.stderr
