@@ -18,6 +18,7 @@ def run(*args, check=True):
     return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, check=check)
 
 
+@pytest.mark.slow
 def test_phase_mismatch_writes_table_and_figure(tmp_path):
     out = run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--steps", "40")
     assert "lag" in out.stdout
@@ -34,6 +35,7 @@ def test_phase_mismatch_writes_table_and_figure(tmp_path):
     assert (tmp_path / "phase_mismatch.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_phase_mismatch_rejects_bad_arguments(tmp_path):
     bad = run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--steps", "41", check=False)
     assert bad.returncode != 0 and "41" in bad.stderr
@@ -41,6 +43,7 @@ def test_phase_mismatch_rejects_bad_arguments(tmp_path):
     assert bad.returncode != 0 and "--n-swimmers" in bad.stderr and "got 1" in bad.stderr
 
 
+@pytest.mark.slow
 def test_phase_mismatch_for_a_chain_of_three(tmp_path):
     """Chains of three on prescribed N-G strokes: all 16 lag combinations at the requested
     smallest gap, sorted by ratio, the lone swimmer first; far apart (smallest gap 400) every
@@ -65,6 +68,7 @@ def test_phase_mismatch_for_a_chain_of_three(tmp_path):
     assert max(abs(x - 1.0) for x in far) < 1e-3
 
 
+@pytest.mark.slow
 def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path, run_main):
     """The one-step lookahead of compare_exact.py reproduces the exact solution's own fixed
     point (max_a Q*(s, a) = V*(s) on the grid), and the CLI judges a trained run with it."""
@@ -124,6 +128,7 @@ QUOTED_LONE_SPEED, LONE_SPEED_TOL = 0.04302, 0.5e-5
 QUOTED_RATIOS, RATIO_TOL = {0: 1.144, 1: 0.852, 2: 0.861, 3: 1.300}, 0.5e-3
 
 
+@pytest.mark.slow
 def test_the_quoted_fig4_numbers_still_hold(tmp_path):
     run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--steps", "40")
     with open(tmp_path / "phase_mismatch.csv") as f:
@@ -178,6 +183,7 @@ def test_sb3_run_logs_checkpoints_resumes_and_refuses_other_settings(tmp_path, m
     assert not marker.exists()
 
 
+@pytest.mark.slow
 def test_time_to_learn_reads_marl_sb3_and_benchmarl_folders_alike(tmp_path):
     from marl.io import write_csv
 

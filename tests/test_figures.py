@@ -2,8 +2,6 @@
 
 import json
 
-import pytest
-
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
@@ -27,5 +25,5 @@ def test_every_figure_is_built_from_a_tiny_run(tmp_path, run_main):
 def test_figures_refuse_a_folder_without_a_run(tmp_path, run_main):
     r = run_main("marl.figures", tmp_path, "--out", tmp_path / "figs", check=False)
     assert r.returncode == 2 and "no checkpoint" in r.stderr
-    with pytest.raises(AssertionError):
-        run_main("marl.figures", tmp_path, "--out", tmp_path / "figs", "--steps", "3")
+    r = run_main("marl.figures", tmp_path, "--out", tmp_path / "figs", "--steps", "3", check=False)
+    assert r.returncode == 2 and "--steps must be in [16, 1048576]" in r.stderr and "got 3" in r.stderr

@@ -24,7 +24,10 @@ def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, r
     assert [(x["mode"], x["seed"]) for x in rows] == [("centralized", "0"), ("centralized", "1"), ("ctde", "0"), ("ctde", "1")]
     for x in rows:
         assert x["status"] == "done" and x["frames"] == "2048", x
-        assert 0 <= float(x["best_ratio"]) < 2 and 0 <= float(x["final_ratio"]) < 2  # an untrained actor may idle
+        # The study's ratios are marl.evaluate's replays of best.pt and last.pt.
+        for ck, key in (("best.pt", "best_ratio"), ("last.pt", "final_ratio")):
+            ev = json.loads(run_main("marl.evaluate", out / "runs" / x["run"], "--deterministic", "--steps", "100", "--checkpoint", ck).stdout)
+            assert float(x[key]) == pytest.approx(ev["ratio_to_single"], rel=1e-9, abs=1e-12), (x["run"], ck)
         assert 0 < int(x["best_steps"]) <= 100 and x["best_terminated"] in ("True", "False")  # --final-eval-steps 100
         assert int(x["best_steps"]) == 100 or x["best_terminated"] == "True"  # a replay ends early only by termination
         run = out / "runs" / x["run"]

@@ -24,7 +24,7 @@ fn to_py(e: SwimmerError) -> PyErr {
 /// Whether a Python object is a bool (Python's or numpy's), which Python would otherwise
 /// take for the integers 0 and 1.
 fn is_bool(value: &Bound<'_, PyAny>) -> bool {
-    value.is_instance_of::<PyBool>() || value.get_type().name().map(|n| n.to_string() == "bool" || n.to_string() == "bool_").unwrap_or(false)
+    value.is_instance_of::<PyBool>() || value.get_type().name().map(|n| n == "bool" || n == "bool_").unwrap_or(false)
 }
 
 /// A non-negative integer argument (Python or numpy integer, not a bool), or a ValueError
@@ -144,11 +144,14 @@ fn observation_fields<'py>(
         let d = PyDict::new(py);
         d.set_item("name", f.name)?;
         d.set_item("column", column)?;
-        d.set_item("kind", match f.kind {
-            FieldKind::Arm => "arm",
-            FieldKind::Gap => "gap",
-            FieldKind::Flag => "flag",
-        })?;
+        d.set_item(
+            "kind",
+            match f.kind {
+                FieldKind::Arm => "arm",
+                FieldKind::Gap => "gap",
+                FieldKind::Flag => "flag",
+            },
+        )?;
         d.set_item("low", 0.0)?;
         d.set_item("high", 1.0)?;
         d.set_item("absent", f.absent)?;
@@ -160,7 +163,11 @@ fn observation_fields<'py>(
 /// Per-swimmer action codes (..., N) int64 of joint actions (...) int64 (`swimmers::joint`'s
 /// order); an index out of range is a ValueError naming it.
 #[pyfunction]
-fn decode_joint<'py>(py: Python<'py>, actions: numpy::PyReadonlyArrayDyn<'py, i64>, n_swimmers: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+fn decode_joint<'py>(
+    py: Python<'py>,
+    actions: numpy::PyReadonlyArrayDyn<'py, i64>,
+    n_swimmers: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
     let n = count("n_swimmers", n_swimmers, 1, joint::MAX_JOINT_SWIMMERS as u64)? as usize;
     let a = actions.as_array();
     let mut out = Vec::with_capacity(a.len() * n);
@@ -179,9 +186,12 @@ fn decode_joint<'py>(py: Python<'py>, actions: numpy::PyReadonlyArrayDyn<'py, i6
 fn encode_joint<'py>(py: Python<'py>, actions: numpy::PyReadonlyArrayDyn<'py, i64>) -> PyResult<Bound<'py, PyAny>> {
     let a = actions.as_array();
     let shape = a.shape();
-    let n = *shape.last().filter(|&&n| n > 0).ok_or_else(|| PyValueError::new_err(format!("actions must have shape (..., N) with N >= 1, got {shape:?}")))?;
+    let n = *shape
+        .last()
+        .filter(|&&n| n > 0)
+        .ok_or_else(|| PyValueError::new_err(format!("actions must have shape (..., N) with N >= 1, got {shape:?}")))?;
     let flat: Vec<i64> = a.iter().copied().collect();
-    let out = flat.chunks(n).map(|c| joint::encode(c)).collect::<Result<Vec<i64>, _>>().map_err(to_py)?;
+    let out = flat.chunks(n).map(joint::encode).collect::<Result<Vec<i64>, _>>().map_err(to_py)?;
     Ok(numpy::ndarray::ArrayD::from_shape_vec(shape[..shape.len() - 1].to_vec(), out).expect("shape").into_pyarray(py).into_any())
 }
 
@@ -215,7 +225,8 @@ fn warn_if_slow(py: Python<'_>, n: usize, integrator_is_rk4: bool) -> PyResult<(
 
 /// Reads an int64 array of shape `shape` into a flat vector.
 fn read_i64(name: &str, actions: &Bound<'_, PyAny>, shape: &[usize]) -> PyResult<Vec<i64>> {
-    let expected = format!("({})", shape.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ") + if shape.len() == 1 { "," } else { "" });
+    let expected =
+        format!("({})", shape.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ") + if shape.len() == 1 { "," } else { "" });
     let arr: numpy::PyReadonlyArrayDyn<i64> = actions.extract().map_err(|_| {
         let desc = match actions.getattr("dtype") {
             Ok(d) => format!("an array of dtype {d} and shape {}", actions.getattr("shape").map(|s| s.to_string()).unwrap_or_default()),
@@ -305,7 +316,9 @@ impl Swimmers {
         let arms: Vec<[bool; 2]> = ext.outer_iter().flat_map(|s| s.outer_iter().map(|a| [a[0], a[1]]).collect::<Vec<_>>()).collect();
         let chains = py.detach(|| {
             let mut chains = Vec::new();
-            chains.try_reserve_exact(batch).map_err(|_| SwimmerError::OutOfMemory { what: "a batch of chains", bytes: batch as u128 * chain_bytes(n) })?;
+            chains
+                .try_reserve_exact(batch)
+                .map_err(|_| SwimmerError::OutOfMemory { what: "a batch of chains", bytes: batch as u128 * chain_bytes(n) })?;
             for b in 0..batch {
                 chains.push(Chain::new(p, &g[b * (n - 1)..(b + 1) * (n - 1)], &arms[b * n..(b + 1) * n])?);
             }
@@ -338,9 +351,8 @@ impl Swimmers {
         // What every chain holds now, flat (B x N), to put back if any system fails.
         let rear: Vec<f64> = self.chains.iter().flat_map(|c| c.rear_positions().iter().copied()).collect();
         let arms: Vec<[bool; 2]> = self.chains.iter().flat_map(|c| (0..n).map(|k| c.arms(k))).collect();
-        let result = py.detach(|| {
-            for_each_system(&mut self.chains, &acts, n, &mut out, n, g, |i, c, a, o| c.step(a, o).map_err(|e| (i, e)))
-        });
+        let result =
+            py.detach(|| for_each_system(&mut self.chains, &acts, n, &mut out, n, g, |i, c, a, o| c.step(a, o).map_err(|e| (i, e))));
         if let Err((i, e)) = result {
             for ((c, r), a) in self.chains.iter_mut().zip(rear.chunks(n)).zip(arms.chunks(n)) {
                 c.set_positions(r, a).expect("a state the chain held is valid");
@@ -383,7 +395,7 @@ fn seeds_of(seed: &Bound<'_, PyAny>, batch: usize) -> PyResult<Vec<u64>> {
             .map_err(|_| PyValueError::new_err(format!("seed must be an integer or a list of integers, got {}", shown(seed))))?
             .collect::<PyResult<_>>()?
     };
-    if list.is_empty() || batch % list.len() != 0 {
+    if list.is_empty() || !batch.is_multiple_of(list.len()) {
         return Err(PyValueError::new_err(format!(
             "{} seeds for a batch of {batch}: expected one seed, or one per group of systems (a divisor of the batch)",
             list.len()
@@ -411,7 +423,13 @@ struct TaskBatch {
 impl TaskBatch {
     #[new]
     #[pyo3(signature = (batch, n_swimmers=None, seed=None, **params))]
-    fn new(py: Python<'_>, batch: &Bound<'_, PyAny>, n_swimmers: Option<&Bound<'_, PyAny>>, seed: Option<&Bound<'_, PyAny>>, params: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+    fn new(
+        py: Python<'_>,
+        batch: &Bound<'_, PyAny>,
+        n_swimmers: Option<&Bound<'_, PyAny>>,
+        seed: Option<&Bound<'_, PyAny>>,
+        params: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
         let batch = count("batch", batch, 1, 1 << 40)? as usize;
         let n = match n_swimmers {
             Some(v) => count("n_swimmers", v, 1, MAX_SWIMMERS as u64)? as usize,
@@ -427,7 +445,9 @@ impl TaskBatch {
         let group = batch / seeds.len();
         let tasks = py.detach(|| {
             let mut tasks = Vec::new();
-            tasks.try_reserve_exact(batch).map_err(|_| SwimmerError::OutOfMemory { what: "a batch of tasks", bytes: batch as u128 * chain_bytes(n) })?;
+            tasks
+                .try_reserve_exact(batch)
+                .map_err(|_| SwimmerError::OutOfMemory { what: "a batch of tasks", bytes: batch as u128 * chain_bytes(n) })?;
             for i in 0..batch {
                 tasks.push(Task::new(s.swimmer, s.task, n, seeds[i / group], (i % group) as u64)?);
             }
@@ -486,7 +506,13 @@ impl TaskBatch {
     /// Resets system `index` from explicit initial conditions: `gaps` (N-1 floats) and/or
     /// `extended` (N pairs of bools); what is not given is drawn at random.
     #[pyo3(signature = (index, seed=None, gaps=None, extended=None))]
-    fn reset_one(&mut self, index: &Bound<'_, PyAny>, seed: Option<&Bound<'_, PyAny>>, gaps: Option<Vec<f64>>, extended: Option<Vec<[bool; 2]>>) -> PyResult<()> {
+    fn reset_one(
+        &mut self,
+        index: &Bound<'_, PyAny>,
+        seed: Option<&Bound<'_, PyAny>>,
+        gaps: Option<Vec<f64>>,
+        extended: Option<Vec<[bool; 2]>>,
+    ) -> PyResult<()> {
         let b = self.tasks.len();
         let index = count("index", index, 0, b as u64 - 1)? as usize;
         let seed = seed.map(|s| count("seed", s, 0, u64::MAX)).transpose()?;
@@ -571,10 +597,13 @@ impl TaskBatch {
     /// or far-away positions, a step count past max_steps) is a ValueError and changes nothing.
     fn set_state(&mut self, state: &Bound<'_, PyAny>) -> PyResult<()> {
         let (b, n) = (self.tasks.len(), self.n);
-        let state = state.cast::<PyDict>().map_err(|_| PyValueError::new_err(format!("state must be the dict get_state returned, got {}", shown(state))))?;
+        let state = state
+            .cast::<PyDict>()
+            .map_err(|_| PyValueError::new_err(format!("state must be the dict get_state returned, got {}", shown(state))))?;
         fn get<'py, T: for<'a> FromPyObject<'a, 'py>>(state: &Bound<'py, PyDict>, k: &str, dtype: &str) -> PyResult<T> {
             let v = state.get_item(k)?.ok_or_else(|| PyValueError::new_err(format!("state is missing {k:?}")))?;
-            v.extract().map_err(|_| PyValueError::new_err(format!("state[{k:?}] must be a numpy array of dtype {dtype}, got {}", shown(&v))))
+            v.extract()
+                .map_err(|_| PyValueError::new_err(format!("state[{k:?}] must be a numpy array of dtype {dtype}, got {}", shown(&v))))
         }
         let rear: PyReadonlyArray2<f64> = get(state, "rear", "float64")?;
         let disp: PyReadonlyArray2<f64> = get(state, "displacement", "float64")?;
@@ -601,8 +630,16 @@ impl TaskBatch {
                 )));
             }
         }
-        let (rear, disp, ext, steps, over, seed, stream, pos) =
-            (rear.as_array(), disp.as_array(), ext.as_array(), steps.as_array(), over.as_array(), seed.as_array(), stream.as_array(), pos.as_array());
+        let (rear, disp, ext, steps, over, seed, stream, pos) = (
+            rear.as_array(),
+            disp.as_array(),
+            ext.as_array(),
+            steps.as_array(),
+            over.as_array(),
+            seed.as_array(),
+            stream.as_array(),
+            pos.as_array(),
+        );
         // All or nothing: restore into copies, keep them only if every system restored.
         let mut restored = self.tasks.clone();
         for (i, t) in restored.iter_mut().enumerate() {
@@ -636,7 +673,10 @@ impl TaskBatch {
         match seeds.len() {
             1 => Ok(vec![seeds[0]; self.tasks.len() / self.group]),
             g if g * self.group == self.tasks.len() => Ok(seeds),
-            g => Err(PyValueError::new_err(format!("{g} seeds for {} seed groups: expected one, or one per group", self.tasks.len() / self.group))),
+            g => Err(PyValueError::new_err(format!(
+                "{g} seeds for {} seed groups: expected one, or one per group",
+                self.tasks.len() / self.group
+            ))),
         }
     }
 

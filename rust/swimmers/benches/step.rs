@@ -44,9 +44,8 @@ fn single(params: SwimmerParams, acts: &[i64]) -> f64 {
 /// Steps `b` tasks of `n` swimmers for `steps` steps through the batch helper with random
 /// actions; resets finished episodes. Returns system-steps per second.
 fn batched(b: usize, n: usize, steps: usize) -> f64 {
-    let mut tasks: Vec<Task> = (0..b)
-        .map(|i| Task::new(SwimmerParams::default(), TaskParams::default(), n, 7, i as u64).unwrap())
-        .collect();
+    let mut tasks: Vec<Task> =
+        (0..b).map(|i| Task::new(SwimmerParams::default(), TaskParams::default(), n, 7, i as u64).unwrap()).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let acts: Vec<i64> = (0..n * b * steps).map(|_| rng.random_range(0..3)).collect();
     let tabulated = tasks[0].chain().is_tabulated();

@@ -32,9 +32,7 @@ fn worst_error(params: SwimmerParams, reference: SwimmerParams, gaps: &[f64]) ->
             let a = [joint % 3, joint / 3];
             for &gap in gaps {
                 match (step(params, gap, &ext, a), step(reference, gap, &ext, a)) {
-                    (Some(d), Some(r)) => {
-                        worst = worst.max((d[0] - r[0]).abs()).max((d[1] - r[1]).abs())
-                    }
+                    (Some(d), Some(r)) => worst = worst.max((d[0] - r[0]).abs()).max((d[1] - r[1]).abs()),
                     _ => contacts += 1,
                 }
             }
@@ -64,7 +62,10 @@ fn main() {
     let (worst, contacts) = worst_error(params, reference, &probe);
     println!(
         "tabulated step map against {} substeps, {} gaps in [{:.1}, {:.0}]: max|error| {worst:.3e} ({contacts} contact steps)",
-        reference.substeps, probe.len(), probe[0], probe[probe.len() - 1]
+        reference.substeps,
+        probe.len(),
+        probe[0],
+        probe[probe.len() - 1]
     );
     let (worst, _) = worst_error(direct, reference, &probe);
     println!("direct RK4 at the default {} substeps on the same gaps: max|error| {worst:.3e}", direct.substeps);
@@ -77,7 +78,15 @@ fn main() {
 /// Worst error of `params` against `reference` over `count` random steps of chains of `n`:
 /// random arms and actions (not all idle), gaps uniform in `[gap_low, gap_high)`, by the
 /// smallest gap met (start or end of the step, from the reference) in `bins`.
-fn chain_errors(params: SwimmerParams, reference: SwimmerParams, n: usize, gap_low: f64, gap_high: f64, count: usize, bins: &[f64]) -> (Vec<f64>, Vec<usize>, f64) {
+fn chain_errors(
+    params: SwimmerParams,
+    reference: SwimmerParams,
+    n: usize,
+    gap_low: f64,
+    gap_high: f64,
+    count: usize,
+    bins: &[f64],
+) -> (Vec<f64>, Vec<usize>, f64) {
     let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
     let (mut worst, mut seen) = (vec![0.0f64; bins.len()], vec![0usize; bins.len()]);
     let mut seconds = 0.0;
@@ -121,7 +130,8 @@ fn chains() {
         for (name, p) in [("collocation", colloc), ("rk4 x 256", rk4)] {
             for (lo, hi, count) in [(2.0, 8.0, 1500), (5.0, 45.0, 1500)] {
                 let (worst, seen, secs) = chain_errors(p, reference, n, lo, hi, count, &bins);
-                let cells: String = worst.iter().zip(&seen).map(|(w, s)| if *s == 0 { format!("{:>9}", "-") } else { format!("{w:>9.1e}") }).collect();
+                let cells: String =
+                    worst.iter().zip(&seen).map(|(w, s)| if *s == 0 { format!("{:>9}", "-") } else { format!("{w:>9.1e}") }).collect();
                 println!("{n:>3} {name:>11} {:>14} {cells}   {:.1} us/step", format!("[{lo}, {hi})"), secs * 1e6);
             }
         }

@@ -79,11 +79,7 @@ impl Chain {
     /// A chain of `extended.len()` swimmers with the given gaps; swimmer 0's rear sphere at x = 0.
     ///
     /// `gaps` has `N - 1` entries and `extended` one `[arm 1, arm 2]` pair per swimmer.
-    pub fn new(
-        params: SwimmerParams,
-        gaps: &[f64],
-        extended: &[[bool; 2]],
-    ) -> Result<Self, SwimmerError> {
+    pub fn new(params: SwimmerParams, gaps: &[f64], extended: &[[bool; 2]]) -> Result<Self, SwimmerError> {
         params.validate()?;
         let n = extended.len();
         check_swimmer_count(n)?;
@@ -108,18 +104,10 @@ impl Chain {
     pub fn set_state(&mut self, gaps: &[f64], extended: &[[bool; 2]]) -> Result<(), SwimmerError> {
         let n = self.n_swimmers();
         if extended.len() != n {
-            return Err(SwimmerError::Length {
-                what: "extended",
-                got: extended.len(),
-                expected: n,
-            });
+            return Err(SwimmerError::Length { what: "extended", got: extended.len(), expected: n });
         }
         if gaps.len() != n - 1 {
-            return Err(SwimmerError::Length {
-                what: "gaps",
-                got: gaps.len(),
-                expected: n - 1,
-            });
+            return Err(SwimmerError::Length { what: "gaps", got: gaps.len(), expected: n - 1 });
         }
         let min = 2.0 * self.params.radius;
         for (index, &value) in gaps.iter().enumerate() {
@@ -127,11 +115,7 @@ impl Chain {
                 return Err(SwimmerError::NonFiniteGap { index, value });
             }
             if value < min {
-                return Err(SwimmerError::Overlap {
-                    what: "gap",
-                    distance: value,
-                    min,
-                });
+                return Err(SwimmerError::Overlap { what: "gap", distance: value, min });
             }
         }
         let mut x = 0.0;
@@ -153,18 +137,10 @@ impl Chain {
     }
 
     /// Restores a configuration saved with [`Chain::rear_positions`] and [`Chain::arms`].
-    pub fn set_positions(
-        &mut self,
-        rear: &[f64],
-        extended: &[[bool; 2]],
-    ) -> Result<(), SwimmerError> {
+    pub fn set_positions(&mut self, rear: &[f64], extended: &[[bool; 2]]) -> Result<(), SwimmerError> {
         let n = self.n_swimmers();
         if rear.len() != n {
-            return Err(SwimmerError::Length {
-                what: "rear positions",
-                got: rear.len(),
-                expected: n,
-            });
+            return Err(SwimmerError::Length { what: "rear positions", got: rear.len(), expected: n });
         }
         if extended.len() != n {
             return Err(SwimmerError::Length { what: "extended", got: extended.len(), expected: n });
@@ -172,8 +148,7 @@ impl Chain {
         let mut gaps = vec![0.0; n - 1];
         for k in 0..n - 1 {
             let [l1, l2] = extended[k];
-            gaps[k] =
-                rear[k + 1] - rear[k] - self.params.arm_length(l1) - self.params.arm_length(l2);
+            gaps[k] = rear[k + 1] - rear[k] - self.params.arm_length(l1) - self.params.arm_length(l2);
         }
         self.set_state(&gaps, extended)?;
         self.rear.copy_from_slice(rear);
@@ -231,18 +206,10 @@ impl Chain {
     pub fn step(&mut self, actions: &[i64], displacement: &mut [f64]) -> Result<(), SwimmerError> {
         let n = self.n_swimmers();
         if actions.len() != n {
-            return Err(SwimmerError::Length {
-                what: "actions",
-                got: actions.len(),
-                expected: n,
-            });
+            return Err(SwimmerError::Length { what: "actions", got: actions.len(), expected: n });
         }
         if displacement.len() != n {
-            return Err(SwimmerError::Length {
-                what: "displacement",
-                got: displacement.len(),
-                expected: n,
-            });
+            return Err(SwimmerError::Length { what: "displacement", got: displacement.len(), expected: n });
         }
         for (k, &a) in actions.iter().enumerate() {
             check_action(k, a)?;
@@ -306,11 +273,7 @@ impl Chain {
     pub fn evaluate(&mut self, rates: &[f64]) -> Result<Evaluation, SwimmerError> {
         let n = self.n_swimmers();
         if rates.len() != 2 * n {
-            return Err(SwimmerError::Length {
-                what: "rates",
-                got: rates.len(),
-                expected: 2 * n,
-            });
+            return Err(SwimmerError::Length { what: "rates", got: rates.len(), expected: 2 * n });
         }
         // In radius units (lengths / R, rates / R per unit time), then back: positions and
         // velocities scale with R, forces and tensions with mu R^2.

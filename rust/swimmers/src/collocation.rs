@@ -366,8 +366,9 @@ impl<'a, const N: usize, const NA: usize> Stepper<'a, N, NA> {
         let p = self.p;
         let min = 2.0 * p.radius;
         let (x, offset) = (&self.x, &self.offset);
-        let spheres: [[Stages; 3]; N] =
-            std::array::from_fn(|k| [x[k], std::array::from_fn(|i| x[k][i] + offset[k][0][i]), std::array::from_fn(|i| x[k][i] + offset[k][1][i])]);
+        let spheres: [[Stages; 3]; N] = std::array::from_fn(|k| {
+            [x[k], std::array::from_fn(|i| x[k][i] + offset[k][0][i]), std::array::from_fn(|i| x[k][i] + offset[k][1][i])]
+        });
         for k in 1..N {
             let mut touching = false;
             for i in 0..STAGES {

@@ -36,10 +36,7 @@ pub(crate) struct Workspace {
 
 impl Workspace {
     pub(crate) fn new(n: usize) -> Result<Self, SwimmerError> {
-        Ok(Self {
-            eval: EvalBuffers::new(n)?,
-            rk: RkBuffers::new(n)?,
-        })
+        Ok(Self { eval: EvalBuffers::new(n)?, rk: RkBuffers::new(n)? })
     }
 
     /// Bytes a workspace of `n` swimmers holds (what a batch of chains will ask for).
@@ -75,9 +72,7 @@ impl Workspace {
 /// `rear` only if it succeeded; contact (a gap below 2 at a stage point or at the end) is
 /// refused.
 pub(crate) fn step(p: &SwimmerParams, ws: &mut Workspace, rear: &mut [f64]) -> Result<(), Refusal> {
-    if p.integrator == Integrator::Collocation
-        && collocation::step(p, rear, &ws.eval.len0, &ws.eval.rate) == CollocationStep::Done
-    {
+    if p.integrator == Integrator::Collocation && collocation::step(p, rear, &ws.eval.len0, &ws.eval.rate) == CollocationStep::Done {
         return Ok(());
     }
     rk4(p, ws, rear)
@@ -130,13 +125,7 @@ fn rk4(p: &SwimmerParams, ws: &mut Workspace, rear: &mut [f64]) -> Result<(), Re
 /// Velocity of every swimmer's rear sphere at time `t` of the step, for rear-sphere
 /// positions `rear` and the arm lengths `len0 + t * rate` of the buffers. Leaves the sphere
 /// positions, mobility matrix and tensions of this evaluation in the buffers.
-pub(crate) fn rear_velocity(
-    p: &SwimmerParams,
-    e: &mut EvalBuffers,
-    rear: &[f64],
-    t: f64,
-    out: &mut [f64],
-) -> Result<(), Refusal> {
+pub(crate) fn rear_velocity(p: &SwimmerParams, e: &mut EvalBuffers, rear: &[f64], t: f64, out: &mut [f64]) -> Result<(), Refusal> {
     let n = rear.len();
     let ns = 3 * n;
     let na = 2 * n;

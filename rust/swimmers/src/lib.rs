@@ -7,6 +7,10 @@
 //! glam; the tests use it to check the fast colinear path. No Python here: the binding crate
 //! wraps this one.
 #![warn(missing_docs)]
+// `!(a >= b)` is true when either is NaN: the checks of this crate refuse NaN with it.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+// Numeric loops index several arrays by the same swimmer, arm or stage.
+#![allow(clippy::needless_range_loop)]
 
 pub mod batch;
 mod chain;
@@ -21,11 +25,9 @@ pub mod settings;
 mod table;
 mod task;
 
-pub use collocation::MAX_COLLOCATED_SWIMMERS;
 pub use chain::{chain_bytes, check_action, Chain, Evaluation, IDLE, TOGGLE_ARM_1, TOGGLE_ARM_2};
+pub use collocation::MAX_COLLOCATED_SWIMMERS;
 pub use error::SwimmerError;
 pub use params::{Integrator, Mobility, SwimmerParams, MAX_SUBSTEPS, MAX_SWIMMERS, RADIUS_RANGE};
 pub use table::{Lookup, StepTable};
-pub use task::{
-    state_dim, FieldKind, ObsField, Outcome, Sensing, Task, TaskParams, TaskSnapshot, MAX_GAP_RADII, MAX_POSITION_RADII,
-};
+pub use task::{state_dim, FieldKind, ObsField, Outcome, Sensing, Task, TaskParams, TaskSnapshot, MAX_GAP_RADII, MAX_POSITION_RADII};

@@ -76,10 +76,7 @@ fn cholesky_solve(m: &mut [f64], b: &mut [f64], n: usize) -> Result<(), SwimmerE
 /// fails (a process under a memory limit gets an error, not an abort).
 pub(crate) fn try_vec<T: Clone>(len: usize, value: T, what: &'static str) -> Result<Vec<T>, SwimmerError> {
     let mut v = Vec::new();
-    v.try_reserve_exact(len).map_err(|_| SwimmerError::OutOfMemory {
-        what,
-        bytes: len as u128 * std::mem::size_of::<T>() as u128,
-    })?;
+    v.try_reserve_exact(len).map_err(|_| SwimmerError::OutOfMemory { what, bytes: len as u128 * std::mem::size_of::<T>() as u128 })?;
     v.resize(len, value);
     Ok(v)
 }

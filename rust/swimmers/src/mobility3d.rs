@@ -45,18 +45,10 @@ pub fn assemble(p: &SwimmerParams, positions: &[DVec3]) -> Vec<DMat3> {
 /// `positions` holds 3 spheres per swimmer (rear, middle, front); arm `2k + j` joins spheres
 /// `3k + j` and `3k + j + 1` and changes length at `rates[2k + j]`. Each arm carries a tension
 /// along its own direction, so each swimmer is force-free by construction.
-pub fn solve_swimmers(
-    p: &SwimmerParams,
-    positions: &[DVec3],
-    rates: &[f64],
-) -> Result<(Vec<DVec3>, Vec<f64>), SwimmerError> {
+pub fn solve_swimmers(p: &SwimmerParams, positions: &[DVec3], rates: &[f64]) -> Result<(Vec<DVec3>, Vec<f64>), SwimmerError> {
     let na = rates.len();
     if positions.len() * 2 != na * 3 {
-        return Err(SwimmerError::Length {
-            what: "rates",
-            got: na,
-            expected: positions.len() * 2 / 3,
-        });
+        return Err(SwimmerError::Length { what: "rates", got: na, expected: positions.len() * 2 / 3 });
     }
     let ns = positions.len();
     let h = assemble(p, positions);
@@ -82,8 +74,6 @@ pub fn solve_swimmers(
         force[s] += dir[a] * tension[a];
         force[s + 1] -= dir[a] * tension[a];
     }
-    let velocity = (0..ns)
-        .map(|i| (0..ns).map(|j| h[i * ns + j] * force[j]).sum())
-        .collect();
+    let velocity = (0..ns).map(|i| (0..ns).map(|j| h[i * ns + j] * force[j]).sum()).collect();
     Ok((velocity, tension))
 }

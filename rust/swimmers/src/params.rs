@@ -141,17 +141,10 @@ impl SwimmerParams {
             return Err(SwimmerError::OutOfRange { name: "radius", value: self.radius, low: lo, high: hi });
         }
         if self.arm_contracted >= self.arm_extended {
-            return Err(SwimmerError::ContractedNotShorter {
-                contracted: self.arm_contracted,
-                extended: self.arm_extended,
-            });
+            return Err(SwimmerError::ContractedNotShorter { contracted: self.arm_contracted, extended: self.arm_extended });
         }
         if self.arm_contracted < 2.0 * self.radius {
-            return Err(SwimmerError::Overlap {
-                what: "arm_contracted",
-                distance: self.arm_contracted,
-                min: 2.0 * self.radius,
-            });
+            return Err(SwimmerError::Overlap { what: "arm_contracted", distance: self.arm_contracted, min: 2.0 * self.radius });
         }
         // Lengths span a sane range of radii: the step table's pieces scale as 1 / radius (its
         // build time and memory with them), and past 1e3 radii the point-force model of

@@ -87,7 +87,10 @@ macro_rules! number {
             task: $task,
             get: |s| Value::Number(s.$owner.$field),
             set: |s, v| match v {
-                Value::Number(x) => Ok(s.$owner.$field = x),
+                Value::Number(x) => {
+                    s.$owner.$field = x;
+                    Ok(())
+                }
                 other => wrong(stringify!($field), "a number", other),
             },
         }
@@ -102,7 +105,7 @@ macro_rules! flag {
             task: $task,
             get: |s| Value::Flag(s.$($path).+),
             set: |s, v| match v {
-                Value::Flag(x) => Ok(s.$($path).+ = x),
+                Value::Flag(x) => { s.$($path).+ = x; Ok(()) },
                 other => wrong($name, "True or False", other),
             },
         }
@@ -121,7 +124,10 @@ pub static SETTINGS: &[Setting] = &[
         task: false,
         get: |s| Value::Name(s.swimmer.mobility.name().to_string()),
         set: |s, v| match v {
-            Value::Name(x) => Ok(s.swimmer.mobility = Mobility::from_name(&x)?),
+            Value::Name(x) => {
+                s.swimmer.mobility = Mobility::from_name(&x)?;
+                Ok(())
+            }
             other => wrong("mobility", "a string", other),
         },
     },
@@ -131,7 +137,10 @@ pub static SETTINGS: &[Setting] = &[
         task: false,
         get: |s| Value::Name(s.swimmer.integrator.name().to_string()),
         set: |s, v| match v {
-            Value::Name(x) => Ok(s.swimmer.integrator = Integrator::from_name(&x)?),
+            Value::Name(x) => {
+                s.swimmer.integrator = Integrator::from_name(&x)?;
+                Ok(())
+            }
             other => wrong("integrator", "a string", other),
         },
     },
@@ -141,7 +150,10 @@ pub static SETTINGS: &[Setting] = &[
         task: false,
         get: |s| Value::Count(s.swimmer.substeps as u64),
         set: |s, v| match v {
-            Value::Count(x) => Ok(s.swimmer.substeps = usize::try_from(x).unwrap_or(usize::MAX)),
+            Value::Count(x) => {
+                s.swimmer.substeps = usize::try_from(x).unwrap_or(usize::MAX);
+                Ok(())
+            }
             other => wrong("substeps", "a non-negative integer", other),
         },
     },
@@ -157,7 +169,10 @@ pub static SETTINGS: &[Setting] = &[
         task: true,
         get: |s| Value::Count(s.task.max_steps),
         set: |s, v| match v {
-            Value::Count(x) => Ok(s.task.max_steps = x),
+            Value::Count(x) => {
+                s.task.max_steps = x;
+                Ok(())
+            }
             other => wrong("max_steps", "a non-negative integer", other),
         },
     },

@@ -80,17 +80,15 @@ impl StepTable {
     /// threshold search went wrong) is an error, not a table with a hole.
     pub fn build(params: &SwimmerParams) -> Result<Self, SwimmerError> {
         debug_assert_eq!(params.radius, 1.0, "the table is built in radius units");
-        let series = (0..16 * 8)
-            .into_par_iter()
-            .map(|i| build_series(params, i / 8, i % 8 + 1))
-            .collect::<Result<Vec<_>, _>>()?;
+        let series = (0..16 * 8).into_par_iter().map(|i| build_series(params, i / 8, i % 8 + 1)).collect::<Result<Vec<_>, _>>()?;
         Ok(Self { series })
     }
 
     /// The shared table for `params` (in radius units), built on first use and kept for the
     /// process.
     pub fn shared(params: &SwimmerParams) -> Result<Arc<StepTable>, SwimmerError> {
-        static CACHE: OnceLock<Mutex<Vec<(SwimmerParams, Arc<StepTable>)>>> = OnceLock::new();
+        type Cache = Mutex<Vec<(SwimmerParams, Arc<StepTable>)>>;
+        static CACHE: OnceLock<Cache> = OnceLock::new();
         let cache = CACHE.get_or_init(|| Mutex::new(Vec::new()));
         let mut guard = cache.lock().unwrap_or_else(|e| e.into_inner());
         if let Some((_, t)) = guard.iter().find(|(p, _)| p == params) {
@@ -115,11 +113,7 @@ impl StepTable {
         let last = s.coef.len() / NODES - 1;
         let piece = ((u / PIECE_WIDTH) as usize).min(last);
         let lo = piece as f64 * PIECE_WIDTH;
-        let hi = if piece == last {
-            s.u_max
-        } else {
-            lo + PIECE_WIDTH
-        };
+        let hi = if piece == last { s.u_max } else { lo + PIECE_WIDTH };
         let t = (2.0 * (u - lo) / (hi - lo) - 1.0).clamp(-1.0, 1.0);
         Lookup::Step(clenshaw(&s.coef[piece * NODES..(piece + 1) * NODES], t))
     }
@@ -142,10 +136,7 @@ fn clenshaw(c: &[[f64; 2]], t: f64) -> [f64; 2] {
 
 /// Arm states of a pair from its configuration bits.
 pub(crate) fn config_arms(config: usize) -> [[bool; 2]; 2] {
-    [
-        [config & 1 != 0, config & 2 != 0],
-        [config & 4 != 0, config & 8 != 0],
-    ]
+    [[config & 1 != 0, config & 2 != 0], [config & 4 != 0, config & 8 != 0]]
 }
 
 /// Direct rear-sphere displacements of one step from gap `gap`, `None` on contact.
@@ -195,11 +186,7 @@ fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Result<S
     let mut coef = vec![[0.0; 2]; pieces * NODES];
     for piece in 0..pieces {
         let lo = piece as f64 * PIECE_WIDTH;
-        let hi = if piece + 1 == pieces {
-            u_max
-        } else {
-            lo + PIECE_WIDTH
-        };
+        let hi = if piece + 1 == pieces { u_max } else { lo + PIECE_WIDTH };
         let values: Vec<[f64; 2]> = (0..NODES)
             .map(|k| {
                 let theta = std::f64::consts::PI * (k as f64 + 0.5) / NODES as f64;
@@ -218,10 +205,5 @@ fn build_series(params: &SwimmerParams, config: usize, joint: usize) -> Result<S
             coef[piece * NODES + j] = [c[0] * scale, c[1] * scale];
         }
     }
-    Ok(Series {
-        d_contact,
-        d_min,
-        u_max,
-        coef,
-    })
+    Ok(Series { d_contact, d_min, u_max, coef })
 }

@@ -268,13 +268,7 @@ pub struct Task {
 impl Task {
     /// A task of `n` swimmers whose random resets draw from ChaCha8 seeded with `seed` on
     /// stream `stream` (systems of a batch use their index). Starts from a random reset.
-    pub fn new(
-        swimmer: SwimmerParams,
-        params: TaskParams,
-        n: usize,
-        seed: u64,
-        stream: u64,
-    ) -> Result<Self, SwimmerError> {
+    pub fn new(swimmer: SwimmerParams, params: TaskParams, n: usize, seed: u64, stream: u64) -> Result<Self, SwimmerError> {
         swimmer.validate()?;
         params.validate_with(&swimmer)?;
         check_swimmer_count(n)?;
@@ -299,12 +293,7 @@ impl Task {
     /// Starts a new episode. `seed` re-seeds the generator (else it continues). Gaps and arm
     /// states not given are drawn: arms extended with probability 1/2 each (swimmer 0 arm 1,
     /// arm 2, swimmer 1 ...), then gaps uniform in the reset range, in that order.
-    pub fn reset(
-        &mut self,
-        seed: Option<u64>,
-        gaps: Option<&[f64]>,
-        extended: Option<&[[bool; 2]]>,
-    ) -> Result<(), SwimmerError> {
+    pub fn reset(&mut self, seed: Option<u64>, gaps: Option<&[f64]>, extended: Option<&[[bool; 2]]>) -> Result<(), SwimmerError> {
         let n = self.chain.n_swimmers();
         if let Some(g) = gaps {
             self.check_gaps(g)?;
@@ -352,12 +341,7 @@ impl Task {
                 return Err(SwimmerError::Overlap { what: "gap", distance: value, min });
             }
             if !(value > self.params.d_lower && value < self.params.d_upper) {
-                return Err(SwimmerError::GapOutOfRange {
-                    index,
-                    value,
-                    low: self.params.d_lower,
-                    high: self.params.d_upper,
-                });
+                return Err(SwimmerError::GapOutOfRange { index, value, low: self.params.d_lower, high: self.params.d_upper });
             }
         }
         Ok(())
@@ -491,7 +475,14 @@ impl Task {
     }
 
     /// Puts back what [`Task::save_motion`] saved of this task.
-    pub fn restore_motion(&mut self, rear: &[f64], extended: &[[bool; 2]], displacement: &[f64], steps: u64, over: bool) -> Result<(), SwimmerError> {
+    pub fn restore_motion(
+        &mut self,
+        rear: &[f64],
+        extended: &[[bool; 2]],
+        displacement: &[f64],
+        steps: u64,
+        over: bool,
+    ) -> Result<(), SwimmerError> {
         self.chain.set_positions(rear, extended)?;
         self.displacement.copy_from_slice(displacement);
         self.steps = steps;

@@ -51,7 +51,7 @@ fn compare_with_fine(n: usize, steps: usize, seed: u64) -> (f64, usize) {
         } else {
             // Keep both on exactly the same state, so each step is compared on its own.
             let arms: Vec<[bool; 2]> = (0..n).map(|k| b.arms(k)).collect();
-            a.set_positions(&b.rear_positions().to_vec(), &arms).unwrap();
+            a.set_positions(b.rear_positions(), &arms).unwrap();
         }
     }
     (worst, near)
@@ -91,7 +91,7 @@ fn chains_longer_than_collocation_serves_step_with_rk4_and_the_longest_are_refus
     b.step(&acts, &mut db).unwrap();
     assert_eq!(da, db);
     assert!(da.iter().any(|d| d.abs() > 1e-3));
-    let e = Chain::new(direct(), &vec![9.0; swimmers::MAX_SWIMMERS], &vec![[true, true]; swimmers::MAX_SWIMMERS + 1]).unwrap_err();
+    let e = Chain::new(direct(), &vec![9.0; swimmers::MAX_SWIMMERS], &[[true, true]; swimmers::MAX_SWIMMERS + 1]).unwrap_err();
     assert!(matches!(e, SwimmerError::CountOutOfRange { name: "n_swimmers", value: 65, high: 64, .. }), "{e}");
 }
 

@@ -7,14 +7,8 @@ use swimmers::{Chain, Outcome, SwimmerError, SwimmerParams, Task, TaskParams, Ta
 fn bad_parameters_are_typed_errors_naming_the_value() {
     let bad = |p: SwimmerParams| Chain::new(p, &[10.0], &[[true, true]; 2]).unwrap_err();
     let d = SwimmerParams::default();
-    assert_eq!(
-        bad(SwimmerParams { radius: -1.0, ..d }),
-        SwimmerError::NonPositive { name: "radius", value: -1.0 }
-    );
-    assert_eq!(
-        bad(SwimmerParams { arm_extended: 0.0, ..d }),
-        SwimmerError::NonPositive { name: "arm_extended", value: 0.0 }
-    );
+    assert_eq!(bad(SwimmerParams { radius: -1.0, ..d }), SwimmerError::NonPositive { name: "radius", value: -1.0 });
+    assert_eq!(bad(SwimmerParams { arm_extended: 0.0, ..d }), SwimmerError::NonPositive { name: "arm_extended", value: 0.0 });
     assert!(matches!(
         bad(SwimmerParams { arm_contracted: 10.0, ..d }),
         SwimmerError::ContractedNotShorter { contracted, extended } if contracted == 10.0 && extended == 10.0

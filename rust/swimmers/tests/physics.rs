@@ -1,6 +1,9 @@
 //! The physical facts the core must obey, checked on it: symmetries, the scallop theorem, the
 //! small-amplitude limit, convergence of the integrators, agreement with the 3-D mobility.
 
+// Numeric checks index several arrays by the same sphere or arm.
+#![allow(clippy::needless_range_loop)]
+
 use glam::{DMat3, DVec3};
 use swimmers::mobility3d::solve_swimmers;
 use swimmers::{Chain, Integrator, Mobility, SwimmerError, SwimmerParams};
@@ -63,12 +66,12 @@ fn scallop_theorem_reciprocal_strokes_return_to_start() {
 #[test]
 fn ng_stroke_moves_forward_with_mirror_time_reversal_symmetry() {
     for params in [direct(), rk4()] {
-    let mut c = lone(params);
-    let d: Vec<f64> = run(&mut c, &[&[1], &[2], &[1], &[2]]).iter().map(|v| v[0]).collect();
-    assert!(d.iter().sum::<f64>() > 0.0, "N-G stroke swims towards +x: {d:?}");
-    assert!((d[0] - d[3]).abs() < STEP_TOL, "step 1 {} vs step 4 {}", d[0], d[3]);
-    assert!((d[1] - d[2]).abs() < STEP_TOL, "step 2 {} vs step 3 {}", d[1], d[2]);
-    assert!((d[0] - d[1]).abs() > 1e-3, "the symmetry is not trivial");
+        let mut c = lone(params);
+        let d: Vec<f64> = run(&mut c, &[&[1], &[2], &[1], &[2]]).iter().map(|v| v[0]).collect();
+        assert!(d.iter().sum::<f64>() > 0.0, "N-G stroke swims towards +x: {d:?}");
+        assert!((d[0] - d[3]).abs() < STEP_TOL, "step 1 {} vs step 4 {}", d[0], d[3]);
+        assert!((d[1] - d[2]).abs() < STEP_TOL, "step 2 {} vs step 3 {}", d[1], d[2]);
+        assert!((d[0] - d[1]).abs() > 1e-3, "the symmetry is not trivial");
     }
 }
 
