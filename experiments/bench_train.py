@@ -122,7 +122,7 @@ def collection_step_us(mode: str, n_envs: int, repeats: int) -> float:
     from marl.torchrl_env import SwimmerEnv
     from marl.train_config import parse_args, swimmer_config
 
-    cfg = parse_args(["--preset", "paper", "--mode", mode, "--n-envs", str(n_envs)])[0]
+    cfg = parse_args(["--preset", "paper", "--mode", mode, "--n-envs", str(n_envs)]).configs[0]
     sc = swimmer_config(cfg)
     algorithm = algorithms.make(cfg, sc)
     env = SwimmerEnv(batch_size=n_envs, seed=0, joint_action=algorithm.joint_action,
@@ -149,7 +149,7 @@ def evaluation_s(mode: str) -> float:
     from marl.evaluate import evaluate_policy
     from marl.train_config import parse_args, swimmer_config
 
-    cfg = parse_args(["--mode", mode])[0]
+    cfg = parse_args(["--mode", mode]).configs[0]
     algorithm = algorithms.make(cfg, swimmer_config(cfg))
     actor, _ = algorithm.networks()
     t0 = time.perf_counter()

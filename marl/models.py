@@ -225,22 +225,26 @@ class _AgentLayers:
     TorchRL runs it under torch.vmap, which costs two thirds of a one-env ctde step."""
 
     def __init__(self, net: MultiAgentMLP, layers: list[nn.Module]):
-        self.n, self.shared = net.n_agents, net.share_params
+        self.net, self.n, self.shared = net, net.n_agents, net.share_params
         names = {id(m): name for name, m in torchrl_private.agent_network(net).named_modules()}
-        params = torchrl_private.agent_parameters(net)
-        self.layers = []  # (weight, bias) of a Linear layer, None for a Tanh
-        for m in layers:
-            key = tuple(names[id(m)].split("."))
-            self.layers.append((params[(*key, "weight")], params[(*key, "bias")]) if isinstance(m, nn.Linear) else None)
+        # The keys of each Linear layer's weight and bias, None for a Tanh. The parameters are
+        # read at each call: a replicated run swaps each replica's in (`tensordict.to_module`).
+        self.keys = [tuple(names[id(m)].split(".")) if isinstance(m, nn.Linear) else None for m in layers]
+
+    @property
+    def layers(self) -> list:
+        params = torchrl_private.agent_parameters(self.net)
+        return [None if k is None else (params[(*k, "weight")], params[(*k, "bias")]) for k in self.keys]
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-2]
+        layers = self.layers
         if self.shared:
-            for layer in self.layers:
+            for layer in layers:
                 x = torch.tanh(x) if layer is None else F.linear(x, *layer)
             return x
         x = x.reshape(-1, self.n, x.shape[-1]).transpose(0, 1)  # (N, batch, in)
-        for layer in self.layers:
+        for layer in layers:
             if layer is None:
                 x = torch.tanh(x)
             else:

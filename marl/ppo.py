@@ -38,17 +38,18 @@ def loss_settings(cfg: TrainConfig) -> dict:
 def make_estimator(loss, cfg: TrainConfig):
     """The loss's GAE (advantages with gae_lambda) and, when value_lambda differs, a second
     TorchRL GAE on the same keys whose value targets replace the first's. Returns a function
-    that writes advantages and value targets into a batch (call it under no_grad).
+    that writes advantages and value targets into a batch that already holds the critic's
+    values of its steps and of their next states (`marl.replicas.Replicas.values`; call it
+    under no_grad).
 
     Both are TorchRL's vectorized GAE (a filter over each trajectory), not its default here,
     a Python loop over the batch's steps: 16,384 of them in a one-env update (Table 1)."""
     if cfg.value_lambda != cfg.gae_lambda:
-        # Called second: the critic's values are already in the batch (skip_existing).
         loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.value_lambda, skip_existing=True, vectorized=True)
         targets = loss.value_estimator
     else:
         targets = None
-    loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda, vectorized=True)
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.gae_lambda, skip_existing=True, vectorized=True)
     advantages = loss.value_estimator
     key = loss.tensor_keys.advantage
 
@@ -96,43 +97,29 @@ def load_optimizer_state(optim: torch.optim.Adam, state: dict, compile: bool) ->
         group.update(_adam_flags(compile))
 
 
-def make_update(optim: torch.optim.Optimizer, max_grad_norm: float, compile: bool):
-    """The update after a backward pass: global gradient-norm clipping and the optimizer's
-    step, fused into one kernel by torch.compile when `compile`."""
-    params = [p for g in optim.param_groups for p in g["params"]]
+def make_gradient_step(replicas, optim: torch.optim.Optimizer, max_grad_norm: float, compile: bool):
+    """One PPO gradient step of every replica (`marl.replicas.Replicas`) on its minibatch
+    (a TensorDict (K, M)): the loss's terms summed, backward, each replica's gradients clipped
+    to a global norm of `max_grad_norm`, Adam. Returns each replica's loss terms (K,),
+    detached. With `compile`, two functions go through torch.compile: the losses (their
+    forward and, through AOTAutograd, their backward) and the update (clipping and Adam,
+    fused). ``backward()`` and ``zero_grad`` stay outside, where Dynamo would otherwise split
+    the step into more graphs, each with guards to check at every call."""
+    losses = replicas.losses
 
     def update():
-        torch.nn.utils.clip_grad_norm_(params, max_grad_norm, foreach=True)
+        replicas.clip_gradients(max_norm=max_grad_norm)
         optim.step()
 
-    return torch.compile(update) if compile else update
-
-
-def make_gradient_step(loss, optim: torch.optim.Optimizer, max_grad_norm: float, compile: bool):
-    """One PPO gradient step on a minibatch: the loss's terms summed, backward, global
-    gradient-norm clipping, Adam. Returns the loss's outputs (detached). With `compile`, two
-    functions go through torch.compile: the loss (its forward and, through AOTAutograd, its
-    backward) and the update (clipping and Adam, fused). ``backward()`` and ``zero_grad``
-    stay outside, where Dynamo would otherwise split the step into more graphs, each with
-    guards to check at every call."""
-
-    def losses(mb):
-        out = loss(mb)
-        total = out["loss_objective"] + out["loss_critic"]
-        if "loss_entropy" in out.keys():
-            total = total + out["loss_entropy"]
-        return total, out.detach()
-
     if compile:
-        losses = torch.compile(losses)
-    update = make_update(optim, max_grad_norm, compile)
+        losses, update = torch.compile(losses), torch.compile(update)
 
-    def gradient_step(mb):
+    def gradient_step(minibatches):
         optim.zero_grad(set_to_none=True)
-        total, out = losses(mb)
+        total, terms = losses(minibatches)
         total.backward()
         update()
-        return out
+        return terms
 
     return gradient_step
 

@@ -101,7 +101,7 @@ def parse_study_args(argv: list[str] | None):
                 point = ["--mode", mode, "--n-swimmers", str(n), "--seed", str(seed)]
                 from marl.train_config import parse_args
 
-                cfg, _, _, _ = parse_args([*train_flags, *point])  # every flag checked here, errors first
+                cfg = parse_args([*train_flags, *point]).configs[0]  # every flag checked here, errors first
                 grid.append((f"{mode}-n{n}-s{seed}", cfg, [*train_flags, *point]))
     return args, train_flags, grid
 

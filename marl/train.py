@@ -32,20 +32,36 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from marl.io import atomic_write_text, remove_stale_temps
 from marl.run_folder import RunLock, RunFolderBusy
 from marl.train_config import RESUMABLE, TrainConfig, parse_args, swimmer_config
 
 
 def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> dict:
-    """Runs (or continues) one training run in `run_dir`; returns the last metrics row and the
-    best evaluation so far (``best_ratio_to_single`` and ``best_frames``). Holds the folder's
-    lock while it writes (`RunFolderBusy` if another process holds it)."""
-    with RunLock(run_dir):
-        return _train(cfg, Path(run_dir), resume, progress)
+    """Runs (or continues) one training run in `run_dir`: `train_replicas` of one seed."""
+    return train_replicas([cfg], [run_dir], resume, progress)[0]
 
 
-def _train(cfg: TrainConfig, run_dir: Path, resume: bool, progress: bool) -> dict:
+def train_replicas(configs: list[TrainConfig], run_dirs: list[Path], resume: bool = False, progress: bool = True) -> list[dict]:
+    """Runs (or continues) the runs of `configs` (the same settings but the seed) as replicas
+    in one process, one run folder each (`marl.replicas`); returns each run's last metrics row
+    and its best evaluation so far (``best_ratio_to_single``, ``best_frames``). Holds each
+    folder's lock while it writes (`RunFolderBusy` if another process holds one)."""
+    locks = []
+    try:
+        for run_dir in run_dirs:
+            locks.append(RunLock(run_dir).acquire())
+        return _train(configs, [Path(d) for d in run_dirs], resume, progress)
+    finally:
+        for lock in locks:
+            lock.release()
+
+
+def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progress: bool) -> list[dict]:
+    cfg = configs[0]  # the settings the replicas share
+    K = len(configs)
     # Before the kernel's pool starts (the first env builds the step table on it).
     os.environ.setdefault("RAYON_NUM_THREADS", str(cfg.threads))
     import torch
@@ -56,182 +72,210 @@ def _train(cfg: TrainConfig, run_dir: Path, resume: bool, progress: bool) -> dic
 
     from marl import algorithms
     from marl.evaluate import evaluate_policy
-    from marl.ppo import EpisodeTracker, load_optimizer_state, make_estimator, make_gradient_step, make_optimizer, make_schedule
-    from marl.run_folder import load_checkpoint, load_module_state, module_state, record_provenance, save_checkpoint, write_csv
+    from marl.models import value_norm_of
+    from marl.ppo import EpisodeTracker, make_estimator, make_gradient_step, make_optimizer, make_schedule
+    from marl.replicas import Replicas, replica_policy
+    from marl.run_folder import load_checkpoint, record_provenance, save_checkpoint, write_csv
     from marl.shaping import PotentialShaping
     from marl.torchrl_env import SwimmerEnv, stack_observations
 
     _quiet_profiler_notes()
-    remove_stale_temps(run_dir)  # left by a run killed (kill -9) during a write; the lock says none is writing
+    for run_dir in run_dirs:
+        remove_stale_temps(run_dir)  # left by a run killed (kill -9) during a write; the lock says none is writing
     torch.set_num_threads(cfg.threads)
     device = torch.device(cfg.device)
     sc = swimmer_config(cfg)
-    algorithm = algorithms.make(cfg, sc)
-    torch.manual_seed(cfg.seed)
+    algos = [algorithms.make(c, sc) for c in configs]
+    E = cfg.n_envs
     env_kwargs = {**dataclasses.asdict(sc), "max_steps": cfg.train_episode_steps}
-    base_env = SwimmerEnv(batch_size=cfg.n_envs, seed=cfg.seed, joint_action=algorithm.joint_action, **env_kwargs)
+    # Replica r steps systems r*E .. (r+1)*E - 1, drawing its resets from its own seed.
+    base_env = SwimmerEnv(batch_size=K * E, seed=[c.seed for c in configs], joint_action=algos[0].joint_action, **env_kwargs)
     env = base_env
     if cfg.shaping_coef:
         env = TransformedEnv(env, PotentialShaping(cfg.shaping_coef, cfg.gamma, cfg.n_swimmers))
     if cfg.reward_scale != 1.0:
         env = TransformedEnv(env, RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
     env = stack_observations(env, cfg.obs_frames)
-    actor, critic = algorithm.networks()
+    replicas = Replicas(algos, device)
     if cfg.init_actor and not resume:
-        load_module_state(actor, initial_actor(cfg))
-    actor, critic = actor.to(device), critic.to(device)
-    loss = algorithm.loss(actor, critic).to(device)
+        start = initial_actor(cfg)
+        for r in range(K):
+            replicas.load_module_states(r, start, None)
+    loss = replicas.base
     estimate = make_estimator(loss, cfg)
-    from marl.models import value_norm_of
-
-    value_norm = value_norm_of(critic)
-    params = list(loss.parameters())
+    value_norm = value_norm_of(replicas.critic)
     # The loss reads these from a minibatch once advantages are in (no "next" entries).
     ks = loss.tensor_keys
     minibatch_keys = [k for k in loss.in_keys if not (isinstance(k, tuple) and k[0] == "next")]
     minibatch_keys += [ks.advantage, ks.value_target, ks.value]
-    optim = make_optimizer(params, cfg.learning_rate, cfg.compile)
-    gradient_step = make_gradient_step(loss, optim, cfg.max_grad_norm, cfg.compile)
-    tracker = EpisodeTracker(cfg.n_envs, cfg.reward_scale)
-    metrics, evals = [], []
-    frames, updates, best, elapsed = 0, 0, -math.inf, 0.0
-    ck = None
+    optim = make_optimizer(replicas.trainable, cfg.learning_rate, cfg.compile)
+    gradient_step = make_gradient_step(replicas, optim, cfg.max_grad_norm, cfg.compile)
+    trackers = [EpisodeTracker(E, cfg.reward_scale) for _ in range(K)]
+    metrics, evals = [[] for _ in range(K)], [[] for _ in range(K)]
+    frames, updates, elapsed = 0, 0, 0.0
+    best = [-math.inf] * K
+    cks = None
     if resume:
-        ck = load_checkpoint(run_dir / "last.pt", map_location=device)
-        load_module_state(actor, ck["actor"])
-        load_module_state(critic, ck["critic"])
-        load_optimizer_state(optim, ck["optim"], cfg.compile)
-        tracker.load_state_dict(ck["tracker"])
-        frames, updates, best, elapsed = ck["frames"], ck["updates"], ck["best"], ck["elapsed"]
-        metrics, evals = ck["metrics"], ck["evals"]
-        base_env.restore_on_next_reset(ck["env"])
+        cks = [load_checkpoint(d / "last.pt", map_location=device) for d in run_dirs]
+        at = {(ck["frames"], ck["updates"]) for ck in cks}
+        if len(at) > 1:
+            raise ValueError(f"the runs stand at different steps ({sorted(at)}): resume them separately")
+        for r, ck in enumerate(cks):
+            replicas.load_module_states(r, ck["actor"], ck["critic"])
+            trackers[r].load_state_dict(ck["tracker"])
+            metrics[r], evals[r], best[r] = ck["metrics"], ck["evals"], ck["best"]
+        replicas.load_optimizer_states(optim, [ck["optim"] for ck in cks], cfg.compile)
+        frames, updates = cks[0]["frames"], cks[0]["updates"]
+        elapsed = max(ck["elapsed"] for ck in cks)
+        base_env.restore_on_next_reset({k: np.concatenate([ck["env"][k] for ck in cks]) for k in cks[0]["env"]})
     else:
-        atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+        for c, run_dir in zip(configs, run_dirs):
+            atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(c), indent=2) + "\n")
     schedule = make_schedule(optim, cfg, frames)
     remaining = cfg.total_steps - frames
     if remaining <= 0:
-        print(f"{run_dir} is complete at {frames} steps (--total-steps {cfg.total_steps}); "
+        print(f"{', '.join(map(str, run_dirs))}: complete at {frames} steps (--total-steps {cfg.total_steps}); "
               f"resume with a larger --total-steps to continue", file=sys.stderr)
-        return _closing(metrics, evals)
-    record_provenance(run_dir, frames)
+        return [_closing(m, e) for m, e in zip(metrics, evals)]
+    for run_dir in run_dirs:
+        record_provenance(run_dir, frames)
     end = frames + math.ceil(remaining / cfg.steps_per_update) * cfg.steps_per_update
     if end != cfg.total_steps:
         print(f"note: updates are whole ({cfg.steps_per_update} steps): the run stops at {end} steps, "
               f"not {cfg.total_steps}", file=sys.stderr)
-    # The collector's policy is the algorithm's (`marl.models.sampler`: the actor's draws),
-    # without trajectory ids (nothing reads them) and, on the CPU, without a device to cast
-    # every step's tensordict to. The collector calls a policy without a spec once to learn
-    # what it writes: that draw is kept off the run's generator.
-    policy = algorithm.collection_policy(actor)
-    with torch.random.fork_rng(devices=[]):
-        collector = Collector(
-            env, policy, frames_per_batch=cfg.steps_per_update, total_frames=-1,
-            device=None if device.type == "cpu" else device, track_traj_ids=False, auto_register_policy_transforms=False,
-        )
-    if ck is not None:
-        torch.set_rng_state(ck["torch_rng"])
+    # The collector's policy: each replica's actor on its systems, its draws from its own
+    # generator (`marl.replicas`); without trajectory ids (nothing reads them) and, on the CPU,
+    # without a device to cast every step's tensordict to. The collector calls a policy
+    # without a spec once to learn what it writes: that draw is kept off the replicas' streams.
+    policy = replica_policy(replicas, algos[0].collection_policy(replicas.actor))
+    saved_streams = [g.get_state() for g in replicas.generators]
+    collector = Collector(
+        env, policy, frames_per_batch=K * cfg.steps_per_update, total_frames=-1,
+        device=None if device.type == "cpu" else device, track_traj_ids=False, auto_register_policy_transforms=False,
+    )
+    for g, state in zip(replicas.generators, saved_streams if cks is None else [ck["torch_rng"] for ck in cks]):
+        g.set_state(state)
     # A resumed run drops the events logged after its checkpoint (step `frames` itself was
     # saved with it and stays).
-    writer = SummaryWriter(str(run_dir / "tb"), purge_step=frames + 1 if resume else None)
-    # The bar counts to where the run stops (whole updates), with one rate: the run's.
+    writers = [SummaryWriter(str(d / "tb"), purge_step=frames + 1 if resume else None) for d in run_dirs]
+    # The bar counts each replica's steps to where the run stops (whole updates).
     bar = tqdm(total=end, initial=frames, unit="step", disable=not progress, dynamic_ncols=True, smoothing=0.1)
     n_updates = math.ceil(end / cfg.steps_per_update)
-    last_row: dict = metrics[-1] if metrics else {}
+    samplers = [a.collection_policy(replicas.actor) for a in algos]  # each replica's, for its logs
+    last_rows: list = [m[-1] if m else {} for m in metrics]
     try:
         t_batch = time.perf_counter()
         for data in collector:
             t_collect = time.perf_counter() - t_batch
             t0 = time.perf_counter()
-            tracker.update(data)
+            for r in range(K):
+                trackers[r].update(data[r * E : (r + 1) * E])
             # The schedule's value itself (Adam holds it as a float32 tensor).
             lr = schedule.base_lrs[0] * schedule.lr_lambdas[0](schedule.last_epoch)
             with torch.no_grad():
+                replicas.values(data)
                 estimate(data)
+            # Each replica's batch, flat: (K, E x T).
+            flat = data.reshape(K, -1)
             if value_norm is not None:
                 # MAPPO's order: the statistics move to this batch's targets, then the critic
                 # learns them in the new units (its loss weighed by 1 / var, `ValueNorm`).
-                value_norm.update(data.get(ks.value_target))
-                loss.critic_coeff.fill_(cfg.vf_coef / float(value_norm.std) ** 2)
+                for r in range(K):
+                    with replicas.replica(r):
+                        value_norm.update(flat[r].get(ks.value_target))
+                        loss.critic_coeff.fill_(cfg.vf_coef / float(value_norm.std) ** 2)
             # Only what the loss reads travels into the minibatches.
-            flat = data.reshape(-1).select(*minibatch_keys, strict=False)
+            flat = flat.select(*minibatch_keys, strict=False)
+            n = flat.shape[1]
+            rows = torch.arange(K, device=device)[:, None]
             stats = []
             for _ in range(cfg.epochs):
-                # One gather per epoch; the minibatches are slices (views) of it.
-                shuffled = flat[torch.randperm(flat.shape[0], device=device)]
-                for start in range(0, flat.shape[0] - cfg.minibatch_size + 1, cfg.minibatch_size):
-                    stats.append(gradient_step(shuffled[start : start + cfg.minibatch_size]))
+                # One gather per epoch (each replica its own permutation); the minibatches are
+                # slices (views) of it.
+                shuffled = flat[rows, replicas.permutations(n, device)]
+                for start in range(0, n - cfg.minibatch_size + 1, cfg.minibatch_size):
+                    stats.append(gradient_step(shuffled[:, start : start + cfg.minibatch_size]))
             schedule.step()
-            frames += flat.shape[0]
+            frames += n
             updates += 1
             t_train = time.perf_counter() - t0
             elapsed += t_collect + t_train
-            s = torch.stack(stats)
-            mean = lambda k: float(s[k].float().mean()) if k in s.keys() else float("nan")
-            row = {
-                "frames": frames,
-                "updates": updates,
-                "time_s": round(elapsed, 3),
-                "perf/env_steps_per_s": flat.shape[0] / (t_collect + t_train),
-                "perf/collect_steps_per_s": flat.shape[0] / max(t_collect, 1e-9),
-                "charts/episodic_reward_ma100": tracker.moving_average(),
-                "charts/learning_rate": lr,
-                "charts/episodes": tracker.count,
-                "charts/terminations": tracker.terminations,
-                "losses/policy": mean("loss_objective"),
-                "losses/value": mean("loss_critic"),
-                **algorithm.logs(policy, flat),
-                "losses/approx_kl": mean("kl_approx"),
-                "losses/clip_fraction": mean("clip_fraction"),
-                "losses/explained_variance": mean("explained_variance"),
-            }
-            prev_evals = (frames - flat.shape[0]) // cfg.eval_every
-            if frames // cfg.eval_every > prev_evals or frames >= cfg.total_steps:
-                ev = {"frames": frames, **evaluate_policy(algorithm, actor, len(evals))}
-                evals.append(ev)
-                score = ev["det_return"]
-                if score > best:
-                    best = score
-                    save_checkpoint(run_dir / "best.pt", {"config": dataclasses.asdict(cfg), "actor": module_state(actor), "frames": frames, "eval": ev})
-                for k, v in ev.items():
-                    if k != "frames" and isinstance(v, (int, float)) and v is not None:
-                        writer.add_scalar(f"eval/{k}", v, frames)
-                bar.set_postfix(ratio=f"{ev['det_ratio_to_single']:.3f}", lag=ev["det_lag"], refresh=False)
-                write_csv(run_dir / "eval.csv", evals)
-            for k, v in row.items():
-                if "/" in k:
-                    writer.add_scalar(k, v, frames)
-            metrics.append(row)
-            last_row = row
-            write_csv(run_dir / "metrics.csv", metrics)
-            save_checkpoint(
-                run_dir / "last.pt",
-                {
-                    "config": dataclasses.asdict(cfg),
-                    "actor": module_state(actor),
-                    "critic": module_state(critic),
-                    "optim": optim.state_dict(),
-                    "tracker": tracker.state_dict(),
-                    "env": base_env.kernel_state(),
-                    "torch_rng": torch.get_rng_state(),
+            s = torch.stack(stats)  # (gradient steps, K)
+            for r in range(K):
+                mean = lambda k: float(s[k][:, r].float().mean()) if k in s.keys() else float("nan")
+                with replicas.replica(r):
+                    logged = algos[r].logs(samplers[r], flat[r])
+                row = {
                     "frames": frames,
                     "updates": updates,
-                    "best": best,
-                    "elapsed": elapsed,
-                    "metrics": metrics,
-                    "evals": evals,
-                },
-            )
-            writer.flush()
-            bar.update(flat.shape[0])
-            bar.set_description(f"{cfg.mode} update {updates}/{n_updates}")
+                    "time_s": round(elapsed, 3),
+                    "perf/env_steps_per_s": K * n / (t_collect + t_train),
+                    "perf/collect_steps_per_s": K * n / max(t_collect, 1e-9),
+                    "charts/episodic_reward_ma100": trackers[r].moving_average(),
+                    "charts/learning_rate": lr,
+                    "charts/episodes": trackers[r].count,
+                    "charts/terminations": trackers[r].terminations,
+                    "losses/policy": mean("loss_objective"),
+                    "losses/value": mean("loss_critic"),
+                    **logged,
+                    "losses/approx_kl": mean("kl_approx"),
+                    "losses/clip_fraction": mean("clip_fraction"),
+                    "losses/explained_variance": mean("explained_variance"),
+                }
+                prev_evals = (frames - n) // cfg.eval_every
+                if frames // cfg.eval_every > prev_evals or frames >= cfg.total_steps:
+                    with replicas.replica(r):
+                        ev = {"frames": frames, **evaluate_policy(algos[r], replicas.actor, len(evals[r]))}
+                    evals[r].append(ev)
+                    if ev["det_return"] > best[r]:
+                        best[r] = ev["det_return"]
+                        actor_state, _ = replicas.module_states(r)
+                        save_checkpoint(run_dirs[r] / "best.pt", {"config": dataclasses.asdict(configs[r]), "actor": actor_state, "frames": frames, "eval": ev})
+                    for k, v in ev.items():
+                        if k != "frames" and isinstance(v, (int, float)) and v is not None:
+                            writers[r].add_scalar(f"eval/{k}", v, frames)
+                    write_csv(run_dirs[r] / "eval.csv", evals[r])
+                    if r == 0:
+                        bar.set_postfix(ratio=f"{ev['det_ratio_to_single']:.3f}", lag=ev["det_lag"], refresh=False)
+                for k, v in row.items():
+                    if "/" in k:
+                        writers[r].add_scalar(k, v, frames)
+                metrics[r].append(row)
+                last_rows[r] = row
+                write_csv(run_dirs[r] / "metrics.csv", metrics[r])
+            env_state = base_env.kernel_state()
+            for r in range(K):
+                actor_state, critic_state = replicas.module_states(r)
+                save_checkpoint(
+                    run_dirs[r] / "last.pt",
+                    {
+                        "config": dataclasses.asdict(configs[r]),
+                        "actor": actor_state,
+                        "critic": critic_state,
+                        "optim": replicas.optimizer_state(optim, r),
+                        "tracker": trackers[r].state_dict(),
+                        "env": {k: v[r * E : (r + 1) * E] for k, v in env_state.items()},
+                        "torch_rng": replicas.generators[r].get_state(),
+                        "frames": frames,
+                        "updates": updates,
+                        "best": best[r],
+                        "elapsed": elapsed,
+                        "metrics": metrics[r],
+                        "evals": evals[r],
+                    },
+                )
+                writers[r].flush()
+            bar.update(n)
+            bar.set_description(f"{cfg.mode} {'' if K == 1 else f'x{K} '}update {updates}/{n_updates}")
             if frames >= cfg.total_steps:
                 break
             t_batch = time.perf_counter()
     finally:
         bar.close()
-        writer.close()
+        for w in writers:
+            w.close()
         collector.shutdown()
-    return _closing(metrics, evals, last_row)
+    return [_closing(m, e, row) for m, e, row in zip(metrics, evals, last_rows)]
 
 
 def _closing(metrics: list, evals: list, last_row: dict | None = None) -> dict:
@@ -302,57 +346,63 @@ def _check_resume(run_dir: Path, cfg: TrainConfig, accept_changes: bool) -> None
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg, out, resume, accept_changes = parse_args(argv)
+    command = parse_args(argv)
+    configs, run_dirs, resume = command.configs, command.run_dirs, command.resume
+    cfg = configs[0]
     if cfg.device.startswith("cuda"):
         import torch
 
         if not torch.cuda.is_available():
             print(f"python -m marl.train: error: --device {cfg.device}: no CUDA device is available here", file=sys.stderr)
             return 2
-    if resume is not None:
-        run_dir = resume
-        if not (run_dir / "last.pt").is_file():
+    for run_dir in run_dirs:
+        if resume and not (run_dir / "last.pt").is_file():
             print(f"error: {run_dir} has no last.pt to resume from", file=sys.stderr)
             return 2
-    else:
-        run_dir = out or Path("runs") / f"{cfg.mode}-{time.strftime('%Y%m%d-%H%M%S')}"
-        if (run_dir / "last.pt").exists():
+        if not resume and (run_dir / "last.pt").exists():
             print(f"error: {run_dir} already holds a run; use --resume {run_dir} or another --out", file=sys.stderr)
             return 2
+    locks = []
+
+    def release():
+        for lock in locks:
+            lock.release()
+
     try:
-        lock = RunLock(run_dir).acquire()
+        for run_dir in run_dirs:
+            locks.append(RunLock(run_dir).acquire())
+        if resume:
+            for c, run_dir in zip(configs, run_dirs):
+                _check_resume(run_dir, c, command.accept_config_changes)
+        elif cfg.init_actor:
+            initial_actor(cfg)  # refused before anything is written
     except RunFolderBusy as e:
+        release()
         print(f"error: {e}", file=sys.stderr)
         return 2
     except OSError as e:
-        print(f"error: cannot write into {run_dir}: {e.strerror}", file=sys.stderr)
+        release()
+        print(f"error: cannot write into {e.filename or run_dirs[0]}: {e.strerror}", file=sys.stderr)
         return 2
-    try:
-        if resume is not None:
-            _check_resume(run_dir, cfg, accept_changes)
-        if cfg.init_actor and resume is None:
-            initial_actor(cfg)  # refused before anything is written
     except ValueError as e:
-        lock.release()
-        print(f"error: cannot {'resume' if resume else 'start'} {run_dir}: {e}", file=sys.stderr)
+        release()
+        print(f"error: cannot {'resume' if resume else 'start'} {', '.join(map(str, run_dirs))}: {e}", file=sys.stderr)
         return 2
-    print(f"run folder: {run_dir}", file=sys.stderr)
+    print(f"run folder{'s' if len(run_dirs) > 1 else ''}: {', '.join(map(str, run_dirs))}", file=sys.stderr)
     # SIGTERM (a scheduler's preemption, `kill`) stops a run like Ctrl-C: after the last
     # complete update, resumable. (Background jobs of a script ignore SIGINT, so this is
     # also the way to stop those.)
     # The binding loads numpy's C API on its first array; a KeyboardInterrupt raised inside
     # that import would reach Rust as a failed import. Load it before a signal can arrive.
-    import numpy as np
-
     from marl import _kernel
 
     _kernel.Swimmers(np.full((1, 1), 12.0), np.ones((1, 2, 2), bool), tabulate=False).gaps()
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        row = _train(cfg, run_dir, resume is not None, True)
+        rows = _train(configs, run_dirs, resume, True)
     except KeyboardInterrupt as e:
-        if (run_dir / "last.pt").exists():
-            print(f"\ninterrupted; continue with: python -m marl.train --resume {run_dir}", file=sys.stderr)
+        if all((d / "last.pt").exists() for d in run_dirs):
+            print(f"\ninterrupted; continue with: python -m marl.train --resume {' '.join(map(str, run_dirs))}", file=sys.stderr)
         else:
             print("\ninterrupted before the first update: nothing was saved to resume, start the run again", file=sys.stderr)
         # The shell's convention for a process ended by a signal: 128 + its number (130, 143).
@@ -361,12 +411,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except OSError as e:
-        print(f"error: cannot write into {run_dir}: {e.strerror} ({e.filename})", file=sys.stderr)
+        print(f"error: cannot write into {e.filename}: {e.strerror}", file=sys.stderr)
         return 2
     finally:
         signal.signal(signal.SIGTERM, previous)  # main may run inside a longer-lived process
-        lock.release()
-    print(json.dumps({"run_dir": str(run_dir), **row}))
+        release()
+    for run_dir, row in zip(run_dirs, rows):
+        print(json.dumps({"run_dir": str(run_dir), **row}))
     return 0
 
 

@@ -12,7 +12,7 @@ import argparse
 import dataclasses
 import json
 import math
-import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -196,18 +196,56 @@ the joint actions), ctde (per-swimmer actors, a critic on the joint state: MAPPO
 marl.figures read and --resume continues.
 
   python -m marl.train --mode centralized|ctde|ippo [--n-swimmers N] [--seed S] [--out DIR]
+  python -m marl.train --mode ctde --seeds 0-4 [--out DIR]   # five seeds at once, one folder each
   python -m marl.train --preset paper ...        # the paper's Table 1
-  python -m marl.train --resume RUN_DIR [--total-steps N]
+  python -m marl.train --resume RUN_DIR [RUN_DIR ...] [--total-steps N]
 
 Every setting below is a flag (--learning-rate 3e-4, --hidden 128,128,64, --compile false)."""
 
 
-def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path | None, Path | None, bool]:
-    """(config, --out, --resume, --accept-config-changes) from a command line; errors exit
-    with status 2 and one line naming the bad value. Imports neither torch nor TorchRL."""
+@dataclass
+class Command:
+    """What a `python -m marl.train` command line asks for."""
+
+    configs: list
+    """One TrainConfig per seed (the same settings but the seed), trained as replicas."""
+    run_dirs: list
+    """The run folder of each (given by --out or --resume, or the default names)."""
+    resume: bool
+    """Continue the runs in `run_dirs`."""
+    accept_config_changes: bool = False
+    """With `resume`: train on although config.json was edited since last.pt."""
+
+
+def run_folder_name(cfg: TrainConfig) -> str:
+    """The folder name of one seed of a replicated run (and of a study's run)."""
+    return f"{cfg.mode}-n{cfg.n_swimmers}-s{cfg.seed}"
+
+
+def parse_seeds(tokens: list[str], flag: str = "--seeds") -> list[int]:
+    """Seeds from ``0-4``, ``0,2,7`` or several such tokens, in order, without repeats."""
+    seeds: list[int] = []
+    for tok in tokens:
+        for part in str(tok).split(","):
+            try:
+                lo, _, hi = part.partition("-")
+                rng = range(int(lo), int(hi) + 1) if hi else [int(lo)]
+            except ValueError:
+                raise ValueError(f"{flag} expects integers or ranges like 0-4, got {part!r}") from None
+            if hi and int(hi) < int(lo):
+                raise ValueError(f"{flag} range {part!r} is empty")
+            seeds += [s for s in rng if s not in seeds]
+    return seeds
+
+
+def parse_args(argv: list[str] | None) -> Command:
+    """The `Command` of a command line; errors exit with status 2 and one line naming the bad
+    value. Imports neither torch nor TorchRL."""
     ap = ArgumentParser(prog="python -m marl.train", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=None, help="run folder (default runs/<mode>-<timestamp>)")
-    ap.add_argument("--resume", type=Path, default=None, help="continue the run in this folder")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="run folder (default runs/<mode>-<timestamp>); with --seeds the folder of the seeds' run folders")
+    ap.add_argument("--resume", type=Path, nargs="+", default=None, help="continue the run(s) in these folders (several: as replicas)")
+    ap.add_argument("--seeds", nargs="+", default=None, help="several seeds trained at once as replicas (0-4, 0,2,7): one run folder each")
     ap.add_argument("--accept-config-changes", action="store_true",
                     help="with --resume: continue although config.json was edited since last.pt (the edit wins)")
     docs = _docs()
@@ -217,31 +255,65 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path | None, Path |
         ap.add_argument(flag, dest=name, default=None, help=f"{docs.get(name, '')} (default {f.default!r})".replace("%", "%%"), **extra)
     args = ap.parse_args(argv)
     given = {k: v for k, v in vars(args).items() if k in _fields() and v is not None}
+    if args.accept_config_changes and args.resume is None:
+        ap.error("--accept-config-changes goes with --resume")
     try:
         if args.resume is not None:
-            path = args.resume / "config.json"
-            try:
-                saved = json.loads(path.read_text())
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{path} is not valid JSON ({e})") from None
-            cfg = config_from_dict(saved)
-            bad = sorted(set(given) - RESUMABLE)
-            if bad:
-                raise ValueError(f"a resumed run keeps its settings; only {sorted(RESUMABLE)} may change, got {bad}")
-            cfg = dataclasses.replace(cfg, **{k: _convert(k, v) for k, v in given.items()})
+            if args.seeds is not None or args.out is not None:
+                raise ValueError("a resumed run keeps its seeds and folders: --resume takes neither --seeds nor --out")
+            configs = []
+            for run_dir in args.resume:
+                path = run_dir / "config.json"
+                try:
+                    saved = json.loads(path.read_text())
+                except json.JSONDecodeError as e:
+                    raise ValueError(f"{path} is not valid JSON ({e})") from None
+                cfg = config_from_dict(saved)
+                bad = sorted(set(given) - RESUMABLE)
+                if bad:
+                    raise ValueError(f"a resumed run keeps its settings; only {sorted(RESUMABLE)} may change, got {bad}")
+                configs.append(dataclasses.replace(cfg, **{k: _convert(k, v) for k, v in given.items()}))
+            _check_replicas(configs, args.resume)
+            run_dirs = list(args.resume)
         else:
             preset = given.get("preset", "default")
             base = {k: v for k, v in PRESETS[preset].items()}
             base.update({k: _convert(k, v) for k, v in given.items()})
-            cfg = TrainConfig(**base)
-        validate(cfg)
+            if args.seeds is not None:
+                if "seed" in given:
+                    raise ValueError("--seed and --seeds: give one of them")
+                seeds = parse_seeds(args.seeds)
+                if not 1 <= len(seeds) <= 64:
+                    raise ValueError(f"--seeds must name 1 to 64 seeds, got {len(seeds)}")
+                configs = [TrainConfig(**{**base, "seed": s}) for s in seeds]
+            else:
+                configs = [TrainConfig(**base)]
+            run_dirs = None
+        for cfg in configs:
+            validate(cfg)
     except FileNotFoundError as e:
-        ap.error(f"--resume {args.resume}: {e.strerror}: {e.filename}")
+        ap.error(f"--resume: {e.strerror}: {e.filename}")
     except ValueError as e:
         ap.error(str(e))
-    if args.accept_config_changes and args.resume is None:
-        ap.error("--accept-config-changes goes with --resume")
-    return cfg, args.out, args.resume, args.accept_config_changes
+    if run_dirs is None:
+        if args.seeds is None:
+            run_dirs = [args.out or Path("runs") / f"{configs[0].mode}-{time.strftime('%Y%m%d-%H%M%S')}"]
+        else:
+            parent = args.out or Path("runs") / f"{configs[0].mode}-{time.strftime('%Y%m%d-%H%M%S')}"
+            run_dirs = [parent / run_folder_name(cfg) for cfg in configs]
+    return Command(configs, run_dirs, args.resume is not None, args.accept_config_changes)
+
+
+def _check_replicas(configs: list, run_dirs: list) -> None:
+    """Replicas share every setting but the seed (and their folders are distinct)."""
+    first = dataclasses.asdict(configs[0])
+    for cfg, run_dir in zip(configs[1:], run_dirs[1:]):
+        differ = sorted(k for k, v in dataclasses.asdict(cfg).items() if k != "seed" and v != first[k])
+        if differ:
+            raise ValueError(f"{run_dir} differs from {run_dirs[0]} in {differ}: only runs that differ in their seed resume together")
+    seeds = [c.seed for c in configs]
+    if len(set(seeds)) != len(seeds) or len({Path(d).resolve() for d in run_dirs}) != len(run_dirs):
+        raise ValueError(f"the runs resumed together must be distinct folders of distinct seeds, got seeds {seeds}")
 
 
 def _docs() -> dict:

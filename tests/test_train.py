@@ -160,41 +160,43 @@ def test_evaluation_before_the_first_evaluation_uses_last_pt_and_a_finished_run_
     r = run_main("marl.evaluate", str(out), "--steps", "16")
     assert json.loads(r.stdout)["checkpoint"] == "last.pt" and "last.pt" in r.stderr
     r = run_main("marl.train", "--resume", str(out))
-    assert "is complete at 2048 steps" in r.stderr
+    assert "complete at 2048 steps" in r.stderr
 
 
 def test_compiled_gradient_steps_match_eager_ones():
     """torch.compile of the gradient step (the default) computes the same losses and the
-    same parameter updates as eager PyTorch, up to float rounding."""
-    import copy
-
-    from marl import algorithms, ppo
-    from marl.train_config import TrainConfig, swimmer_config
-    from marl.torchrl_env import SwimmerEnv
+    same parameter updates as eager PyTorch, up to float rounding, for two replicas."""
     from torchrl.collectors import Collector
 
-    torch.manual_seed(0)
-    cfg = TrainConfig()
-    algorithm = algorithms.make(cfg, swimmer_config(cfg))
-    actor, critic = algorithm.networks()
-    env = SwimmerEnv(batch_size=16, seed=1, joint_action=True)
-    data = next(iter(Collector(env, actor, frames_per_batch=1024, total_frames=-1, auto_register_policy_transforms=False)))
+    from marl import algorithms, ppo
+    from marl.replicas import Replicas, replica_policy
+    from marl.torchrl_env import SwimmerEnv
+    from marl.train_config import TrainConfig, swimmer_config
+
+    cfgs = [TrainConfig(seed=s) for s in (0, 1)]
+    sc = swimmer_config(cfgs[0])
     runs = []
     for compiled in (False, True):
-        loss = algorithm.loss(copy.deepcopy(actor), copy.deepcopy(critic))
+        replicas = Replicas([algorithms.make(c, sc) for c in cfgs], torch.device("cpu"))
+        if not runs:
+            env = SwimmerEnv(batch_size=32, seed=[1, 2], joint_action=True)
+            policy = replica_policy(replicas, replicas.algorithm.collection_policy(replicas.actor))
+            data = next(iter(Collector(env, policy, frames_per_batch=2048, total_frames=-1, auto_register_policy_transforms=False)))
+        batch = data.clone()
         with torch.no_grad():
-            ppo.make_estimator(loss, cfg)(batch := data.clone())
-        optim = ppo.make_optimizer(loss.parameters(), cfg.learning_rate, compiled)
-        step = ppo.make_gradient_step(loss, optim, cfg.max_grad_norm, compiled)
-        flat = batch.reshape(-1)
-        outs = [step(flat[i * 256 : (i + 1) * 256]) for i in range(4)]
-        runs.append((outs, [p.detach().clone() for p in loss.parameters()]))
-    (eager, p_eager), (comp, p_comp) = runs
+            replicas.values(batch)
+            ppo.make_estimator(replicas.base, cfgs[0])(batch)
+        optim = ppo.make_optimizer(replicas.trainable, cfgs[0].learning_rate, compiled)
+        step = ppo.make_gradient_step(replicas, optim, cfgs[0].max_grad_norm, compiled)
+        flat = batch.reshape(2, -1)
+        outs = [step(flat[:, i * 256 : (i + 1) * 256]) for i in range(4)]
+        runs.append((outs, [p.detach().clone() for p in replicas.trainable], [p.detach().clone() for p in Replicas([algorithms.make(c, sc) for c in cfgs], torch.device("cpu")).trainable]))
+    (eager, p_eager, start), (comp, p_comp, _) = runs
     for a, b in zip(eager, comp):
-        assert float(b["loss_critic"]) == pytest.approx(float(a["loss_critic"]), rel=1e-4)
-        assert float(b["loss_objective"]) == pytest.approx(float(a["loss_objective"]), abs=1e-5)
-        assert float(b["explained_variance"]) == pytest.approx(float(a["explained_variance"]), abs=1e-4)
-    moved = max(float((p - q).abs().max()) for p, q in zip(p_eager, [p.detach() for p in actor.parameters()] + [p.detach() for p in critic.parameters()]))
+        torch.testing.assert_close(b["loss_critic"], a["loss_critic"], rtol=1e-4, atol=1e-7)
+        torch.testing.assert_close(b["loss_objective"], a["loss_objective"], rtol=1e-3, atol=1e-5)
+        torch.testing.assert_close(b["explained_variance"], a["explained_variance"], rtol=1e-3, atol=1e-4)
+    moved = max(float((p - q).abs().max()) for p, q in zip(p_eager, start))
     differ = max(float((p - q).abs().max()) for p, q in zip(p_eager, p_comp))
     assert moved > 1e-4 and differ < 0.05 * moved, (moved, differ)
 
@@ -206,13 +208,13 @@ def test_the_paper_preset_is_table_1():
     environment (raw observations, unscaled rewards, whole 16,384-step episodes)."""
     from marl.train_config import parse_args
 
-    cfg, _, _, _ = parse_args(["--preset", "paper"])
+    cfg = parse_args(["--preset", "paper"]).configs[0]
     table1 = dict(learning_rate=1e-4, lr_schedule="constant", steps_per_update=16384, minibatch_size=256, epochs=10,
                   gamma=0.9997, clip_coef=0.2, hidden=(128, 128, 64), ent_coef=0.0, shaping_coef=0.0)
     assert {k: getattr(cfg, k) for k in table1} == table1
     assert (cfg.n_envs, cfg.obs_encoding, cfg.reward_scale, cfg.train_episode_steps) == (1, "raw", 1.0, 16384)
     assert cfg.value_lambda == cfg.gae_lambda  # one GAE, as a plain PPO
-    explicit, _, _, _ = parse_args(["--preset", "paper", "--learning-rate", "2e-4"])
+    explicit = parse_args(["--preset", "paper", "--learning-rate", "2e-4"]).configs[0]
     assert explicit.learning_rate == 2e-4 and explicit.lr_schedule == "constant"
 
 

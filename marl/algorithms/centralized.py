@@ -31,7 +31,10 @@ class Centralized(Algorithm):
 
         cfg, sc = self.cfg, self.sc
         n = sc.n_swimmers
-        enc, extra = models.encoder(cfg.obs_encoding, state_gap_columns(n), sc.d_lower, sc.d_upper)
+        # An encoder each (they hold constant buffers only): modules shared between the actor
+        # and the critic would be swapped twice in a replicated run.
+        encoder = lambda: models.encoder(cfg.obs_encoding, state_gap_columns(n), sc.d_lower, sc.d_upper)
+        enc, extra = encoder()
         n_in = state_dim(n) + extra
         net = models.joint_mlp(enc, n_in, joint.n_joint_actions(n), cfg.hidden)
         actor = ProbabilisticActor(
@@ -42,7 +45,7 @@ class Centralized(Algorithm):
             return_log_prob=True,
         )
         actor.obs_frames = 1  # it reads the current joint state only
-        critic = ValueOperator(models.normalized(models.joint_mlp(enc, n_in, 1, cfg.hidden), cfg.value_norm), in_keys=["state"])
+        critic = ValueOperator(models.normalized(models.joint_mlp(encoder()[0], n_in, 1, cfg.hidden), cfg.value_norm), in_keys=["state"])
         return actor, critic
 
     def loss(self, actor, critic):

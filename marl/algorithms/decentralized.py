@@ -41,7 +41,7 @@ class Decentralized(Algorithm):
 
         cfg, sc = self.cfg, self.sc
         dim, gaps = self.observation_size()
-        enc, extra = models.encoder(cfg.obs_encoding, gaps, sc.d_lower, sc.d_upper)
+        enc, extra = self.observation_encoder()
         n = sc.n_swimmers
         if self.any_length(cfg):
             net = models.joint_mlp(enc, dim + extra, 3, cfg.hidden)  # one MLP, applied to each swimmer's row
@@ -56,10 +56,19 @@ class Decentralized(Algorithm):
             log_prob_key=(GROUP, "action_log_prob"),
         )
         actor.obs_frames = cfg.obs_frames  # what `marl.evaluate` and `marl.policy` stack for it
-        return actor, self.critic(enc, dim + extra)
+        return actor, self.critic(dim + extra)
 
-    def critic(self, obs_encoder, obs_size: int):
-        """The value network, given the actor's observation encoder and input size."""
+    def observation_encoder(self):
+        """(encoder, features it adds) of a swimmer's observation; a new module at each call
+        (they hold constant buffers only): modules shared between the actor and the critic
+        would be swapped twice in a replicated run."""
+        from marl import models
+
+        _, gaps = self.observation_size()
+        return models.encoder(self.cfg.obs_encoding, gaps, self.sc.d_lower, self.sc.d_upper)
+
+    def critic(self, obs_size: int):
+        """The value network, given the size of the actor's encoded input."""
         raise NotImplementedError
 
     def multi_agent_loss(self, cls, actor, critic):

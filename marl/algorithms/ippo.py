@@ -18,17 +18,18 @@ class Ippo(Decentralized):
         if cfg.critic_input != "state":
             raise ValueError(f"--critic-input {cfg.critic_input} sets ctde's critic; --mode ippo has its own")
 
-    def critic(self, obs_encoder, obs_size: int):
+    def critic(self, obs_size: int):
         from tensordict.nn import TensorDictModule
 
         from marl import models
         from marl.torchrl_env import GROUP
 
         cfg, n = self.cfg, self.sc.n_swimmers
+        enc = self.observation_encoder()[0]
         if self.any_length(cfg):  # one critic for every swimmer, defined at any length as the actor
-            net = models.joint_mlp(obs_encoder, obs_size, 1, cfg.hidden)
+            net = models.joint_mlp(enc, obs_size, 1, cfg.hidden)
         else:
-            net = models.per_swimmer(obs_encoder, obs_size, 1, n, cfg.hidden)
+            net = models.per_swimmer(enc, obs_size, 1, n, cfg.hidden)
         return TensorDictModule(models.normalized(net, cfg.value_norm), in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")])
 
     def loss(self, actor, critic):

@@ -22,7 +22,7 @@ class Mappo(Decentralized):
         if cfg.critic_input not in CRITIC_INPUTS:
             raise ValueError(f"--critic-input must be one of {list(CRITIC_INPUTS)}, got {cfg.critic_input!r}")
 
-    def critic(self, obs_encoder, obs_size: int):
+    def critic(self, obs_size: int):
         from tensordict.nn import TensorDictModule
 
         from marl import models
@@ -35,7 +35,7 @@ class Mappo(Decentralized):
         n_state = state_dim(n) + extra
         if cfg.critic_input == "state+obs":
             mlp = models.agents_mlp(n_state + obs_size + n, 1, n, cfg.hidden, share=True)
-            net = models.normalized(models.AgentSpecificState(enc, obs_encoder, mlp, n), cfg.value_norm)
+            net = models.normalized(models.AgentSpecificState(enc, self.observation_encoder()[0], mlp, n), cfg.value_norm)
             return TensorDictModule(net, in_keys=["state", (GROUP, "observation")], out_keys=[(GROUP, "state_value")])
         net = models.SharedValue(models.normalized(models.joint_mlp(enc, n_state, 1, cfg.hidden), cfg.value_norm), n)
         return TensorDictModule(net, in_keys=["state"], out_keys=[(GROUP, "state_value")])

@@ -1,0 +1,111 @@
+"""Seeds as a batch dimension (`marl.replicas`): a replica trains as the single run of its
+seed does, replicas do not leak into each other, and their run folders are run folders."""
+
+import dataclasses
+import json
+
+import pytest
+import torch
+
+from marl.train import train_replicas
+from marl.train_config import TrainConfig
+
+TINY = dict(total_steps=1024, steps_per_update=1024, n_envs=16, minibatch_size=256, epochs=1, eval_every=1024, eval_steps=64,
+            eval_episodes=1, compile=False)
+
+
+def _last(run_dir):
+    return torch.load(run_dir / "last.pt", weights_only=True)
+
+
+def _max_difference(a: dict, b: dict) -> float:
+    assert set(a) == set(b)
+    return max(float((a[k].float() - b[k].float()).abs().max()) for k in a)
+
+
+@pytest.mark.parametrize("mode", ["centralized", "ctde"])
+def test_a_replicas_first_update_is_the_single_run_of_its_seed(tmp_path, mode):
+    """Three seeds as replicas against seed 4 alone: the same losses, the same parameters after
+    the update (to float32 rounding), the same evaluation; the other seeds' differ."""
+    cfgs = [TrainConfig(mode=mode, seed=s, **TINY) for s in (3, 4, 5)]
+    train_replicas(cfgs, [tmp_path / f"k{s}" for s in (3, 4, 5)], progress=False)
+    train_replicas([TrainConfig(mode=mode, seed=4, **TINY)], [tmp_path / "single"], progress=False)
+    rep, one = _last(tmp_path / "k4"), _last(tmp_path / "single")
+    for key in ("losses/policy", "losses/value", "losses/approx_kl", "losses/entropy"):
+        assert rep["metrics"][0][key] == pytest.approx(one["metrics"][0][key], rel=1e-4, abs=1e-7), key
+    for part in ("actor", "critic"):
+        assert _max_difference(rep[part], one[part]) < 1e-5, part
+    assert _max_difference(rep["optim"]["state"][0], one["optim"]["state"][0]) < 1e-5
+    assert rep["evals"][0]["det_return"] == pytest.approx(one["evals"][0]["det_return"], rel=1e-6, abs=1e-9)
+    assert _max_difference(_last(tmp_path / "k3")["actor"], rep["actor"]) > 1e-2, "another seed, another network"
+
+
+def test_the_gradients_of_replicas_are_each_replicas_own():
+    """The summed loss's gradient with respect to replica r's parameters is replica r's loss's
+    gradient alone: doubling one replica's advantages changes its gradient only."""
+    from torchrl.collectors import Collector
+
+    from marl import algorithms, ppo
+    from marl.replicas import Replicas, replica_policy
+    from marl.torchrl_env import SwimmerEnv
+    from marl.train_config import swimmer_config
+
+    cfgs = [TrainConfig(mode="ctde", seed=s) for s in (0, 1, 2)]
+    sc = swimmer_config(cfgs[0])
+    replicas = Replicas([algorithms.make(c, sc) for c in cfgs], torch.device("cpu"))
+    env = SwimmerEnv(batch_size=48, seed=[0, 1, 2], joint_action=False, **dataclasses.asdict(sc))
+    data = next(iter(Collector(env, replica_policy(replicas, replicas.algorithm.collection_policy(replicas.actor)),
+                               frames_per_batch=3 * 512, total_frames=-1, auto_register_policy_transforms=False)))
+    with torch.no_grad():
+        replicas.values(data)
+        ppo.make_estimator(replicas.base, cfgs[0])(data)
+    mb = data.reshape(3, -1)[:, :256]
+
+    def grads(minibatches):
+        for p in replicas.trainable:
+            p.grad = None
+        total, _ = replicas.losses(minibatches)
+        total.backward()
+        return [p.grad.clone() for p in replicas.trainable]
+
+    before = grads(mb)
+    changed = mb.clone()
+    key = replicas.base.tensor_keys.advantage
+    changed.get(key)[1] *= -1.0
+    after = grads(changed)
+    for g0, g1 in zip(before, after):
+        torch.testing.assert_close(g1[0], g0[0])
+        torch.testing.assert_close(g1[2], g0[2])
+    assert any(not torch.allclose(g1[1], g0[1]) for g0, g1 in zip(before, after)), "replica 1's gradient moves"
+
+
+def test_a_replicated_group_resumes_together_and_its_folders_alone(tmp_path, run_main):
+    """Each seed's folder is a run folder: --resume continues the group, or one seed alone;
+    marl.evaluate and marl.policy read it. Replicas seeds 3 and 9 trained together end where
+    seed 3 trained in another group ends (no leak)."""
+    common = ["--mode", "ctde", "--steps-per-update", "1024", "--n-envs", "16", "--epochs", "1", "--eval-every", "1024",
+              "--eval-steps", "32", "--eval-episodes", "1", "--compile", "false", "--lr-schedule", "constant"]
+    run_main("marl.train", "--seeds", "3,9", "--total-steps", "1024", "--out", tmp_path / "g", *common)
+    run_main("marl.train", "--seeds", "3,4", "--total-steps", "1024", "--out", tmp_path / "h", *common)
+    a, b = tmp_path / "g" / "ctde-n2-s3", tmp_path / "h" / "ctde-n2-s3"
+    assert _max_difference(_last(a)["actor"], _last(b)["actor"]) == 0.0, "seed 3 trained the same beside seed 9 and seed 4"
+    run_main("marl.train", "--resume", a, tmp_path / "g" / "ctde-n2-s9", "--total-steps", "2048")
+    run_main("marl.train", "--resume", b, "--total-steps", "2048")
+    assert _last(a)["frames"] == _last(b)["frames"] == 2048
+    assert _max_difference(_last(a)["actor"], _last(b)["actor"]) < 1e-5, "resumed alone or in a group: the same run"
+    ev = json.loads(run_main("marl.evaluate", a, "--deterministic", "--steps", "32").stdout)
+    assert ev["mode"] == "ctde" and ev["steps"] <= 32
+    from marl.policy import load
+
+    assert load(a).train_config.seed == 3
+    r = run_main("marl.train", "--resume", a, tmp_path / "h" / "ctde-n2-s4", "--total-steps", "4096", check=False)
+    assert r.returncode == 2 and "stand at different steps" in r.stderr, r.stderr
+
+
+def test_the_device_option_runs_the_networks_on_a_gpu_where_there_is_one(tmp_path, run_main):
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device on this machine: --device cuda is refused here (test_bad_arguments_are_refused_clearly)")
+    run_main("marl.train", "--seeds", "0-1", "--device", "cuda", "--total-steps", "1024", "--steps-per-update", "1024",
+             "--n-envs", "16", "--epochs", "1", "--eval-every", "1024", "--eval-steps", "32", "--eval-episodes", "1",
+             "--out", tmp_path / "gpu")
+    assert _last(tmp_path / "gpu" / "centralized-n2-s0")["frames"] == 1024
