@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import itertools
 import sys
 from pathlib import Path
 
@@ -31,72 +30,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from marl import _kernel  # noqa: E402
 from marl.io import atomic_write_bytes, atomic_write_text  # noqa: E402
-from marl.strokes import ng_action, ng_arms, single_swimmer_travel  # noqa: E402
-
-
-def run_chain(lags: tuple[int, ...], gap0: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mean centroid displacement of a chain after each step (steps,) and its smallest gap at
-    the step boundaries (steps + 1,). Swimmer k + 1 lags swimmer k by ``lags[k]`` steps, every
-    gap starts at `gap0`."""
-    behind = np.concatenate([[0], np.cumsum(lags)]).astype(int)  # each swimmer's lag behind swimmer 0
-    sw = _kernel.Swimmers(np.full((1, len(lags)), gap0), np.array([[ng_arms(k) for k in behind]]))
-    start = sw.centroids()[0].mean()
-    travelled, gaps = np.empty(steps), np.empty(steps + 1)
-    gaps[0] = gap0
-    for t in range(steps):
-        sw.step(np.array([[ng_action(t, k) for k in behind]], np.int64))
-        travelled[t] = sw.centroids()[0].mean() - start
-        gaps[t + 1] = sw.gaps()[0].min()
-    return travelled, gaps
-
-
-def run_pair(lag: int, gap0: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """`run_chain` of two swimmers, the front one lagging by `lag`."""
-    return run_chain((lag,), gap0, steps)
-
-
-def start_gap_for_min(lags, gap_min: float, steps: int, tol: float = 1e-9) -> float:
-    """Start gap whose smallest step-boundary gap over the run equals `gap_min`.
-    `lags`: the front swimmer's lag of a pair, or a chain's lags (`run_chain`). A secant search
-    from `gap_min`; where that meets a start too close to survive (a chain whose swimmers
-    close in until they touch), bisection between a start that touches and one that does not."""
-    lags = (lags,) if np.isscalar(lags) else tuple(lags)
-
-    def f(g):
-        try:
-            return run_chain(lags, g, steps)[1].min() - gap_min
-        except ValueError:  # the spheres touched: too close a start
-            return None
-
-    a, b = gap_min, gap_min + 1.0
-    fa, fb = f(a), f(b)
-    for _ in range(50):
-        if fa is None or fb is None:
-            break
-        if abs(fb) < tol:
-            return b
-        a, b, fa = b, b - fb * (b - a) / (fb - fa), fb
-        fb = f(b)
-    else:
-        raise RuntimeError(f"start gap search for lags {lags} did not converge (residual {fb})")
-    # Bisection: lo touches or ends below gap_min, hi stays above it.
-    lo, hi = gap_min, gap_min + 1.0
-    while (fh := f(hi)) is None or fh < 0:
-        lo, hi = hi, hi * 2
-        if hi > 1e4:
-            raise RuntimeError(f"no start gap keeps lags {lags} above {gap_min}")
-    while hi - lo > tol:
-        mid = 0.5 * (lo + hi)
-        fm = f(mid)
-        if fm is None or fm < 0:
-            lo = mid
-        else:
-            hi = mid
-            if fm < tol:
-                break
-    return hi
+from marl.strokes import prescribed_chains, run_chain, run_pair, single_swimmer_travel, start_gap_for_min  # noqa: E402
 
 
 def _plot(curves: dict, steps: int, title: str, path: Path) -> None:
@@ -121,16 +56,8 @@ def _plot(curves: dict, steps: int, title: str, path: Path) -> None:
 
 def chain_table(n: int, steps: int, gap_min: float, out: Path) -> list[tuple]:
     """The table and figure of chains of `n` swimmers (the ``--n-swimmers`` >= 3 output)."""
-    single = single_swimmer_travel(steps)
-    v_single = single[-1] / steps
-    rows, curves = [], {}
-    for lags in itertools.product(range(4), repeat=n - 1):
-        travelled, gaps = run_chain(lags, start_gap_for_min(lags, gap_min, steps), steps)
-        v = travelled[-1] / steps
-        rows.append((lags, v, v / v_single, gaps.min(), gaps.max()))
-        curves[lags] = travelled
-    rows.sort(key=lambda r: -r[2])
-    rows = [((-1,) * (n - 1), v_single, 1.0, float("nan"), float("nan"))] + rows
+    rows, curves = prescribed_chains(n, steps, gap_min, curves=True)
+    single = curves[(-1,) * (n - 1)]
     header = ",".join(f"lag_{k + 1}" for k in range(n - 1)) + ",mean_displacement_per_step,ratio_to_single,gap_min,gap_max"
     lines = [header] + [",".join(map(str, lags)) + f",{v:.10g},{r:.10g},{lo:.10g},{hi:.10g}" for lags, v, r, lo, hi in rows]
     atomic_write_text(out / f"phase_mismatch_n{n}.csv", "\n".join(lines) + "\n")

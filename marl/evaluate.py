@@ -35,6 +35,8 @@ from marl.layout import state_arms
 from marl.strokes import lag_between, single_swimmer_speed
 
 PAPER_GAP = 20.0
+NO_MOTION = 1e-6
+"""Mean displacement per step (radii) below which a repeating gait gets nowhere."""
 
 
 def paper_start(n_swimmers: int) -> dict:
@@ -112,9 +114,13 @@ def _arms(td, n: int) -> np.ndarray:
     return state_arms(td["state"].numpy(), n) > 0.5
 
 
-def detect_stages(arms: np.ndarray, gaps: np.ndarray, cycles: int = 5, max_period: int = 16, tol: float = 1e-3) -> dict:
+def detect_stages(arms: np.ndarray, gaps: np.ndarray, cycles: int = 5, max_period: int = 16, tol: float = 1e-3,
+                  displacement: np.ndarray | None = None) -> dict:
     """Approach until the pattern of arm states and gaps repeats with some period P for
-    `cycles` periods in a row, then synchronization. `arms` (T, N, 2), `gaps` (T, N-1)."""
+    `cycles` periods in a row, then synchronization. `arms` (T, N, 2), `gaps` (T, N-1). With
+    the steps' `displacement` (T-1, N): a repeating pattern in which the swimmers do not move
+    (idle, or reciprocal strokes that by the scallop theorem get nowhere) is "no net motion",
+    not a synchronized gait."""
     T = len(gaps)
     best = None
     for p in range(1, max_period + 1):
@@ -131,8 +137,9 @@ def detect_stages(arms: np.ndarray, gaps: np.ndarray, cycles: int = 5, max_perio
     if best is None:
         return {"switch_step": None, "gait_period": None, "stages": [{"name": "approach", "start": 0, "end": T - 1}]}
     t, p = best
+    moving = displacement is None or float(np.abs(displacement[t:].mean(axis=1).mean())) > NO_MOTION
     stages = ([{"name": "approach", "start": 0, "end": t}] if t > 0 else []) + [
-        {"name": "synchronization", "start": t, "end": T - 1}
+        {"name": "synchronization" if moving else "no net motion", "start": t, "end": T - 1}
     ]
     return {"switch_step": t, "gait_period": p, "stages": stages}
 
@@ -159,7 +166,7 @@ def summarize(trace: dict, config: SwimmerConfig) -> dict:
         "gap_min": float(gaps[q].min()) if n > 1 else None,
         "gap_max": float(gaps[q].max()) if n > 1 else None,
     }
-    out.update(detect_stages(arms, gaps))
+    out.update(detect_stages(arms, gaps, displacement=disp))
     if n > 1:
         lags = [lag_between(arms[q, k], arms[q, k + 1]) for k in range(n - 1)]
         out["lag"] = lags[0] if n == 2 else lags

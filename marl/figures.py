@@ -37,7 +37,7 @@ from marl.evaluate import paper_start, rollout, summarize
 from marl.io import atomic_write_bytes, read_csv
 from marl.run_folder import find_checkpoint
 
-STAGE_COLOURS = {"approach": "#fde2c8", "synchronization": "#d4ecd4"}
+STAGE_COLOURS = {"approach": "#fde2c8", "synchronization": "#d4ecd4", "no net motion": "#e4e4e4"}
 
 
 def _save(fig, path: Path) -> Path:
@@ -55,6 +55,21 @@ def _shade(ax, stages, label=True):
         ax.axvspan(st["start"], st["end"], color=STAGE_COLOURS.get(st["name"], "#eeeeee"), zorder=0, label=st["name"] if label else None)
 
 
+def _stroke_mean(x: np.ndarray) -> np.ndarray:
+    """The mean over each 4-step stroke (centred), (T,) -> (T - 3,)."""
+    return np.convolve(x, np.ones(4) / 4, "valid")
+
+
+def _stroke_range(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The smallest and largest value within each 4-step stroke window."""
+    w = np.lib.stride_tricks.sliding_window_view(x, 4)
+    return w.min(-1), w.max(-1)
+
+
+def _swimmer_name(k: int, n: int) -> str:
+    return f"swimmer {k} (back)" if k == 0 else f"swimmer {k} (front)" if k == n - 1 else f"swimmer {k}"
+
+
 def fig2(trace: dict, summary: dict, out: Path) -> Path:
     import matplotlib.pyplot as plt
 
@@ -62,32 +77,43 @@ def fig2(trace: dict, summary: dict, out: Path) -> Path:
     gaps, disp, arms = trace["gaps"][: steps + 1, 0], trace["displacement"][:steps, 0], trace["arms"][: steps + 1, 0]
     n = arms.shape[1]
     stages = summary["stages"]
-    fig = plt.figure(figsize=(10, 7))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig = plt.figure(figsize=(10, 7.5))
     grid = fig.add_gridspec(3, len(stages), height_ratios=[1.2, 1.2, 1])
     ax = fig.add_subplot(grid[0, :])
     _shade(ax, stages)
+    # A gap breathes within every stroke: its stroke mean as the line, the stroke's range as a
+    # light band (a 2000-step trace of the raw gap is a solid band).
     for k in range(n - 1):
-        ax.plot(gaps[:, k], color="k", linewidth=0.8, label=f"gap {k}" if n > 2 else "gap d")
-    ax.set_ylabel("gap d (radii)")
+        c = colours[k % len(colours)]
+        t = np.arange(2, 2 + len(gaps) - 3) if len(gaps) >= 4 else np.arange(len(gaps))
+        if len(gaps) >= 4:
+            lo, hi = _stroke_range(gaps[:, k])
+            ax.fill_between(t, lo, hi, color=c, alpha=0.2, linewidth=0)
+            ax.plot(t, _stroke_mean(gaps[:, k]), color=c, linewidth=1.0, label=f"gap {k}: swimmers {k} - {k + 1}" if n > 2 else "gap d")
+        else:
+            ax.plot(t, gaps[:, k], color=c, marker="o", label=f"gap {k}")
+    ax.set_ylabel("gap (radii): stroke mean,\nband: within the stroke")
     ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(f"deterministic policy from the paper's start: ratio {summary['ratio_to_single']:.3f}, lag {summary.get('lag')}")
+    lag = summary.get("lag")
+    ax.set_title(f"deterministic policy from the paper's start: ratio {summary['ratio_to_single']:.3f}, lag {lag if lag is not None else 'none'}")
     ax2 = fig.add_subplot(grid[1, :], sharex=ax)
     _shade(ax2, stages, label=False)
-    cycle = lambda d: np.convolve(d, np.ones(4) / 4, "valid")  # a stroke is 4 steps
     t = np.arange(2, 2 + len(disp) - 3)
-    ax2.plot(t, cycle(disp[:, 0]), linewidth=1.0, label="back swimmer D_B")
-    ax2.plot(t, cycle(disp[:, n - 1]), linewidth=1.0, label="front swimmer D_F")
+    for k in range(n):
+        ax2.plot(t, _stroke_mean(disp[:, k]), linewidth=1.0, color=colours[k % len(colours)], label=_swimmer_name(k, n))
     ax2.set_ylabel("displacement per step (radii),\nmean over each 4-step stroke")
     ax2.set_xlabel("step")
     ax2.legend(loc="upper right", fontsize=8)
     for i, st in enumerate(stages):
         a = fig.add_subplot(grid[2, i])
         lo = st["start"] if st["name"] == "approach" else max(st["start"], st["end"] - 12)
-        window = arms[lo : lo + 12].reshape(-1, 2 * n).T.astype(float)  # rows: swimmer 0 arm 1, arm 2, ...
-        a.imshow(window, aspect="auto", cmap="Greys", vmin=0, vmax=1, interpolation="nearest", extent=(lo - 0.5, lo + len(window[0]) - 0.5, 2 * n - 0.5, -0.5))
-        a.set_yticks(range(2 * n), [f"{'B' if k == 0 else 'F' if k == n - 1 else k} arm {j + 1}" for k in range(n) for j in range(2)], fontsize=7)
+        window = arms[lo : lo + 12].reshape(-1, 2 * n).T.astype(float)  # rows: swimmer 0 arm 1, arm 2, swimmer 1 ...
+        a.imshow(window, aspect="auto", cmap="Greys", vmin=0, vmax=1, interpolation="nearest",
+                 extent=(lo - 0.5, lo + len(window[0]) - 0.5, 2 * n - 0.5, -0.5))
+        a.set_yticks(range(2 * n), [f"S{k} arm {j + 1}" for k in range(n) for j in range(2)], fontsize=7)
         a.set_xlabel("step")
-        a.set_title(f"{st['name']}: arm states (black = extended)", fontsize=9)
+        a.set_title(f"{st['name']}: arm states (black = extended; S0 = back)", fontsize=9)
     fig.tight_layout()
     return _save(fig, out / "fig2_gait.png")
 
@@ -119,7 +145,7 @@ def fig_s1(run_dir: Path, out: Path) -> Path:
 
     rows = [r for r in read_csv(run_dir / "metrics.csv") if r["charts/episodic_reward_ma100"] not in ("", "nan")]
     fig, ax = plt.subplots(figsize=(8, 4))
-    ax.plot([int(r["frames"]) for r in rows], [float(r["charts/episodic_reward_ma100"]) for r in rows])
+    ax.plot([int(r["frames"]) for r in rows], [float(r["charts/episodic_reward_ma100"]) for r in rows], marker="o" if len(rows) < 20 else None)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("episodic return, mean of the last 100\n(training episodes, the paper's reward)")
     return _save(fig, out / "figS1_training.png")
@@ -130,15 +156,19 @@ def fig_s2(run_dir: Path, out: Path) -> Path:
 
     rows = read_csv(run_dir / "eval.csv")
     f = [int(r["frames"]) for r in rows]
-    fig, ax = plt.subplots(figsize=(8, 4))
-    ax.plot(f, [float(r["det_return"]) for r in rows], marker=".", label="deterministic return")
-    ax.plot(f, [float(r["stoch_return_mean"]) for r in rows], marker=".", label="stochastic return (mean)")
+    marker = "o" if len(rows) < 20 else "."
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    a = ax.plot(f, [float(r["det_return"]) for r in rows], marker=marker, label="deterministic return")
+    b = ax.plot(f, [float(r["stoch_return_mean"]) for r in rows], marker=marker, label="stochastic return (mean)")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("evaluation return from the paper's start")
-    ax.legend(loc="upper left")
     right = ax.twinx()
-    right.plot(f, [float(r["det_ratio_to_single"]) for r in rows], color="k", linewidth=0.8, linestyle="--", label="ratio (deterministic)")
+    c = right.plot(f, [float(r["det_ratio_to_single"]) for r in rows], color="k", linewidth=0.8, linestyle="--", marker=marker,
+                   label="ratio to a lone swimmer (deterministic)")
     right.set_ylabel("ratio to a lone swimmer (dashed)")
+    # One legend for both axes, below the plot: it covers no line.
+    lines = a + b + c
+    ax.legend(lines, [x.get_label() for x in lines], loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=3, fontsize=8)
     return _save(fig, out / "figS2_evaluation.png")
 
 
@@ -159,7 +189,7 @@ def gait_gif(actor, cfg, config, switch: int | None, steps: int, out: Path) -> P
         if not env.agents:
             break
         if t >= first:
-            img = Image.fromarray(env.render()[::2, ::2])
+            img = Image.fromarray(env.render())
             ImageDraw.Draw(img).text((4, 2), f"step {t}  gap {infos[policy.agents[0]]['gaps'][0]:.2f}", fill=(0, 0, 0))
             frames.append(img.convert("P", palette=Image.ADAPTIVE, colors=16))
         obs, _, _, _, infos = env.step(policy.act(obs, state=env.state()))

@@ -1,4 +1,5 @@
-"""Prescribed gaits: the Najafi-Golestanian stroke and phase-shifted pairs of it.
+"""Prescribed gaits: the Najafi-Golestanian stroke, phase-shifted pairs and chains of it, and
+the table of every chain's speed that learned gaits are measured against.
 
 The N-G stroke from both arms extended toggles arm 1, arm 2, arm 1, arm 2. The phase
 convention (this project's, used by every lag it reports): "the front swimmer lags the back
@@ -8,6 +9,8 @@ phase -k of the cycle, with the arm states the back swimmer had k steps before t
 """
 
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 
@@ -65,3 +68,87 @@ def lag_between(back_arms: np.ndarray, front_arms: np.ndarray) -> int | None:
     if pb is None or pf is None:
         return None
     return (pb[0] - pf[0]) % 4
+
+
+def run_chain(lags: tuple[int, ...], gap0: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean centroid displacement of a chain after each step (steps,) and its smallest gap at
+    the step boundaries (steps + 1,). Swimmer k + 1 lags swimmer k by ``lags[k]`` steps, every
+    gap starts at `gap0`."""
+    behind = np.concatenate([[0], np.cumsum(lags)]).astype(int)  # each swimmer's lag behind swimmer 0
+    from marl import _kernel
+
+    sw = _kernel.Swimmers(np.full((1, len(lags)), gap0), np.array([[ng_arms(k) for k in behind]]))
+    start = sw.centroids()[0].mean()
+    travelled, gaps = np.empty(steps), np.empty(steps + 1)
+    gaps[0] = gap0
+    for t in range(steps):
+        sw.step(np.array([[ng_action(t, k) for k in behind]], np.int64))
+        travelled[t] = sw.centroids()[0].mean() - start
+        gaps[t + 1] = sw.gaps()[0].min()
+    return travelled, gaps
+
+
+def run_pair(lag: int, gap0: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """`run_chain` of two swimmers, the front one lagging by `lag`."""
+    return run_chain((lag,), gap0, steps)
+
+
+def start_gap_for_min(lags, gap_min: float, steps: int, tol: float = 1e-9) -> float:
+    """Start gap whose smallest step-boundary gap over the run equals `gap_min`.
+    `lags`: the front swimmer's lag of a pair, or a chain's lags (`run_chain`). A secant search
+    from `gap_min`; where that meets a start too close to survive (a chain whose swimmers
+    close in until they touch), bisection between a start that touches and one that does not."""
+    lags = (lags,) if np.isscalar(lags) else tuple(lags)
+
+    def f(g):
+        try:
+            return run_chain(lags, g, steps)[1].min() - gap_min
+        except ValueError:  # the spheres touched: too close a start
+            return None
+
+    a, b = gap_min, gap_min + 1.0
+    fa, fb = f(a), f(b)
+    for _ in range(50):
+        if fa is None or fb is None:
+            break
+        if abs(fb) < tol:
+            return b
+        a, b, fa = b, b - fb * (b - a) / (fb - fa), fb
+        fb = f(b)
+    else:
+        raise RuntimeError(f"start gap search for lags {lags} did not converge (residual {fb})")
+    # Bisection: lo touches or ends below gap_min, hi stays above it.
+    lo, hi = gap_min, gap_min + 1.0
+    while (fh := f(hi)) is None or fh < 0:
+        lo, hi = hi, hi * 2
+        if hi > 1e4:
+            raise RuntimeError(f"no start gap keeps lags {lags} above {gap_min}")
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        fm = f(mid)
+        if fm is None or fm < 0:
+            lo = mid
+        else:
+            hi = mid
+            if fm < tol:
+                break
+    return hi
+
+
+def prescribed_chains(n: int, steps: int = 400, gap_min: float = 6.0, curves: bool = False):
+    """Every chain of `n` swimmers on the N-G stroke with lags in 0..3 between neighbours, each
+    started at the gap that makes its smallest gap over `steps` steps `gap_min`: rows (lags,
+    mean displacement per step, ratio to a lone swimmer, smallest gap, largest gap), the lone
+    swimmer first (lags -1), then fastest first. With `curves`, also each chain's mean
+    displacement after every step, by lags."""
+    single = single_swimmer_travel(steps)
+    v_single = single[-1] / steps
+    rows, travel = [], {(-1,) * (n - 1): single}
+    for lags in itertools.product(range(4), repeat=n - 1):
+        travelled, gaps = run_chain(lags, start_gap_for_min(lags, gap_min, steps), steps)
+        v = travelled[-1] / steps
+        rows.append((lags, v, v / v_single, gaps.min(), gaps.max()))
+        travel[lags] = travelled
+    rows.sort(key=lambda r: -r[2])
+    rows = [((-1,) * (n - 1), v_single, 1.0, float("nan"), float("nan"))] + rows
+    return (rows, travel) if curves else rows

@@ -1,31 +1,41 @@
-"""A comparison study in one command: training modes x swimmer counts x seeds, run in parallel
-on Ray, summarized with the spread across seeds.
+"""A comparison study in one command: training modes x swimmer counts x seeds, each cell's
+seeds trained together as replicas (``marl.train --seeds``), the cells run as trials of Ray
+Tune, summarized with the spread across seeds.
 
     python -m marl.study --modes centralized ctde ippo --seeds 0-4 [--n-swimmers 2 3]
-        [--total-steps N] [--out DIR] [--address ADDR] [--cpus K] [any marl.train flag]
+        [--total-steps N] [--out DIR] [--address ADDR] [--cpus K] [--cpus-per-group C]
+        [--group-size G] [any marl.train flag]
 
-Each (mode, N, seed) is one ``python -m marl.train`` run in its own process, one CPU and one
-thread each, as a Ray task: by default on a local Ray instance with as many runs at once as
-this machine has cores (``--cpus``), or on the running cluster at ``--address`` (whose nodes
-need this package installed at the same commit). A run that fails or whose process dies is
-retried once (``--retries``), resuming from its last.pt; what still fails is reported. Run the
-same command again to resume a study: finished runs are kept, interrupted ones resume.
+Each (mode, N) cell's seeds are split into groups of ``--group-size`` (default: all of them);
+each group is one Tune trial that runs ``python -m marl.train --seeds ...`` in its own process
+on ``--cpus-per-group`` CPUs and threads (default: every CPU the study has), then replays
+each seed's best.pt and last.pt from the paper's start. Trials run on a local Ray instance
+with ``--cpus`` CPUs (default: the machine's), or on the cluster at ``--address`` (whose nodes
+need this package installed at the same commit); Tune's dashboard and progress table show
+them. A trial that fails or whose process dies is retried (``--retries``, Tune's
+FailureConfig), resuming its runs from their last.pt. Run the same command again to resume a
+study: finished runs are kept, the groups with a run left to finish run again and resume it.
+(Tune's own ``Tuner.restore`` re-runs only the trials it did not finish, not a finished one
+whose runs are to go on: a larger ``--total-steps``, a run repaired by hand.)
 
 The study folder (``--out``, default ``studies/<timestamp>``):
 
-- ``study.json``: the command, the grid and the training flags;
+- ``study.json``: the command, the grid and the training flags; ``tune/``: Tune's experiments;
 - ``runs/<mode>-n<N>-s<seed>/``: each run folder as `marl.train` writes it (config.json and
   provenance.json give its full config and commit), plus ``evaluation.json``: the
   deterministic whole-episode replay from the paper's start (`marl.evaluate`) of best.pt
-  (``best``) and of last.pt (``final``), and ``train.log`` (marl.train's output, as it runs);
+  (``best``) and of last.pt (``final``), and ``train.log`` (its group's marl.train output);
 - ``study.csv``: a row per run: status, best and final ratio to a lone swimmer, lag, gaps, the
-  steps the replay lasted and whether it ended early (terminated),
-  steps to the first 4096-step evaluation with ratio >= 1.05 and >= 1.2 and the training wall
-  time when it came, steps, wall time, commit;
+  steps the replay lasted and whether it ended early (terminated), steps to the first
+  4096-step evaluation with ratio >= 1.05 and >= 1.2 and the training wall time when it came,
+  steps, wall time, commit;
 - ``summary.csv`` / ``summary.md``: per (mode, N) the median and range across seeds, and a
   warning when the runs do not all come from one unmodified commit;
 - ``ratio_n<N>.png``: each mode's evaluation ratio against environment steps, the median
-  across seeds with the band from the lowest to the highest seed.
+  across seeds with the band from the lowest to the highest seed;
+- ``ratio_by_n.png`` (with several swimmer counts): each mode's best ratio against N, the
+  median and range across seeds, beside the best prescribed chain of N-G strokes
+  (`marl.strokes.prescribed_chains`, for N <= 5).
 """
 
 from __future__ import annotations
@@ -34,6 +44,7 @@ import argparse
 import ctypes
 import io
 import json
+import math
 import os
 import signal
 import statistics
@@ -46,64 +57,59 @@ from typing import TYPE_CHECKING
 
 from marl.cli import ArgumentParser
 from marl.io import atomic_write_bytes, atomic_write_text, read_csv, write_csv
+from marl.train_config import parse_seeds
 
 if TYPE_CHECKING:
     from marl.train_config import TrainConfig
 
-# Light at import: a Ray worker imports this module to run `run_one`, at Ray's niceness 15,
-# before `run_one` can restore the study's; torch and the training modules come in later.
+# Light at import: a Ray worker imports this module to run `run_group`, at Ray's niceness 15,
+# before it can restore the study's; torch and the training modules come in later.
 
 ROOT = Path(__file__).resolve().parents[1]
-OWN_FLAGS = ("--out", "--resume", "--mode", "--seed", "--n-swimmers")
-
-
-def parse_seeds(tokens: list[str]) -> list[int]:
-    """Seeds from ``0-4``, ``0,2,7`` or several such tokens, in order, without repeats."""
-    seeds: list[int] = []
-    for tok in tokens:
-        for part in tok.split(","):
-            try:
-                lo, _, hi = part.partition("-")
-                rng = range(int(lo), int(hi) + 1) if hi else [int(lo)]
-            except ValueError:
-                raise ValueError(f"--seeds expects integers or ranges like 0-4, got {part!r}") from None
-            if hi and int(hi) < int(lo):
-                raise ValueError(f"--seeds range {part!r} is empty")
-            seeds += [s for s in rng if s not in seeds]
-    return seeds
+OWN_FLAGS = ("--out", "--resume", "--mode", "--seed", "--seeds", "--n-swimmers", "--threads")
+PROG = "python -m marl.study"
 
 
 def parse_study_args(argv: list[str] | None):
-    ap = ArgumentParser(prog="python -m marl.study", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
-                        allow_abbrev=False)
+    ap = ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)
     ap.add_argument("--modes", nargs="+", default=["centralized", "ctde"], help="training modes (default centralized ctde)")
     ap.add_argument("--seeds", nargs="+", default=["0-4"], help="seeds: 0-4, 0,2,7 (default 0-4)")
     ap.add_argument("--n-swimmers", nargs="+", type=int, default=[2], help="swimmer counts (default 2)")
     ap.add_argument("--out", type=Path, default=None, help="study folder (default studies/<timestamp>)")
     ap.add_argument("--address", default=None, help="a running Ray cluster (default: a local instance)")
-    ap.add_argument("--cpus", type=int, default=os.cpu_count(), help="runs at once on the local instance (default: the cores)")
-    ap.add_argument("--retries", type=int, default=1, help="retries of a failed run (default 1)")
+    ap.add_argument("--cpus", type=int, default=os.cpu_count(), help="CPUs of the local instance (default: the cores)")
+    ap.add_argument("--cpus-per-group", type=int, default=None, help="CPUs and threads of each group of seeds (default: --cpus)")
+    ap.add_argument("--group-size", type=int, default=None, help="seeds trained together as replicas (default: all of a cell's)")
+    ap.add_argument("--retries", type=int, default=1, help="retries of a failed group (default 1)")
     ap.add_argument("--final-eval-steps", type=int, default=16384, help="steps of the final replays (default a whole episode)")
     args, train_flags = ap.parse_known_args(argv)
     own = [f for f in train_flags if f.split("=")[0] in OWN_FLAGS]
     if own:
-        ap.error(f"{own[0]} is set by the study (use --modes, --seeds, --n-swimmers, --out)")
+        ap.error(f"{own[0]} is set by the study (use --modes, --seeds, --n-swimmers, --out, --cpus-per-group)")
     try:
         args.seeds = parse_seeds(args.seeds)
-        if args.cpus < 1 or args.retries < 0 or args.final_eval_steps < 8:
-            raise ValueError(f"--cpus must be >= 1, --retries >= 0, --final-eval-steps >= 8; got {args.cpus}, {args.retries}, {args.final_eval_steps}")
+        args.cpus_per_group = args.cpus if args.cpus_per_group is None else args.cpus_per_group
+        args.group_size = len(args.seeds) if args.group_size is None else args.group_size
+        if not (args.cpus >= 1 and 1 <= args.cpus_per_group <= 256 and args.group_size >= 1 and args.retries >= 0
+                and 8 <= args.final_eval_steps <= 2**24):
+            raise ValueError("--cpus and --cpus-per-group must be >= 1, --group-size >= 1, --retries >= 0, --final-eval-steps "
+                             f"in [8, 16777216]; got {args.cpus}, {args.cpus_per_group}, {args.group_size}, {args.retries}, {args.final_eval_steps}")
     except ValueError as e:
         ap.error(str(e))
-    grid = []
+    from marl.train_config import parse_args, run_folder_name
+
+    grid, groups = [], []
     for mode in args.modes:
         for n in args.n_swimmers:
+            cell = []
             for seed in args.seeds:
                 point = ["--mode", mode, "--n-swimmers", str(n), "--seed", str(seed)]
-                from marl.train_config import parse_args
-
-                cfg = parse_args([*train_flags, *point]).configs[0]  # every flag checked here, errors first
-                grid.append((f"{mode}-n{n}-s{seed}", cfg, [*train_flags, *point]))
-    return args, train_flags, grid
+                cfg = parse_args([*train_flags, *point], prog=PROG).configs[0]  # every flag checked here, errors first
+                grid.append((run_folder_name(cfg), cfg))
+                cell.append(seed)
+            for i in range(0, len(cell), args.group_size):
+                groups.append({"mode": mode, "n_swimmers": n, "seeds": cell[i : i + args.group_size]})
+    return args, train_flags, grid, groups
 
 
 def _die_with_parent():
@@ -123,18 +129,24 @@ def _restore_niceness() -> None:
         pass
 
 
-def _train(args: list[str], log: Path) -> tuple[int, str]:
-    """``python -m marl.train args`` with one thread, its output streamed into `log` (the
-    progress bar shows how far a run is); returns the exit status and its first error line (or its
-    last line)."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "RAYON_NUM_THREADS": "1",
+def _train(args: list[str], log: Path, threads: int, report=None) -> tuple[int, str]:
+    """``python -m marl.train args`` on `threads` threads, its output streamed into `log`;
+    calls ``report()`` every few seconds while it runs. Returns the exit status and its first
+    error line (or its last line)."""
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "RAYON_NUM_THREADS": str(threads),
            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+    log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as f:
         f.write(f"$ python -m marl.train {' '.join(args)}\n")
         f.flush()
         start = f.tell()
-        code = subprocess.run([sys.executable, "-m", "marl.train", *args], cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT,
-                              preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None).returncode
+        proc = subprocess.Popen([sys.executable, "-m", "marl.train", *args, "--threads", str(threads)], cwd=ROOT, env=env, stdout=f,
+                                stderr=subprocess.STDOUT, preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+        while proc.poll() is None:
+            time.sleep(5.0)
+            if report is not None:
+                report()
+        code = proc.returncode
     with open(log, "rb") as f:
         f.seek(start)
         lines = [x for x in f.read()[-20000:].decode("utf-8", "replace").replace("\r", "\n").splitlines() if x.strip()]
@@ -142,39 +154,85 @@ def _train(args: list[str], log: Path) -> tuple[int, str]:
     return code, (errors[:1] or lines[-1:] or ["(no output)"])[0]
 
 
-def run_one(run_dir: str, train_flags: list[str], total_steps: int, eval_steps: int) -> dict:
-    """One run of the study (in a Ray worker): trains, or resumes from last.pt, then replays
-    best.pt and last.pt from the paper's start. Raises on failure (Ray then retries)."""
+def _frames(run_dir: Path) -> int:
+    metrics = read_csv(run_dir / "metrics.csv")
+    return int(metrics[-1]["frames"]) if metrics else 0
+
+
+def run_group(config: dict, folder: str, train_flags: list[str], total_steps: int, eval_steps: int, threads: int) -> dict:
+    """One group of a study (a Tune trial): trains its seeds as replicas, or resumes them from
+    their last.pt, then replays each one's best.pt and last.pt from the paper's start. Raises
+    on failure (Tune then retries)."""
+    from marl.train_config import parse_args, run_folder_name
+
     _restore_niceness()
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    log = run_dir / "train.log"
-    if (run_dir / "last.pt").exists():
-        cmd = ["--resume", str(run_dir), "--total-steps", str(total_steps)]
-    else:
-        cmd = [*train_flags, "--out", str(run_dir)]
-    code, last = _train(cmd, log)
-    if code != 0:
-        raise RuntimeError(f"marl.train exited with status {code}: {last[:300]}")
+    group = config["group"]
+    runs = Path(folder) / "runs"
+    cfgs = [parse_args([*train_flags, "--mode", group["mode"], "--n-swimmers", str(group["n_swimmers"]), "--seed", str(s)], prog=PROG).configs[0]
+            for s in group["seeds"]]
+    dirs = [runs / run_folder_name(c) for c in cfgs]
+    log = runs / f"{group['mode']}-n{group['n_swimmers']}-s{','.join(map(str, group['seeds']))}.log"
+
+    def report():
+        from ray import tune
+
+        frames = [_frames(d) for d in dirs]
+        ratios = [_latest_ratio(d) for d in dirs]
+        tune.report({"frames": min(frames), "ratio_median": statistics.median(ratios) if ratios else 0.0, "done": 0})
+
+    todo = [(c, d) for c, d in zip(cfgs, dirs) if _frames(d) < total_steps]
+    started = [(c, d) for c, d in todo if (d / "last.pt").exists()]
+    fresh = [(c, d) for c, d in todo if not (d / "last.pt").exists()]
+    # Runs that stopped at different steps resume in groups of one step each.
+    by_frames: dict[int, list] = {}
+    for c, d in started:
+        by_frames.setdefault(_frames(d), []).append(d)
+    commands = [["--resume", *map(str, ds), "--total-steps", str(total_steps)] for ds in by_frames.values()]
+    if fresh:
+        commands.append([*train_flags, "--mode", group["mode"], "--n-swimmers", str(group["n_swimmers"]),
+                         "--seeds", ",".join(str(c.seed) for c, _ in fresh), "--out", str(runs)])
+    for cmd in commands:
+        code, last = _train(cmd, log, threads, report)
+        if code != 0:
+            raise RuntimeError(f"marl.train exited with status {code}: {last[:300]}")
     from marl.cli import use_threads
 
-    use_threads(1)
+    use_threads(threads)
+    results = {}
+    for d in dirs:
+        results[d.name] = evaluate_run(d, eval_steps)["best"]["ratio_to_single"]
+    from ray import tune
+
+    tune.report({"frames": min(_frames(d) for d in dirs), "ratio_median": statistics.median(results.values()), "done": 1})
+    return results
+
+
+def _latest_ratio(run_dir: Path) -> float:
+    evals = read_csv(run_dir / "eval.csv")
+    return float(evals[-1]["det_ratio_to_single"]) if evals else 0.0
+
+
+def evaluate_run(run_dir: Path, eval_steps: int) -> dict:
+    """evaluation.json of a finished run: the deterministic replays of best.pt and last.pt
+    from the paper's start, as ``python -m marl.evaluate RUN_DIR --deterministic`` (kept
+    when it is there already)."""
+    path = run_dir / "evaluation.json"
+    if path.is_file():
+        return json.loads(path.read_text())
     from marl.evaluate import rollout
     from marl.evaluate import summarize as summarize_replay
     from marl.policy import load_policy
 
     result = {}
     for name, ck in (("best", "best.pt"), ("final", "last.pt")):
-        # As `python -m marl.evaluate RUN_DIR --deterministic --checkpoint CK` (in this worker).
         actor, cfg, config = load_policy(run_dir / ck)
         trace = rollout(actor, cfg.mode, config, eval_steps, deterministic=True)
         result[name] = {"run": str(run_dir), "checkpoint": ck, "mode": cfg.mode, "deterministic": True, **summarize_replay(trace, config)}
-    atomic_write_text(run_dir / "evaluation.json", json.dumps(result, indent=2) + "\n")
+    atomic_write_text(path, json.dumps(result, indent=2) + "\n")
     return result
 
 
-def time_to(evals: list[dict], metrics: list[dict], level: float, steps_key: str = "frames",
-            wall_key: str = "time_s") -> dict | None:
+def time_to(evals: list[dict], metrics: list[dict], level: float, steps_key: str = "frames", wall_key: str = "time_s") -> dict | None:
     """The first evaluation with ratio >= `level`: its steps and the training wall time when the
     run had made them (from `metrics`; None there if it logged none after), or None if none
     got there. The keys default to marl.train's eval.csv / metrics.csv."""
@@ -186,7 +244,9 @@ def time_to(evals: list[dict], metrics: list[dict], level: float, steps_key: str
 
 
 def _lag(v):
-    return ";".join(map(str, v)) if isinstance(v, list) else v
+    if v is None:
+        return "none"
+    return ";".join("none" if x is None else str(x) for x in v) if isinstance(v, list) else v
 
 
 def run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str = "") -> dict:
@@ -198,11 +258,11 @@ def run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str 
     firsts = {lv: time_to(evals, metrics, float(lv)) for lv in ("1.05", "1.2")}
     return {
         "run": name, "mode": cfg.mode, "n_swimmers": cfg.n_swimmers, "seed": cfg.seed, "status": status, "error": error,
-        "best_ratio": best.get("ratio_to_single"), "best_lag": _lag(best.get("lag")), "best_gap_min": best.get("gap_min"),
+        "best_ratio": best.get("ratio_to_single"), "best_lag": _lag(best.get("lag")) if best else None, "best_gap_min": best.get("gap_min"),
         "best_gap_max": best.get("gap_max"), "best_switch_step": best.get("switch_step"),
         # A replay that ended early (a collision, a gap at the bounds): its ratio is over these steps.
         "best_steps": best.get("steps"), "best_terminated": best.get("terminated"),
-        "final_ratio": final.get("ratio_to_single"), "final_lag": _lag(final.get("lag")),
+        "final_ratio": final.get("ratio_to_single"), "final_lag": _lag(final.get("lag")) if final else None,
         "final_steps": final.get("steps"), "final_terminated": final.get("terminated"),
         **{f"first_{lv}": (hit or {}).get("steps") for lv, hit in firsts.items()},
         **{f"wall_to_{lv}_s": (hit or {}).get("wall_s") for lv, hit in firsts.items()},
@@ -212,7 +272,8 @@ def run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str 
 
 
 def summarize(rows: list[dict]) -> list[dict]:
-    """Per (mode, N): runs, finished, median / min / max of the best ratio, seeds >= 1.2, lags."""
+    """Per (mode, N): runs, finished, median / min / max of the best ratio, seeds >= 1.2, lags,
+    replays that ended early."""
     out = []
     for key in dict.fromkeys((r["mode"], r["n_swimmers"]) for r in rows):
         group = [r for r in rows if (r["mode"], r["n_swimmers"]) == key]
@@ -222,7 +283,8 @@ def summarize(rows: list[dict]) -> list[dict]:
             "mode": key[0], "n_swimmers": key[1], "runs": len(group), "done": sum(r["status"] == "done" for r in group),
             "ratio_median": statistics.median(ratios) if ratios else None, "ratio_min": min(ratios, default=None),
             "ratio_max": max(ratios, default=None), "seeds_at_1.2": sum(x >= 1.2 for x in ratios),
-            "lags": " ".join(f"{lag}:{n}" for lag, n in sorted(Counter(r["best_lag"] for r in group).items(), key=str)),
+            "ended_early": sum(bool(r["best_terminated"]) for r in group if r["best_terminated"] is not None),
+            "lags": " ".join(f"{lag}:{n}" for lag, n in sorted(Counter(str(r["best_lag"]) for r in group).items())),
             "first_1.05_median": statistics.median(firsts) if firsts else None,
         })
     return out
@@ -237,19 +299,38 @@ def provenance_note(rows: list[dict]) -> str:
     return f"All runs from commit {commits[0] if commits else 'unknown'}, unmodified."
 
 
+def fmt(v) -> str:
+    """A table cell: ratios to 3 decimals (no -0.000), counts and steps as they are, '-' for none."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3g}" if abs(v) >= 100 else f"{v + 0.0:.3f}".replace("-0.000", "0.000")
+    return str(v)
+
+
 def write_summary(folder: Path, rows: list[dict]) -> None:
     summary = summarize(rows)
     write_csv(folder / "summary.csv", summary)
-    fmt = lambda v: f"{v:.3f}" if isinstance(v, float) and v < 100 else ("-" if v is None else f"{v:.3g}" if isinstance(v, float) else str(v))
     keys = list(summary[0]) if summary else []
     lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     lines += ["| " + " | ".join(fmt(s[k]) for k in keys) + " |" for s in summary]
     atomic_write_text(folder / "summary.md", "\n".join(lines) + "\n\n" + provenance_note(rows) + "\n")
 
 
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
 def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]:
     """ratio_n<N>.png per swimmer count: each mode's evaluation ratio over steps, the median
-    across seeds and the band from the lowest to the highest."""
+    across seeds and the band from the lowest to the highest (markers where there are few
+    evaluations)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -271,19 +352,65 @@ def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]
                 continue
             y = np.array([[c[f] for f in frames] for c in curves])
             x = np.array(frames, float)
-            (line,) = ax.plot(x, np.median(y, 0), label=f"{mode} ({len(curves)} seeds)")
+            (line,) = ax.plot(x, np.median(y, 0), marker="o" if len(x) < 20 else None, label=f"{mode} ({len(curves)} seeds)")
             ax.fill_between(x, y.min(0), y.max(0), color=line.get_color(), alpha=0.2, linewidth=0)
         ax.axhline(1.0, color="grey", linewidth=0.8, linestyle=":")
         ax.set_xlabel("environment steps")
         ax.set_ylabel("ratio to a lone swimmer (deterministic evaluation)")
         ax.set_title(f"N = {n}: median across seeds, band lowest to highest")
         ax.legend(loc="lower right")
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
-        plt.close(fig)
-        paths.append(folder / f"ratio_n{n}.png")
-        atomic_write_bytes(paths[-1], buf.getvalue())
+        paths.append(_save(fig, folder / f"ratio_n{n}.png"))
     return paths
+
+
+def prescribed_best(folder: Path, counts: list[int]) -> dict[int, dict]:
+    """The fastest prescribed chain of each swimmer count <= 5 (`marl.strokes.prescribed_chains`,
+    400 steps, smallest gap 6), kept in the study folder (prescribed.json)."""
+    path = folder / "prescribed.json"
+    known = {int(k): v for k, v in json.loads(path.read_text()).items()} if path.is_file() else {}
+    from marl.strokes import prescribed_chains
+
+    for n in counts:
+        if n not in known and n <= 5:
+            lags, _, ratio, *_ = prescribed_chains(n)[1]
+            known[n] = {"lags": list(lags), "ratio": ratio}
+    atomic_write_text(path, json.dumps({str(k): v for k, v in sorted(known.items())}, indent=2) + "\n")
+    return known
+
+
+def plot_by_n(folder: Path, rows: list[dict]) -> Path | None:
+    """ratio_by_n.png: each mode's best ratio against N (median, range across seeds) beside the
+    best prescribed chain of each N."""
+    counts = sorted({r["n_swimmers"] for r in rows})
+    if len(counts) < 2:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for mode in dict.fromkeys(r["mode"] for r in rows):
+        xs, med, lo, hi = [], [], [], []
+        for n in counts:
+            ratios = [r["best_ratio"] for r in rows if (r["mode"], r["n_swimmers"]) == (mode, n) and r["best_ratio"] is not None]
+            if ratios:
+                xs.append(n)
+                med.append(statistics.median(ratios))
+                lo.append(statistics.median(ratios) - min(ratios))
+                hi.append(max(ratios) - statistics.median(ratios))
+        ax.errorbar(xs, med, yerr=[lo, hi], marker="o", capsize=3, label=mode)
+    best = prescribed_best(folder, counts)
+    pts = [(n, best[n]["ratio"]) for n in counts if n in best]
+    if pts:
+        ax.plot(*zip(*pts), "k--", marker="s", label="best prescribed chain")
+    ax.axhline(1.0, color="grey", linewidth=0.8, linestyle=":")
+    ax.set_xticks(counts)
+    ax.set_xlabel("swimmers N")
+    ax.set_ylabel("ratio to a lone swimmer\n(best.pt, whole episode from the paper's start)")
+    ax.set_title("median across seeds, bars lowest to highest")
+    ax.legend()
+    return _save(fig, folder / "ratio_by_n.png")
 
 
 def _check_existing(run_dir: Path, cfg: TrainConfig) -> None:
@@ -291,13 +418,12 @@ def _check_existing(run_dir: Path, cfg: TrainConfig) -> None:
     other resumable ones may differ)."""
     import dataclasses
 
-    from marl.train_config import RESUMABLE, config_from_dict
+    from marl.run_folder import read_config
+    from marl.train_config import RESUMABLE
 
-    path = run_dir / "config.json"
-    if not path.is_file():
+    if not (run_dir / "config.json").is_file():
         return
-    # Read as marl.train reads it (fields added since the run get their old values).
-    saved = dataclasses.asdict(config_from_dict(json.loads(path.read_text())))
+    saved = dataclasses.asdict(read_config(run_dir))
     wanted = dataclasses.asdict(cfg)
     bad = sorted(k for k in wanted if k not in RESUMABLE and saved.get(k) != wanted[k])
     if bad:
@@ -305,73 +431,83 @@ def _check_existing(run_dir: Path, cfg: TrainConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import ray
-
-    args, train_flags, grid = parse_study_args(argv)
-    folder = args.out or Path("studies") / time.strftime("%Y%m%d-%H%M%S")
-    for name, cfg, _ in grid:
+    args, train_flags, grid, groups = parse_study_args(argv)
+    folder = (args.out or Path("studies") / time.strftime("%Y%m%d-%H%M%S")).resolve()
+    for name, cfg in grid:
         try:
             _check_existing(folder / "runs" / name, cfg)
         except ValueError as e:
-            print(f"python -m marl.study: error: {e}", file=sys.stderr)
+            print(f"{PROG}: error: {e}", file=sys.stderr)
             return 2
+    import ray
+    from ray import tune
+
     folder.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(folder / "study.json", json.dumps({"argv": sys.argv[1:] if argv is None else argv, "modes": args.modes,
-                                                        "n_swimmers": args.n_swimmers, "seeds": args.seeds, "train_flags": train_flags}, indent=2) + "\n")
-    print(f"study folder: {folder} ({len(grid)} runs)", file=sys.stderr)
+    study = {"argv": sys.argv[1:] if argv is None else [str(a) for a in argv], "modes": args.modes, "n_swimmers": args.n_swimmers,
+             "seeds": args.seeds, "groups": groups, "train_flags": train_flags}
+    atomic_write_text(folder / "study.json", json.dumps(study, indent=2) + "\n")
+    print(f"study folder: {folder} ({len(grid)} runs in {len(groups)} groups of seeds)", file=sys.stderr)
     # SIGTERM (kill, a scheduler; background jobs of a script ignore SIGINT) stops the study
     # as Ctrl-C does: the runs stop after their last complete update, resumable.
     previous = signal.signal(signal.SIGTERM, _stop)
-    # The runs get the study's niceness back (see _die_with_parent).
+    # The runs get the study's niceness back (see _restore_niceness).
     runtime_env = {"env_vars": {"MARL_STUDY_NICENESS": str(os.getpriority(os.PRIO_PROCESS, 0))}}
+    total = grid[0][1].total_steps
     if args.address:
         ray.init(address=args.address, log_to_driver=False, runtime_env=runtime_env)
     else:
         ray.init(num_cpus=args.cpus, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
-    task = ray.remote(num_cpus=1, max_retries=args.retries, retry_exceptions=True)(run_one)
-    rows: dict[str, dict] = {}
-    pending = {}
+    trainable = tune.with_resources(
+        tune.with_parameters(run_group, folder=str(folder), train_flags=train_flags, total_steps=total,
+                             eval_steps=args.final_eval_steps, threads=args.cpus_per_group),
+        {"cpu": args.cpus_per_group},
+    )
+    complete = lambda name, cfg: (folder / "runs" / name / "evaluation.json").is_file() and _frames(folder / "runs" / name) >= cfg.total_steps
+    done = {(cfg.mode, cfg.n_swimmers, cfg.seed) for name, cfg in grid if complete(name, cfg)}
+    todo = [g for g in groups if any((g["mode"], g["n_swimmers"], s) not in done for s in g["seeds"])]
+    print(f"{len(done)} runs already done, {len(grid) - len(done)} to run in {len(todo)} groups", file=sys.stderr)
+    results = []
     try:
-        for name, cfg, flags in grid:
-            run_dir = folder / "runs" / name
-            if (run_dir / "evaluation.json").is_file() and _complete(run_dir, cfg):
-                rows[name] = run_row(name, cfg, run_dir, "done")
-                continue
-            pending[task.remote(str(run_dir), flags, cfg.total_steps, args.final_eval_steps)] = (name, cfg, run_dir)
-        print(f"{len(rows)} runs already done, {len(pending)} to run", file=sys.stderr)
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            name, cfg, run_dir = pending.pop(ready[0])
-            try:
-                ray.get(ready[0])
-                rows[name] = run_row(name, cfg, run_dir, "done")
-                print(f"done   {name}: ratio {rows[name]['best_ratio']:.3f}, lag {rows[name]['best_lag']}", file=sys.stderr)
-            except Exception as e:  # the run failed after its retries, or its worker died
-                msg = str(getattr(e, "cause", None) or e).strip().splitlines()
-                rows[name] = run_row(name, cfg, run_dir, "failed", (msg[-1] if msg else type(e).__name__)[:300])
-                print(f"FAILED {name}: {rows[name]['error']}", file=sys.stderr)
-            write_csv(folder / "study.csv", [rows[n] for n, _, _ in grid if n in rows])
+        if todo:
+            tuner = tune.Tuner(
+                trainable,
+                param_space={"group": tune.grid_search(todo)},
+                run_config=tune.RunConfig(name=f"tune-{time.strftime('%Y%m%d-%H%M%S')}", storage_path=str(folder / "tune"), verbose=1,
+                                          failure_config=tune.FailureConfig(max_failures=args.retries)),
+            )
+            results = list(tuner.fit())
     except KeyboardInterrupt:
         print(f"\nstopped: run the same command again to resume the study in {folder}", file=sys.stderr)
         return 130
     finally:
         ray.shutdown()
         signal.signal(signal.SIGTERM, previous)
-    ordered = [rows[n] for n, _, _ in grid]
-    write_csv(folder / "study.csv", ordered)
-    write_summary(folder, ordered)
-    plot_bands(folder, [(n, c) for n, c, _ in grid])
+    failed = {}
+    for res in results:
+        if res.error is not None:
+            msg = str(getattr(res.error, "cause", None) or res.error).strip().splitlines()
+            for seed in res.config["group"]["seeds"]:
+                failed[(res.config["group"]["mode"], res.config["group"]["n_swimmers"], seed)] = (msg[-1] if msg else "failed")[:300]
+    rows = []
+    for name, cfg in grid:
+        run_dir = folder / "runs" / name
+        # A run is done when it is trained and evaluated, whatever became of its group.
+        done = complete(name, cfg)
+        error = "" if done else failed.get((cfg.mode, cfg.n_swimmers, cfg.seed), "not finished")
+        rows.append(run_row(name, cfg, run_dir, "done" if done else "failed", error))
+        r = rows[-1]
+        print(f"{r['status']:6} {name}: ratio {fmt(r['best_ratio'])}, lag {r['best_lag']}" + (f" ({r['error']})" if r["error"] else ""),
+              file=sys.stderr)
+    write_csv(folder / "study.csv", rows)
+    write_summary(folder, rows)
+    plot_bands(folder, grid)
+    plot_by_n(folder, rows)
     print((folder / "summary.md").read_text())
-    return 0 if all(r["status"] == "done" for r in ordered) else 1
+    return 0 if all(r["status"] == "done" for r in rows) else 1
 
 
 def _stop(signum, frame):
     raise KeyboardInterrupt(signal.Signals(signum).name)
-
-
-def _complete(run_dir: Path, cfg: TrainConfig) -> bool:
-    metrics = read_csv(run_dir / "metrics.csv")
-    return bool(metrics) and int(metrics[-1]["frames"]) >= cfg.total_steps
 
 
 if __name__ == "__main__":

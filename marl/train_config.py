@@ -238,10 +238,11 @@ def parse_seeds(tokens: list[str], flag: str = "--seeds") -> list[int]:
     return seeds
 
 
-def parse_args(argv: list[str] | None) -> Command:
+def parse_args(argv: list[str] | None, prog: str = "python -m marl.train") -> Command:
     """The `Command` of a command line; errors exit with status 2 and one line naming the bad
-    value. Imports neither torch nor TorchRL."""
-    ap = ArgumentParser(prog="python -m marl.train", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    value, under `prog`'s name (marl.study passes its training flags through here). Imports
+    neither torch nor TorchRL."""
+    ap = ArgumentParser(prog=prog, description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=None,
                     help="run folder (default runs/<mode>-<timestamp>); with --seeds the folder of the seeds' run folders")
     ap.add_argument("--resume", type=Path, nargs="+", default=None, help="continue the run(s) in these folders (several: as replicas)")

@@ -49,8 +49,8 @@ def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, r
     assert (out / "ratio_n2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "centralized" in r.stdout
 
-    # Again: finished runs are kept as they are; a run whose last.pt is damaged fails its
-    # resume, is retried once and reported, and the others stay done.
+    # Again: finished runs are kept as they are; a run whose last.pt is damaged (its replay
+    # fails) is retried once and reported, and the others stay done.
     kept = {x["run"]: (out / "runs" / x["run"] / "last.pt").stat().st_mtime_ns for x in rows}
     broken = out / "runs" / "ctde-n2-s1"
     (broken / "evaluation.json").unlink()
@@ -58,14 +58,18 @@ def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, r
     r = run_main("marl.study", *args, check=False)
     assert r.returncode == 1
     again = {x["run"]: x for x in _rows(out / "study.csv")}
-    assert again["ctde-n2-s1"]["status"] == "failed" and "status" in again["ctde-n2-s1"]["error"]
-    log = (broken / "train.log").read_text()
-    assert log.count("$ python -m marl.train --resume") == 2, "tried twice"
-    assert "cannot resume" in again["ctde-n2-s1"]["error"] and "status 2" in again["ctde-n2-s1"]["error"]
+    assert again["ctde-n2-s1"]["status"] == "failed" and "last.pt is" in again["ctde-n2-s1"]["error"], again["ctde-n2-s1"]
+    assert "3 runs already done, 1 to run in 1 groups" in r.stderr
     for name, mtime in kept.items():
         if name != "ctde-n2-s1":
             assert again[name]["status"] == "done"
             assert (out / "runs" / name / "last.pt").stat().st_mtime_ns == mtime, f"{name} was trained again"
+    # A larger budget continues every run from its last.pt (a finished Tune trial would not).
+    r = run_main("marl.study", "--modes", "centralized", "--seeds", "0-1", "--cpus", "2", "--out", out, *TINY[:0],
+                 "--total-steps", "3072", *TINY[2:])
+    more = {x["run"]: x for x in _rows(out / "study.csv")}
+    assert all(more[f"centralized-n2-s{s}"]["frames"] == "3072" for s in (0, 1))
+    assert [s["from_frames"] for s in json.loads((out / "runs" / "centralized-n2-s0" / "provenance.json").read_text())["stretches"]] == [0, 2048]
 
 
 def test_study_arguments_are_checked_before_anything_runs(tmp_path, run_main):
@@ -73,9 +77,10 @@ def test_study_arguments_are_checked_before_anything_runs(tmp_path, run_main):
 
     assert parse_seeds(["0-2", "5,1"]) == [0, 1, 2, 5]
     for bad, needle in ((["--seeds", "a-b"], "a-b"), (["--modes", "qmix"], "qmix"), (["--seed", "3"], "--seed"),
-                        (["--learning-rate", "-1"], "-1"), (["--seeds", "4-2"], "4-2")):
+                        (["--learning-rate", "-1"], "-1"), (["--seeds", "4-2"], "4-2"), (["--group-size", "0"], "--group-size")):
         r = run_main("marl.study", "--out", tmp_path / "s", *bad, check=False)
         assert r.returncode == 2 and needle in r.stderr, (bad, r.stderr)
+        assert r.stderr.startswith("python -m marl.study: error:"), "errors name the study's command"
     assert not (tmp_path / "s").exists()
 
 
