@@ -12,6 +12,13 @@ side by side, with one thread each (the default) and with all cores each, agains
 With ``--n-swimmers``, only the end-to-end rate (compiled, one thread) for each swimmer count,
 the counts alternated ``--repeats`` times, medians, each against the first count.
 
+    python experiments/bench_train.py --replicas 2 5 10 [--mode ctde] [--n-swimmers 3] [--threads 2]
+
+trains K seeds as replicas in one process (``marl.train --seeds``, ``--threads`` threads,
+default every core) against today's best use of the machine, two single-seed runs side by
+side with one thread each, and prints seed-steps per second (every replica's steps) of each,
+the median over the updates after the first, and their ratio.
+
     python experiments/bench_train.py --collection [--repeats 3]
 
 times the pieces of a run outside its gradient steps, in this process on one thread:
@@ -92,9 +99,12 @@ def networks_alone(compile_: bool, steps: int = 640, obs_encoding: str | None = 
         logp = torch.log_softmax(anet(x), -1).gather(-1, a[:, None])
         return -logp.mean() + ((cnet(x) - target) ** 2).mean()
 
+    def update():
+        torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, foreach=True)
+        optim.step()
+
     if compile_:
-        losses = torch.compile(losses)
-    update = ppo.make_update(optim, cfg.max_grad_norm, compile_)
+        losses, update = torch.compile(losses), torch.compile(update)
 
     def step(idx):
         optim.zero_grad(set_to_none=True)
@@ -157,6 +167,22 @@ def evaluation_s(mode: str) -> float:
     return time.perf_counter() - t0
 
 
+def replicas_against_pairs(mode: str, updates: int, n: int, counts: list[int], threads: int) -> None:
+    """Seed-steps/s of K replicas in one process against two single-seed runs side by side."""
+    common = ("--n-swimmers", str(n))
+    with tempfile.TemporaryDirectory() as tmp:
+        outs = [Path(tmp) / f"single{i}" for i in range(2)]
+        procs = [start(mode, updates, True, out, (*common, "--seed", str(i))) for i, out in enumerate(outs)]
+        pair = sum(finish(p, out)[0] for p, out in zip(procs, outs))
+    print(f"{mode}, N = {n}: two single-seed runs side by side, one thread each: {pair:7.0f} seed-steps/s together", flush=True)
+    for k in counts:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "group"
+            proc = start(mode, updates, True, out, (*common, "--seeds", f"0-{k - 1}", "--threads", str(threads)))
+            rate = finish(proc, out / f"{mode}-n{n}-s0")[0]
+        print(f"{mode}, N = {n}: {k:2d} replicas in one process, {threads} threads: {rate:7.0f} seed-steps/s ({rate / pair:.2f}x the pair)", flush=True)
+
+
 def compare_swimmer_counts(mode: str, updates: int, counts: list[int], repeats: int) -> None:
     """End-to-end and collection rates per swimmer count, counts alternated, medians."""
     rates: dict[int, list[tuple[float, float]]] = {n: [] for n in counts}
@@ -179,6 +205,8 @@ def main() -> None:
     ap.add_argument("--n-swimmers", type=int, nargs="+", help="compare these swimmer counts only")
     ap.add_argument("--repeats", type=int, default=1, help="runs per swimmer count (with --n-swimmers), batches (with --collection)")
     ap.add_argument("--collection", action="store_true", help="only the collector's step and the evaluation, in this process")
+    ap.add_argument("--replicas", type=int, nargs="+", help="replica counts K to time against two single-seed runs side by side")
+    ap.add_argument("--threads", type=int, default=os.cpu_count(), help="threads of the replicated runs (default every core)")
     args = ap.parse_args()
     if args.repeats < 1:
         ap.error(f"--repeats must be >= 1, got {args.repeats}")
@@ -189,6 +217,10 @@ def main() -> None:
                 us = collection_step_us(mode, n_envs, max(args.repeats, 3))
                 print(f"{mode:11s} collector step, {n_envs:2d} system(s): {us:7.0f} us ({n_envs * 1e6 / us:7.0f} env steps/s)", flush=True)
             print(f"{mode:11s} one training-time evaluation: {evaluation_s(mode):5.1f} s", flush=True)
+        return
+    if args.replicas:
+        for n in args.n_swimmers or [2]:
+            replicas_against_pairs(args.mode, args.updates, n, args.replicas, args.threads)
         return
     if args.n_swimmers:
         compare_swimmer_counts(args.mode, args.updates, args.n_swimmers, args.repeats)
