@@ -178,7 +178,7 @@ def evaluate_policy(algorithm, actor, index: int) -> dict:
     `TrainConfig` and task): a deterministic and `eval_episodes` stochastic replays of
     `eval_steps` steps from the paper's start, on their own RNG so that evaluating does not
     change the training run. The actor acts as the algorithm's evaluation and collection
-    policies (`marl.models.sampler`: the same actions, at a third to half of the cost)."""
+    policies (`marl.models.sampler`: the same actions as the actor's, cheaper)."""
     import torch
 
     cfg, sc = algorithm.cfg, algorithm.sc

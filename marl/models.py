@@ -34,8 +34,7 @@ class GapFeatures(nn.Module):
     CUTOFF = 9.0
     """Features further than this many widths from their centre are exactly 0 (a Gaussian
     there is below 3e-18). Left alone they decay into float32's subnormal range beyond 13.2
-    widths, and every matrix product that touches a subnormal runs many times slower on x86
-    (the first layer's weight gradient took 20x longer than the rest of its layer)."""
+    widths, and every matrix product that touches a subnormal runs many times slower on x86."""
 
     def __init__(self, gap_columns: list[int], d_lower: float, d_upper: float, centres: int = 12, width: float = 1.0):
         super().__init__()
@@ -178,7 +177,7 @@ class _Draw(nn.Module):
 
     The network runs unrolled (`_unrolled`): its `nn.Linear` and `nn.Tanh` layers as their
     ``F.linear`` / ``torch.tanh`` calls on the same parameters, without a module call per
-    layer, a third of the centralized actor's cost for one system's step (Table 1's one env)."""
+    layer (for one system's step, Table 1's one env, the module calls are much of the cost)."""
 
     def __init__(self, net: nn.Module, deterministic: bool = False):
         super().__init__()
@@ -222,7 +221,7 @@ class _AgentLayers:
     """A decentralized `MultiAgentMLP` (inputs (..., N, in)) as batched matrix products on its
     own parameters: each swimmer's layer is its slice of the stacked weights (one
     ``torch.baddbmm`` per layer, swimmers first), or the one shared layer (`share_params`).
-    TorchRL runs it under torch.vmap, which costs two thirds of a one-env ctde step."""
+    TorchRL runs it under torch.vmap, whose overhead dominates a one-env ctde step."""
 
     def __init__(self, net: MultiAgentMLP, layers: list[nn.Module]):
         self.net, self.n, self.shared = net, net.n_agents, net.share_params
@@ -258,9 +257,8 @@ def sampler(actor: ProbabilisticActor, deterministic: bool = False) -> TensorDic
     keys written (logits, action, action log-probability) and, from the same torch generator
     state, the same draws as the `ProbabilisticActor` in its random mode (tested), in one
     TensorDict module; with `deterministic`, the actor's action in its deterministic mode
-    (the most likely one). The actor's nested modules and distribution object cost about
-    half of a one-environment collection step (`--preset paper`); the training run's
-    evaluations and its logged entropy use it too, the loss the actor itself."""
+    (the most likely one), without the actor's nested modules and distribution object; the
+    training run's evaluations and its logged entropy use it too, the loss the actor itself."""
     logits_module = actor.module[0]
     keys = list(actor.out_keys)
     logits_key = logits_module.out_keys[0]

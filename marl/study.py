@@ -197,7 +197,7 @@ def run_group(config: dict, folder: str, train_flags: list[str], total_steps: in
             raise RuntimeError(f"marl.train exited with status {code}: {last[:300]}")
     from marl.cli import use_threads
 
-    use_threads(threads)
+    use_threads(1)  # a one-system replay is fastest on one thread
     results = {}
     for d in dirs:
         results[d.name] = evaluate_run(d, eval_steps)["best"]["ratio_to_single"]

@@ -13,19 +13,15 @@
 //! Each evaluation splits into what depends on time only (the intra-swimmer blocks of the
 //! tension system and their inverses, computed once per stage time) and what depends on the
 //! gaps (the inter-swimmer blocks, recomputed every sweep). The tension system itself is not
-//! factorised: each evaluation takes one block Gauss-Seidel pass from the tensions of the
-//! previous sweep, so the sweeps converge on positions and tensions together (no Cholesky,
-//! about 1.6x faster for N = 3 and 4 than solving it exactly at every evaluation).
+//! factorised (as `linalg::solve_arm_tensions` does for RK4): each evaluation takes one block
+//! Gauss-Seidel pass from the tensions of the previous sweep, so the sweeps converge on
+//! positions and tensions together.
 //!
 //! A sweep is a Jacobi sweep across the stages: all six stages are evaluated from the slopes
 //! of the previous sweep, and every quantity is stored per stage (`[f64; STAGES]`, structure
-//! of arrays), so that the evaluation's loops run across the stages and vectorize. Against the
-//! scalar Gauss-Seidel sweep it replaced (each stage evaluated in turn with the slopes already
-//! updated) it takes about 12 % more sweeps (5.9 against 5.2 per substep for N = 3, 6.2
-//! against 5.6 for N = 4, random actions) and runs 1.65x (N = 3) and 1.3x (N = 4) faster
-//! (`batch of 256 tasks`, one thread, measured in one run). A second tension pass per
-//! evaluation cuts the sweeps by a quarter (the tension iteration, not the positions, limits
-//! the contraction) but costs as much as it saves: one pass.
+//! of arrays), so that the evaluation's loops run across the stages and vectorize; it takes a
+//! few more sweeps than a Gauss-Seidel sweep over the stages in turn, each much cheaper
+//! (docs/RESULTS.md has the figures, and what was tried and not kept).
 //!
 //! The substep count is chosen from the smallest gap at the stage points (and at the end of
 //! the step), in units of the stroke `S = arm_extended - arm_contracted` (how far one step
