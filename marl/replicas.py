@@ -77,6 +77,11 @@ class Replicas:
             with _swapped(params, base):
                 return fn(*args)
 
+        if self.K == 1:
+            # The same computation without vmap's batching (a single run's step costs a fifth
+            # more under it): replica 0's slices, and its results with the replica dimension.
+            out = one(self.params[0], *(b[0] for b in batched))
+            return torch.utils._pytree.tree_map(lambda t: t.unsqueeze(0), out) if not isinstance(out, TensorDictBase) else out.unsqueeze(0)
         return torch.vmap(one, (0,) * (1 + len(batched)), randomness="error")(self.params, *batched)
 
     def replica(self, r: int):

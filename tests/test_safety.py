@@ -493,3 +493,11 @@ def test_a_negative_seed_is_an_argument_error(finished_run, tmp_path, run_main, 
     extra = ["--out", str(tmp_path / "f")] if module == "marl.figures" else []
     r = run_main(module, finished_run, "--seed", "-1", *extra, check=False)
     assert r.returncode == 2 and "expected an integer >= 0, got '-1'" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_study_refuses_a_run_folder_whose_config_is_not_a_config(tmp_path, run_main):
+    run = tmp_path / "study" / "runs" / "centralized-n2-s0"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text('{"mode": "centralized", "hidden": "abc"}')
+    r = run_main("marl.study", "--modes", "centralized", "--seeds", "0", "--out", tmp_path / "study", check=False)
+    assert r.returncode == 2 and "hidden = 'abc' is not a list of integers" in r.stderr and "Traceback" not in r.stderr, r.stderr
