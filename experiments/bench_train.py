@@ -15,9 +15,10 @@ the counts alternated ``--repeats`` times, medians, each against the first count
     python experiments/bench_train.py --replicas 2 5 10 [--mode ctde] [--n-swimmers 3] [--threads 2]
 
 trains K seeds as replicas in one process (``marl.train --seeds``, ``--threads`` threads,
-default every core) against today's best use of the machine, two single-seed runs side by
-side with one thread each, and prints seed-steps per second (every replica's steps) of each,
-the median over the updates after the first, and their ratio.
+default every core), and K seeds in each of two processes with one thread each, against
+today's best use of the machine, two single-seed runs side by side with one thread each, and
+prints seed-steps per second (every replica's steps) of each, the median over the updates
+after the first, and their ratio.
 
     python experiments/bench_train.py --collection [--repeats 3]
 
@@ -181,6 +182,13 @@ def replicas_against_pairs(mode: str, updates: int, n: int, counts: list[int], t
             proc = start(mode, updates, True, out, (*common, "--seeds", f"0-{k - 1}", "--threads", str(threads)))
             rate = finish(proc, out / f"{mode}-n{n}-s0")[0]
         print(f"{mode}, N = {n}: {k:2d} replicas in one process, {threads} threads: {rate:7.0f} seed-steps/s ({rate / pair:.2f}x the pair)", flush=True)
+        # The same machine as two processes of k replicas each, one thread each.
+        with tempfile.TemporaryDirectory() as tmp:
+            outs = [Path(tmp) / f"group{i}" for i in range(2)]
+            procs = [start(mode, updates, True, out, (*common, "--seeds", f"{i * k}-{i * k + k - 1}", "--threads", "1"))
+                     for i, out in enumerate(outs)]
+            both = sum(finish(p, out / f"{mode}-n{n}-s{i * k}")[0] for i, (p, out) in enumerate(zip(procs, outs)))
+        print(f"{mode}, N = {n}: {k:2d} replicas in each of two processes, one thread each: {both:7.0f} seed-steps/s ({both / pair:.2f}x the pair)", flush=True)
 
 
 def compare_swimmer_counts(mode: str, updates: int, counts: list[int], repeats: int) -> None:

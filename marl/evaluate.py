@@ -184,8 +184,40 @@ def evaluate_policy(algorithm, actor, index: int) -> dict:
     cfg, sc = algorithm.cfg, algorithm.sc
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed * 100_003 + index)
-        det = summarize(rollout(algorithm.evaluation_policy(actor), cfg.mode, sc, cfg.eval_steps, True), sc)
+        det = rollout(algorithm.evaluation_policy(actor), cfg.mode, sc, cfg.eval_steps, True)
         sto = rollout(algorithm.collection_policy(actor), cfg.mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
+    return _evaluation(det, sto, sc)
+
+
+def evaluate_replicas(replicas, index: int) -> list[dict]:
+    """The evaluations of every replica of a training run (`marl.replicas.Replicas`), as
+    `evaluate_policy` makes a single run's, in one batched replay: each replica's deterministic
+    replay and its `eval_episodes` stochastic ones are systems of one env, its draws from its
+    own generator seeded as a single run's evaluation is (``seed * 100003 + index``)."""
+    import torch
+
+    from marl.replicas import replica_policy
+
+    algorithm, K = replicas.algorithm, replicas.K
+    cfg, sc = algorithm.cfg, algorithm.sc
+    E = cfg.eval_episodes
+    generators = [torch.Generator().manual_seed(a.cfg.seed * 100_003 + index) for a in replicas.algorithms]
+    deterministic = replica_policy(replicas, algorithm.evaluation_policy(replicas.actor))
+    stochastic = replica_policy(replicas, algorithm.collection_policy(replicas.actor), generators)
+    with torch.no_grad():
+        det = rollout(deterministic, cfg.mode, sc, cfg.eval_steps, True, batch=K)
+        sto = rollout(stochastic, cfg.mode, sc, cfg.eval_steps, False, batch=K * E)
+    return [_evaluation(_systems(det, r, 1), _systems(sto, r * E, E), sc) for r in range(K)]
+
+
+def _systems(trace: dict, first: int, count: int) -> dict:
+    """The part of a `rollout` trace of systems first .. first + count - 1."""
+    part = slice(first, first + count)
+    return {k: (v[part] if k in ("ended", "terminated") else v[:, part]) for k, v in trace.items()}
+
+
+def _evaluation(det_trace: dict, sto: dict, sc: SwimmerConfig) -> dict:
+    det = summarize(det_trace, sc)
     returns = sto["reward"].sum(0)
     ratios = sto["displacement"].mean(-1).sum(0) / np.maximum(sto["alive"].sum(0), 1) / det["single_displacement_per_step"]
     return {

@@ -45,6 +45,7 @@ class Replicas:
     def __init__(self, algorithms: list, device: torch.device):
         self.K = len(algorithms)
         self.algorithm = algorithms[0]
+        self.algorithms = list(algorithms)
         losses = []
         for algorithm in algorithms:
             torch.manual_seed(algorithm.cfg.seed)  # as a single run of this seed initializes
@@ -208,11 +209,12 @@ class ReplicaSampler(nn.Module):
     under vmap, and each replica's draws from its own generator (the arithmetic of
     `marl.models.sampler`: softmax, one multinomial draw, the log-softmax gathered)."""
 
-    def __init__(self, replicas: Replicas, sampler: TensorDictModule):
+    def __init__(self, replicas: Replicas, sampler: TensorDictModule, generators: list | None = None):
         super().__init__()
         self.replicas = replicas
         self.draw = sampler.module  # marl.models._Draw over the base actor's network
         self.deterministic = self.draw.deterministic
+        self.generators = replicas.generators if generators is None else generators
 
     def forward(self, x: torch.Tensor):
         K = self.replicas.K
@@ -223,13 +225,14 @@ class ReplicaSampler(nn.Module):
             action = probs.argmax(-1)
         else:
             per = probs.reshape(K, -1, probs.shape[-1])
-            action = torch.stack([torch.multinomial(p, 1, True, generator=g) for p, g in zip(per, self.replicas.generators)])
+            action = torch.stack([torch.multinomial(p, 1, True, generator=g) for p, g in zip(per, self.generators)])
             action = action.reshape(probs.shape[:-1])
         return logits, action, torch.log_softmax(logits, -1).gather(-1, action.unsqueeze(-1)).squeeze(-1)
 
 
-def replica_policy(replicas: Replicas, sampler: TensorDictModule) -> TensorDictModule:
-    """`ReplicaSampler` as a TensorDict module with the sampler's keys."""
-    policy = TensorDictModule(ReplicaSampler(replicas, sampler), in_keys=list(sampler.in_keys), out_keys=list(sampler.out_keys))
+def replica_policy(replicas: Replicas, sampler: TensorDictModule, generators: list | None = None) -> TensorDictModule:
+    """`ReplicaSampler` as a TensorDict module with the sampler's keys (drawing from
+    `generators`, one per replica; default the replicas' own streams)."""
+    policy = TensorDictModule(ReplicaSampler(replicas, sampler, generators), in_keys=list(sampler.in_keys), out_keys=list(sampler.out_keys))
     policy.obs_frames = getattr(sampler, "obs_frames", 1)
     return policy

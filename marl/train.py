@@ -71,7 +71,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     from tqdm import tqdm
 
     from marl import algorithms
-    from marl.evaluate import evaluate_policy
+    from marl.evaluate import evaluate_replicas
     from marl.models import value_norm_of
     from marl.ppo import EpisodeTracker, make_estimator, make_gradient_step, make_optimizer, make_schedule
     from marl.replicas import Replicas, replica_policy
@@ -201,6 +201,10 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
             t_train = time.perf_counter() - t0
             elapsed += t_collect + t_train
             s = torch.stack(stats)  # (gradient steps, K)
+            prev_evals = (frames - n) // cfg.eval_every
+            due = frames // cfg.eval_every > prev_evals or frames >= cfg.total_steps
+            # Every replica's evaluation in one batched replay.
+            new_evals = evaluate_replicas(replicas, len(evals[0])) if due else None
             for r in range(K):
                 mean = lambda k: float(s[k][:, r].float().mean()) if k in s.keys() else float("nan")
                 with replicas.replica(r):
@@ -222,10 +226,8 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                     "losses/clip_fraction": mean("clip_fraction"),
                     "losses/explained_variance": mean("explained_variance"),
                 }
-                prev_evals = (frames - n) // cfg.eval_every
-                if frames // cfg.eval_every > prev_evals or frames >= cfg.total_steps:
-                    with replicas.replica(r):
-                        ev = {"frames": frames, **evaluate_policy(algos[r], replicas.actor, len(evals[r]))}
+                if due:
+                    ev = {"frames": frames, **new_evals[r]}
                     evals[r].append(ev)
                     if ev["det_return"] > best[r]:
                         best[r] = ev["det_return"]

@@ -109,3 +109,26 @@ def test_the_device_option_runs_the_networks_on_a_gpu_where_there_is_one(tmp_pat
              "--n-envs", "16", "--epochs", "1", "--eval-every", "1024", "--eval-steps", "32", "--eval-episodes", "1",
              "--out", tmp_path / "gpu")
     assert _last(tmp_path / "gpu" / "centralized-n2-s0")["frames"] == 1024
+
+
+@pytest.mark.parametrize("mode", ["centralized", "ctde"])
+def test_the_replicas_batched_evaluation_is_each_replicas_own(mode):
+    """`evaluate_replicas` (one batched replay of every replica) gives each replica what
+    `evaluate_policy` gives its actor alone: the deterministic replay and, from the same seed,
+    the stochastic draws."""
+    from marl import algorithms
+    from marl.evaluate import evaluate_policy, evaluate_replicas
+    from marl.replicas import Replicas
+    from marl.train_config import swimmer_config
+
+    cfgs = [TrainConfig(mode=mode, seed=s, eval_steps=300, eval_episodes=3) for s in (2, 7)]
+    sc = swimmer_config(cfgs[0])
+    algos = [algorithms.make(c, sc) for c in cfgs]
+    replicas = Replicas(algos, torch.device("cpu"))
+    got = evaluate_replicas(replicas, 4)
+    for r, algo in enumerate(algos):
+        with replicas.replica(r):
+            alone = evaluate_policy(algo, replicas.actor, 4)
+        for key in ("det_return", "det_ratio_to_single", "det_steps", "stoch_return_mean", "stoch_ratio_mean"):
+            assert got[r][key] == pytest.approx(alone[key], rel=1e-6, abs=1e-9), (r, key)
+    assert got[0]["stoch_return_mean"] != got[1]["stoch_return_mean"]
