@@ -22,7 +22,6 @@ swimmers is measured against.
 from __future__ import annotations
 
 import argparse
-import io
 import sys
 from pathlib import Path
 
@@ -30,7 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from marl.io import atomic_write_bytes, atomic_write_text  # noqa: E402
+from marl.io import atomic_write_text, save_figure  # noqa: E402
 from marl.strokes import prescribed_chains, run_chain, run_pair, single_swimmer_travel, start_gap_for_min  # noqa: E402
 
 
@@ -49,9 +48,7 @@ def _plot(curves: dict, steps: int, title: str, path: Path) -> None:
     ax.set_title(title)
     ax.legend()
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    atomic_write_bytes(path, buf.getvalue())
+    save_figure(fig, path)
 
 
 def chain_table(n: int, steps: int, gap_min: float, out: Path) -> list[tuple]:

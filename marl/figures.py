@@ -34,20 +34,14 @@ import numpy as np
 
 from marl.cli import ArgumentParser, check_threads, nonnegative_int, use_threads
 from marl.evaluate import paper_start, rollout, summarize
-from marl.io import atomic_write_bytes, read_csv
+from marl.io import atomic_write_bytes, read_csv, save_figure
 from marl.run_folder import find_checkpoint
 
 STAGE_COLOURS = {"approach": "#fde2c8", "synchronization": "#d4ecd4", "no net motion": "#e4e4e4"}
 
 
 def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def _shade(ax, stages, label=True):

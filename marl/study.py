@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import io
 import json
 import math
 import os
@@ -56,7 +55,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from marl.cli import ArgumentParser
-from marl.io import atomic_write_bytes, atomic_write_text, read_csv, write_csv
+from marl.io import atomic_write_text, read_csv, save_figure, write_csv
 from marl.train_config import parse_seeds
 
 if TYPE_CHECKING:
@@ -317,16 +316,6 @@ def write_summary(folder: Path, rows: list[dict]) -> None:
     atomic_write_text(folder / "summary.md", "\n".join(lines) + "\n\n" + provenance_note(rows) + "\n")
 
 
-def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
-
-
 def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]:
     """ratio_n<N>.png per swimmer count: each mode's evaluation ratio over steps, the median
     across seeds and the band from the lowest to the highest (markers where there are few
@@ -359,7 +348,7 @@ def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]
         ax.set_ylabel("ratio to a lone swimmer (deterministic evaluation)")
         ax.set_title(f"N = {n}: median across seeds, band lowest to highest")
         ax.legend(loc="lower right")
-        paths.append(_save(fig, folder / f"ratio_n{n}.png"))
+        paths.append(save_figure(fig, folder / f"ratio_n{n}.png"))
     return paths
 
 
@@ -410,7 +399,7 @@ def plot_by_n(folder: Path, rows: list[dict]) -> Path | None:
     ax.set_ylabel("ratio to a lone swimmer\n(best.pt, whole episode from the paper's start)")
     ax.set_title("median across seeds, bars lowest to highest")
     ax.legend()
-    return _save(fig, folder / "ratio_by_n.png")
+    return save_figure(fig, folder / "ratio_by_n.png")
 
 
 def _check_existing(run_dir: Path, cfg: TrainConfig) -> None:
