@@ -360,3 +360,28 @@ def test_help_lists_every_setting(capsys):
     assert "--mode {centralized,ctde,ippo}" in out.split("\n\n")[0], "the usage line names the modes"
     assert out.split("\n\n")[1].startswith("Trains the swimmers with PPO"), "--help opens with what the command does"
     assert "Runs side by side should each get one" in out
+
+
+def test_only_the_algorithms_name_the_modes():
+    """The training loop, the evaluation, the policies and the figures ask the run's
+    `marl.algorithms` class what they need; none compares the mode's name (defaults aside)."""
+    import re
+
+    from marl import algorithms
+
+    allowed = {"study.py": 2, "train_config.py": 1}  # the study's default modes, TrainConfig's default mode
+    for path in (ROOT / "marl").glob("*.py"):
+        hits = len(re.findall(r'"(centralized|ctde|ippo)"', path.read_text()))
+        assert hits == allowed.get(path.name, 0), f"{path.name} names a mode {hits} times"
+    for mode in algorithms.MODES:
+        cls = algorithms.get(mode)
+        assert cls.name == mode and issubclass(cls, algorithms.Algorithm)
+
+
+@pytest.mark.slow
+def test_reading_settings_and_run_folders_needs_neither_torch_nor_torchrl():
+    code = ("import sys\nimport marl.train_config, marl.run_folder, marl.algorithms, marl.train, marl.evaluate, marl.study\n"
+            "from marl.train_config import parse_args\nparse_args(['--mode', 'ctde'])\n"
+            "heavy = sorted(m for m in ('torch', 'torchrl', 'tensordict', 'ray') if m in sys.modules)\nprint(heavy)\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", (r.stdout, r.stderr[-2000:])
