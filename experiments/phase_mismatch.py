@@ -11,7 +11,8 @@ prints the table and writes DIR/phase_mismatch.csv
 lone swimmer) and DIR/phase_mismatch.png (mean displacement against steps).
 
 With ``--n-swimmers 3`` (or more), a chain on prescribed N-G strokes: swimmer k + 1 lags
-swimmer k by lag_k + 1 steps, every combination of lags in 0 - 3; every gap starts at the
+swimmer k by lag_k + 1 steps, every combination of lags in 0 - 3 (``--lags 0,3``: of those
+only); every gap starts at the
 same value, chosen so that the smallest gap of the chain over the run is ``--gap-min``. It
 writes DIR/phase_mismatch_n<N>.csv (lag_1, ..., lag_<N-1>, then the same columns; -1 lags
 for the lone swimmer), sorted by the ratio, and DIR/phase_mismatch_n<N>.png (the lone
@@ -51,9 +52,9 @@ def _plot(curves: dict, steps: int, title: str, path: Path) -> None:
     save_figure(fig, path)
 
 
-def chain_table(n: int, steps: int, gap_min: float, out: Path) -> list[tuple]:
+def chain_table(n: int, steps: int, gap_min: float, out: Path, lag_set=(0, 1, 2, 3)) -> list[tuple]:
     """The table and figure of chains of `n` swimmers (the ``--n-swimmers`` >= 3 output)."""
-    rows, curves = prescribed_chains(n, steps, gap_min, curves=True)
+    rows, curves = prescribed_chains(n, steps, gap_min, curves=True, lag_set=lag_set)
     single = curves[(-1,) * (n - 1)]
     header = ",".join(f"lag_{k + 1}" for k in range(n - 1)) + ",mean_displacement_per_step,ratio_to_single,gap_min,gap_max"
     lines = [header] + [",".join(map(str, lags)) + f",{v:.10g},{r:.10g},{lo:.10g},{hi:.10g}" for lags, v, r, lo, hi in rows]
@@ -73,16 +74,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, type=Path, help="folder for the CSV and the figure")
     ap.add_argument("--steps", type=int, default=400, help="steps per run (multiple of 4), default 400")
     ap.add_argument("--gap-min", type=float, default=6.0, help="smallest gap over each run, default 6")
-    ap.add_argument("--n-swimmers", type=int, default=2, help="2 (Fig. 4, the default) or a chain of 3 or more")
+    ap.add_argument("--n-swimmers", type=int, default=2, help="2 (Fig. 4, the default) or a chain of 3 to 8")
+    ap.add_argument("--lags", default="0,1,2,3", help="the lags between neighbours to combine (default all: 4^(N-1) chains; "
+                    "0,3 for long chains: the fastest chains of 3 to 5 use only those)")
     args = ap.parse_args(argv)
+    try:
+        lag_set = sorted({int(x) for x in args.lags.split(",")})
+    except ValueError:
+        ap.error(f"--lags expects lags in 0..3 like 0,3, got {args.lags!r}")
+    if not lag_set or not set(lag_set) <= {0, 1, 2, 3}:
+        ap.error(f"--lags expects lags in 0..3 like 0,3, got {args.lags!r}")
     if args.steps < 4 or args.steps % 4:
         ap.error(f"--steps must be a positive multiple of 4, got {args.steps}")
     if not args.gap_min > 2.0:
         ap.error(f"--gap-min must exceed 2 (sphere contact), got {args.gap_min}")
-    if not 2 <= args.n_swimmers <= 5:
-        ap.error(f"--n-swimmers must be 2 to 5 (4^(N-1) lag combinations), got {args.n_swimmers}")
+    if not 2 <= args.n_swimmers <= 8 or len(lag_set) ** (args.n_swimmers - 1) > 1024:
+        ap.error(f"--n-swimmers must be 2 to 8 with at most 1024 lag combinations (--lags 0,3 past 6), got {args.n_swimmers} "
+                 f"with {len(lag_set)} lags")
     if args.n_swimmers > 2:
-        chain_table(args.n_swimmers, args.steps, args.gap_min, args.out)
+        chain_table(args.n_swimmers, args.steps, args.gap_min, args.out, lag_set)
         return 0
 
     single = single_swimmer_travel(args.steps)

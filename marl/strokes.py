@@ -135,8 +135,8 @@ def start_gap_for_min(lags, gap_min: float, steps: int, tol: float = 1e-9) -> fl
     return hi
 
 
-def prescribed_chains(n: int, steps: int = 400, gap_min: float = 6.0, curves: bool = False):
-    """Every chain of `n` swimmers on the N-G stroke with lags in 0..3 between neighbours, each
+def prescribed_chains(n: int, steps: int = 400, gap_min: float = 6.0, curves: bool = False, lag_set=(0, 1, 2, 3)):
+    """Every chain of `n` swimmers on the N-G stroke with lags from `lag_set` (0..3) between neighbours, each
     started at the gap that makes its smallest gap over `steps` steps `gap_min`: rows (lags,
     mean displacement per step, ratio to a lone swimmer, smallest gap, largest gap), the lone
     swimmer first (lags -1), then fastest first. With `curves`, also each chain's mean
@@ -144,7 +144,7 @@ def prescribed_chains(n: int, steps: int = 400, gap_min: float = 6.0, curves: bo
     single = single_swimmer_travel(steps)
     v_single = single[-1] / steps
     rows, travel = [], {(-1,) * (n - 1): single}
-    for lags in itertools.product(range(4), repeat=n - 1):
+    for lags in itertools.product(sorted(set(lag_set)), repeat=n - 1):
         travelled, gaps = run_chain(lags, start_gap_for_min(lags, gap_min, steps), steps)
         v = travelled[-1] / steps
         rows.append((lags, v, v / v_single, gaps.min(), gaps.max()))

@@ -41,6 +41,11 @@ def test_phase_mismatch_rejects_bad_arguments(tmp_path):
     assert bad.returncode != 0 and "41" in bad.stderr
     bad = run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--n-swimmers", "1", check=False)
     assert bad.returncode != 0 and "--n-swimmers" in bad.stderr and "got 1" in bad.stderr
+    for lags in ("0,4", "x", ""):
+        bad = run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--n-swimmers", "3", "--lags", lags, check=False)
+        assert bad.returncode != 0 and f"got {lags!r}" in bad.stderr
+    bad = run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--n-swimmers", "7", check=False)
+    assert bad.returncode != 0 and "1024" in bad.stderr and "got 7 with 4 lags" in bad.stderr
 
 
 @pytest.mark.slow
@@ -66,6 +71,14 @@ def test_phase_mismatch_for_a_chain_of_three(tmp_path):
     assert (tmp_path / "phase_mismatch_n3.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     far = [float(r["ratio_to_single"]) for r in table(400)[1:]]
     assert max(abs(x - 1.0) for x in far) < 1e-3
+
+    run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--steps", "40", "--n-swimmers", "3", "--lags", "3,0")
+    with open(tmp_path / "phase_mismatch_n3.csv") as f:
+        subset = list(csv.DictReader(f))
+    assert {(int(r["lag_1"]), int(r["lag_2"])) for r in subset[1:]} == {(a, b) for a in (0, 3) for b in (0, 3)}
+    full = {(r["lag_1"], r["lag_2"]): float(r["ratio_to_single"]) for r in rows[1:]}
+    for r in subset[1:]:
+        assert float(r["ratio_to_single"]) == pytest.approx(full[r["lag_1"], r["lag_2"]], rel=1e-9)
 
 
 @pytest.mark.slow
