@@ -67,7 +67,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     import torch
     from torch.utils.tensorboard import SummaryWriter
     from torchrl.collectors import Collector
-    from torchrl.envs import RewardScaling, TransformedEnv
+    from torchrl.envs import Compose, RewardScaling, TransformedEnv
     from tqdm import tqdm
 
     from marl import algorithms
@@ -90,11 +90,12 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     env_kwargs = {**dataclasses.asdict(sc), "max_steps": cfg.train_episode_steps}
     # Replica r steps systems r*E .. (r+1)*E - 1, drawing its resets from its own seed.
     base_env = SwimmerEnv(batch_size=K * E, seed=[c.seed for c in configs], joint_action=algos[0].joint_action, **env_kwargs)
-    env = base_env
+    transforms = []  # one TransformedEnv over the base, its transforms in turn
     if cfg.shaping_coef:
-        env = TransformedEnv(env, PotentialShaping(cfg.shaping_coef, cfg.gamma, cfg.n_swimmers))
+        transforms.append(PotentialShaping(cfg.shaping_coef, cfg.gamma, cfg.n_swimmers))
     if cfg.reward_scale != 1.0:
-        env = TransformedEnv(env, RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
+        transforms.append(RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
+    env = TransformedEnv(base_env, Compose(*transforms)) if transforms else base_env
     env = stack_observations(env, cfg.obs_frames)
     replicas = Replicas(algos, device)
     if cfg.init_actor and not resume:

@@ -48,6 +48,20 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, mode, run_main):
     assert ev["ratio_to_single"] == pytest.approx(ev["mean_displacement_per_step"] / ev["single_displacement_per_step"])
 
 
+def test_shaping_scaling_and_frames_make_one_transformed_env(tmp_path, run_main):
+    """Shaping, reward scaling and stacked frames are one TransformedEnv over the kernel's env,
+    their transforms in turn (TorchRL warns about, and unwraps, a TransformedEnv nested in one)."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run_main("marl.train", "--total-steps", "1024", "--out", str(tmp_path / "r"), *TINY,
+                 "--mode", "ctde", "--shaping-coef", "10", "--reward-scale", "0.05", "--obs-frames", "2")
+    nested = [str(w.message) for w in caught if "Nested TransformedEnvs" in str(w.message)]
+    assert not nested, nested
+    assert (tmp_path / "r" / "last.pt").is_file()
+
+
 @pytest.mark.parametrize("extra", [[], ["--mode", "ctde", "--share-actor", "true", "--critic-input", "state+obs", "--value-norm", "true"]])
 def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path, run_main, extra):
     """Also with MAPPO's options: the value normalization's statistics resume with the critic."""
