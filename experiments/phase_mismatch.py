@@ -12,8 +12,8 @@ lone swimmer) and DIR/phase_mismatch.png (mean displacement against steps).
 
 With ``--n-swimmers 3`` (or more), a chain on prescribed N-G strokes: swimmer k + 1 lags
 swimmer k by lag_k + 1 steps, every combination of lags in 0 - 3 (``--lags 0,3``: of those
-only); every gap starts at the
-same value, chosen so that the smallest gap of the chain over the run is ``--gap-min``. It
+only); every gap starts at the same value, chosen so that the smallest gap of the chain over
+the run is ``--gap-min``. It
 writes DIR/phase_mismatch_n<N>.csv (lag_1, ..., lag_<N-1>, then the same columns; -1 lags
 for the lone swimmer), sorted by the ratio, and DIR/phase_mismatch_n<N>.png (the lone
 swimmer and the four fastest chains). These are the prescribed gaits a learned gait of N

@@ -152,3 +152,19 @@ def prescribed_chains(n: int, steps: int = 400, gap_min: float = 6.0, curves: bo
     rows.sort(key=lambda r: -r[2])
     rows = [((-1,) * (n - 1), v_single, 1.0, float("nan"), float("nan"))] + rows
     return (rows, travel) if curves else rows
+
+
+ALL_LAGS_UP_TO = 5
+"""`best_prescribed` combines every lag in 0..3 up to this many swimmers, only lags 0 and 3
+beyond (4^(N-1) chains grow past a thousand at N = 7; the fastest chains of 3 to 5 swimmers
+mix only those two lags)."""
+
+
+def best_prescribed(n: int, steps: int = 400, gap_min: float = 6.0) -> tuple[tuple, float]:
+    """The fastest prescribed chain of `n` swimmers (`prescribed_chains`): (lags, ratio to a
+    lone swimmer), over lags 0..3 for n <= ALL_LAGS_UP_TO, over lags 0 and 3 beyond."""
+    if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= 8:
+        raise ValueError(f"n must be an integer in [2, 8], got {n!r}")
+    lag_set = (0, 1, 2, 3) if n <= ALL_LAGS_UP_TO else (0, 3)
+    lags, _, ratio, *_ = prescribed_chains(n, steps, gap_min, lag_set=lag_set)[1]
+    return tuple(lags), float(ratio)

@@ -35,7 +35,7 @@ The study folder (``--out``, default ``studies/<timestamp>``):
   across seeds with the band from the lowest to the highest seed;
 - ``ratio_by_n.png`` (with several swimmer counts): each mode's best ratio against N, the
   median and range across seeds, beside the best prescribed chain of N-G strokes
-  (`marl.strokes.prescribed_chains`, for N <= 5).
+  (`marl.strokes.best_prescribed`, for N <= 8).
 """
 
 from __future__ import annotations
@@ -353,15 +353,15 @@ def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]
 
 
 def prescribed_best(folder: Path, counts: list[int]) -> dict[int, dict]:
-    """The fastest prescribed chain of each swimmer count <= 5 (`marl.strokes.prescribed_chains`,
+    """The fastest prescribed chain of each swimmer count <= 8 (`marl.strokes.best_prescribed`,
     400 steps, smallest gap 6), kept in the study folder (prescribed.json)."""
     path = folder / "prescribed.json"
     known = {int(k): v for k, v in json.loads(path.read_text()).items()} if path.is_file() else {}
-    from marl.strokes import prescribed_chains
+    from marl.strokes import best_prescribed
 
     for n in counts:
-        if n not in known and n <= 5:
-            lags, _, ratio, *_ = prescribed_chains(n)[1]
+        if n not in known and n <= 8:
+            lags, ratio = best_prescribed(n)
             known[n] = {"lags": list(lags), "ratio": ratio}
     atomic_write_text(path, json.dumps({str(k): v for k, v in sorted(known.items())}, indent=2) + "\n")
     return known

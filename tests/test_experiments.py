@@ -134,6 +134,43 @@ def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path, run_m
     assert bad.returncode != 0 and "0.5" in bad.stderr and "0.9" in bad.stderr
 
 
+@pytest.mark.slow
+def test_chain_transfer_replays_one_policy_at_every_length(tmp_path, run_main):
+    """chain_transfer.py's learned ratios are marl.evaluate's (deterministic, from the
+    extension of the paper's start) at every chain length, its prescribed rows
+    `best_prescribed`'s; a policy tied to its own length is refused by name."""
+    from marl.strokes import best_prescribed
+
+    tiny = ["--steps-per-update", "1024", "--n-envs", "16", "--epochs", "1", "--eval-every", "2048",
+            "--eval-steps", "64", "--eval-episodes", "2", "--compile", "false", "--total-steps", "1024"]
+    anyn, joint = tmp_path / "anyn", tmp_path / "joint"
+    run_main("marl.train", "--mode", "ctde", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true",
+             "--out", anyn, *tiny)
+    run_main("marl.train", "--n-swimmers", "3", "--out", joint, *tiny)
+    out = tmp_path / "transfer"
+    run("experiments/chain_transfer.py", "--policy", str(anyn), "--trained", str(joint), "--counts", "3", "2",
+        "--steps", "64", "--out", str(out))
+    with open(out / "transfer.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert sorted((r["source"], int(r["n_swimmers"])) for r in rows) == [
+        ("one policy", 2), ("one policy", 3), ("prescribed", 2), ("prescribed", 3), ("trained at M", 3)]
+    for r in rows:
+        m = int(r["n_swimmers"])
+        if r["source"] == "prescribed":
+            lags, ratio = best_prescribed(m)
+            assert float(r["ratio"]) == pytest.approx(ratio, rel=1e-9) and r["lag"] == ";".join(map(str, lags))
+            continue
+        run_dir = anyn if r["source"] == "one policy" else joint
+        ev = json.loads(run_main("marl.evaluate", str(run_dir), "--deterministic", "--steps", "64", "--n-swimmers", str(m)).stdout)
+        assert float(r["ratio"]) == pytest.approx(ev["ratio_to_single"], rel=1e-6) and int(r["steps"]) == ev["steps"]
+    assert (out / "transfer.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    bad = run("experiments/chain_transfer.py", "--policy", str(joint), "--counts", "2", "--out", str(out), check=False)
+    assert bad.returncode != 0 and "--policy" in bad.stderr and "trained with 3 swimmers" in bad.stderr
+    bad = run("experiments/chain_transfer.py", "--policy", str(anyn), "--counts", "9", "--out", str(out), check=False)
+    assert bad.returncode != 0 and "[9]" in bad.stderr
+
+
 # The Fig. 4 numbers that docs/RESULTS.md quotes (400 steps, smallest gap 6): a documentation
 # pin, on top of the physics tests. The gap pattern repeats every 4-step cycle, so 40 steps
 # give the same ratios. Tolerances: half a unit of the last quoted digit.

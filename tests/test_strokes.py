@@ -48,3 +48,24 @@ def test_single_swimmer_speed_matches_the_stroke():
     v = single_swimmer_speed()
     assert 0.04 < v < 0.05
     assert single_swimmer_speed(arm_contracted=8.0) < v, "a smaller stroke swims slower"
+
+
+@pytest.mark.parametrize("n", [3, 4])
+def test_the_fastest_chains_mix_only_lags_0_and_3(n):
+    """Why `best_prescribed` searches lags 0 and 3 only past five swimmers: among every lag in
+    0..3, the fastest chain of 3 and of 4 uses only those two (40 steps: the gap pattern
+    repeats every cycle)."""
+    from marl.strokes import prescribed_chains
+
+    every = prescribed_chains(n, steps=40)[1]
+    subset = prescribed_chains(n, steps=40, lag_set=(0, 3))[1]
+    assert set(every[0]) <= {0, 3}
+    assert subset[0] == every[0] and subset[2] == pytest.approx(every[2], rel=1e-12)
+
+
+@pytest.mark.parametrize("n", [1, 9, True, 3.0])
+def test_best_prescribed_refuses_other_lengths(n):
+    from marl.strokes import best_prescribed
+
+    with pytest.raises(ValueError, match=f"got {n!r}"):
+        best_prescribed(n)
