@@ -10,8 +10,9 @@
 
 Every learned ratio is `marl.evaluate`'s: the deterministic replay of best.pt from the
 extension of the paper's start (every arm extended, every gap 20), a whole episode
-(``--steps``, default 16,384); an episode that ends early (a swimmer lost at d_upper, or a
-collision) counts what it travelled until then. Prints the table and writes DIR/transfer.csv
+(``--steps``, default 16,384); of an episode that ends early (a swimmer lost at d_upper, or
+a collision) the ratio is over the steps it lasted, and ``steps`` and ``terminated`` say so.
+Prints the table and writes DIR/transfer.csv
 (source, run, n_swimmers, ratio, steps, terminated, gap_min, gap_max, lag) and
 DIR/transfer.png (ratio against M for (a), (b) and (c)).
 """
