@@ -3,6 +3,7 @@ abort or a half-changed batch; a run folder is data, never code."""
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 
@@ -498,6 +499,10 @@ def test_a_negative_seed_is_an_argument_error(finished_run, tmp_path, run_main, 
 def test_a_study_refuses_a_run_folder_whose_config_is_not_a_config(tmp_path, run_main):
     run = tmp_path / "study" / "runs" / "centralized-n2-s0"
     run.mkdir(parents=True)
-    (run / "config.json").write_text('{"mode": "centralized", "hidden": "abc"}')
+    import dataclasses
+
+    from marl.train_config import TrainConfig
+
+    (run / "config.json").write_text(json.dumps({**dataclasses.asdict(TrainConfig()), "hidden": "abc"}))
     r = run_main("marl.study", "--modes", "centralized", "--seeds", "0", "--out", tmp_path / "study", check=False)
     assert r.returncode == 2 and "hidden = 'abc' is not a list of integers" in r.stderr and "Traceback" not in r.stderr, r.stderr
