@@ -1,10 +1,19 @@
-"""Potential-based reward shaping toward small gaps (Ng, Harada and Russell 1999).
+"""Training-only changes to the task: potential-based shaping toward small gaps (Ng, Harada
+and Russell 1999) and a tighter upper bound on the gaps.
 
 F(s, s') = gamma * Phi(s') - Phi(s), with Phi(s) = coef * sum_k (d_upper - d_k) / (d_upper - d_lower)
 in the paper's reward units and Phi = 0 at a terminal state, so the optimal policy of the
 shaped task is the paper's. Closing a gap earns coef / (d_upper - d_lower) per unit of gap at
 once instead of only through the long-run gain of the cooperative gait; a collision loses the
-whole potential. Only training uses it: evaluation always scores the paper's reward.
+whole potential.
+
+`TrainingBound` ends a training episode, terminated with the paper's r_terminate as at
+d_upper, once a gap reaches a bound below d_upper: in a chain, a swimmer left behind then
+costs the team its future within a 1,024-step training episode instead of ~4,000 steps later.
+It changes the training task (an episode the paper's task would continue ends), toward a
+policy that keeps the chain together; what it is worth is measured in docs/RESULTS.md.
+
+Only training uses either: evaluation always scores the paper's task and reward.
 """
 
 from __future__ import annotations
@@ -49,3 +58,31 @@ class PotentialShaping(Transform):
     def transform_observation_spec(self, observation_spec):
         observation_spec["shaping"] = Unbounded(shape=(*observation_spec.shape, 1), dtype=torch.float32, device=observation_spec.device)
         return observation_spec
+
+
+class TrainingBound(Transform):
+    """Terminates a step whose largest gap reaches `bound` (in the paper's lengths): sets the
+    root and per-swimmer ``terminated`` and ``done`` and replaces that step's reward by
+    `r_terminate`, as the core does at d_upper. Place it before any reward scaling."""
+
+    def __init__(self, bound: float, n_swimmers: int, d_lower: float, d_upper: float, r_terminate: float):
+        super().__init__(in_keys=[], out_keys=[])
+        if not d_lower < bound < d_upper:
+            raise ValueError(f"the training bound must lie in (d_lower = {d_lower:g}, d_upper = {d_upper:g}), got {bound!r}")
+        self.bound, self.n, self.r_terminate = float(bound), n_swimmers, float(r_terminate)
+        self._scaled = (bound - d_lower) / (d_upper - d_lower)  # the state's gaps are scaled so
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        gaps = next_tensordict.get("state")[..., state_gap_columns(self.n)]
+        hit = (gaps >= self._scaled).any(-1, keepdim=True) & ~next_tensordict.get("terminated")
+        if not hit.any():
+            return next_tensordict
+        r = next_tensordict.get("reward")
+        next_tensordict.set("reward", torch.where(hit, torch.full_like(r, self.r_terminate), r))
+        group_hit = hit.unsqueeze(-2).expand_as(next_tensordict.get((GROUP, "reward")))
+        group_r = next_tensordict.get((GROUP, "reward"))
+        next_tensordict.set((GROUP, "reward"), torch.where(group_hit, torch.full_like(group_r, self.r_terminate), group_r))
+        for key in ("terminated", "done"):
+            next_tensordict.set(key, next_tensordict.get(key) | hit)
+            next_tensordict.set((GROUP, key), next_tensordict.get((GROUP, key)) | group_hit)
+        return next_tensordict

@@ -82,6 +82,11 @@ class TrainConfig:
     """Training episodes are truncated (bootstrapped, not terminated) after this many steps
     so that the random resets keep visiting every gap; the task and its evaluation keep the
     paper's 16,384. A truncation that bootstraps leaves the optimal policy unchanged."""
+    train_gap_bound: float = 0.0
+    """Training episodes also end, terminated with r_terminate as at d_upper, once a gap
+    reaches this bound (`marl.shaping.TrainingBound`), so that losing a swimmer costs its
+    future within a training episode; 0 keeps the paper's d_upper alone. Must lie in
+    (reset_gap_high, d_upper). Evaluation always keeps the paper's task."""
     reset_gap_low: float = SwimmerConfig.reset_gap_low
     """Random resets draw gaps from [reset_gap_low, reset_gap_high)."""
     reset_gap_high: float = SwimmerConfig.reset_gap_high
@@ -146,7 +151,8 @@ RESUMABLE = {"total_steps", "device", "compile", "threads"}
 
 
 ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": SwimmerConfig.d_soft, "sense_chain_ends": False,
-                "swimmer_index": True, "init_actor": ""}
+                "swimmer_index": True, "init_actor": "",
+                "train_gap_bound": 0.0}
 """Fields added after the first runs, with the value that runs saved before them had (None:
 the run's gae_lambda)."""
 
@@ -397,6 +403,9 @@ def validate(cfg: TrainConfig) -> None:
         v = getattr(cfg, name)
         if not (math.isfinite(v) and 0 <= v <= hi):
             raise ValueError(f"{_flag(name)} must be a number in [0, {hi:g}], got {v!r}")
+    if cfg.train_gap_bound and not (math.isfinite(cfg.train_gap_bound) and cfg.reset_gap_high < cfg.train_gap_bound < SwimmerConfig.d_upper):
+        raise ValueError(f"--train-gap-bound must be 0 (off) or lie in (--reset-gap-high = {cfg.reset_gap_high:g}, "
+                         f"d_upper = {SwimmerConfig.d_upper:g}), got {cfg.train_gap_bound!r}")
     if not (math.isfinite(cfg.reward_scale) and 1e-6 <= cfg.reward_scale <= 1e6):
         raise ValueError(f"--reward-scale must be a number in [1e-06, 1e+06], got {cfg.reward_scale!r}")
     if not cfg.hidden or len(cfg.hidden) > 8 or any(not 1 <= h <= MAX_LAYER for h in cfg.hidden):

@@ -5,7 +5,7 @@ policy is optimal; and the task's own reward is untouched underneath."""
 import torch
 from torchrl.envs import TransformedEnv
 
-from marl.shaping import PotentialShaping
+from marl.shaping import PotentialShaping, TrainingBound
 from marl.torchrl_env import SwimmerEnv
 
 START = dict(gaps=[9.0], extended=[[True, True], [True, True]])
@@ -34,3 +34,55 @@ def test_shaping_telescopes_over_an_episode():
         raise AssertionError("the back swimmer should have run into the idle front one")
     assert op["reward"][0, 0].item() == -1.0, "the episode ended in a collision"
     assert abs(total - (0.0 - phi0)) < 1e-4 * coef, (total, -phi0)
+
+
+def _front_swims(t: int) -> torch.Tensor:
+    # Per-swimmer actions: the back swimmer (0) idles, the front one (1) swims the N-G stroke,
+    # so gap 1 opens step by step.
+    return torch.tensor([[0, 1 + t % 2]])
+
+
+def test_training_bound_ends_an_episode_where_the_paper_goes_on():
+    """Up to the bound the rewards are the task's; the step that takes the gap to the bound is
+    terminated with r_terminate (root and every swimmer), the task's own env is not."""
+    from marl.config import SwimmerConfig
+
+    sc, bound = SwimmerConfig(), 14.0  # gap 1 swings over ~4 radii in a stroke, from 9
+    plain = SwimmerEnv(batch_size=1, seed=2)
+    bounded = TransformedEnv(SwimmerEnv(batch_size=1, seed=2), TrainingBound(bound, 2, sc.d_lower, sc.d_upper, sc.r_terminate))
+    tp, tb = plain.reset_to(**START), bounded.reset_to(**START)
+    for t in range(2000):
+        tp[("swimmer", "action")], tb[("swimmer", "action")] = _front_swims(t), _front_swims(t)
+        op, ob = plain.step(tp)["next"], bounded.step(tb)["next"]
+        gap = sc.d_lower + op["state"][0, 4].item() * (sc.d_upper - sc.d_lower)
+        assert not op["terminated"].any(), "the paper's task goes on at these gaps"
+        if gap >= bound:
+            break
+        assert not ob["done"].any() and not ob[("swimmer", "done")].any()
+        assert ob["reward"].item() == op["reward"].item()
+        tp, tb = op, ob
+    else:
+        raise AssertionError("gap 1 should have opened past the bound")
+    assert t > 5, "the start is below the bound"
+    for key in ("terminated", "done"):
+        assert ob[key].all() and ob[("swimmer", key)].all(), key
+    assert not ob["truncated"].any()
+    assert ob["reward"].item() == sc.r_terminate and (ob[("swimmer", "reward")] == sc.r_terminate).all()
+
+
+def test_training_bound_episodes_restart_from_a_reset():
+    """A rollout that goes on through the bound's termination resets the system there (the
+    collectors' step_and_maybe_reset), into the reset range."""
+    from marl.config import SwimmerConfig
+
+    sc = SwimmerConfig()
+    env = TransformedEnv(SwimmerEnv(batch_size=1, seed=2), TrainingBound(31.0, 2, sc.d_lower, sc.d_upper, sc.r_terminate))
+    env.reset_to(gaps=[30.9], extended=[[True, True], [True, True]])
+    steps = iter(range(10**6))
+    policy = lambda td: td.set(("swimmer", "action"), _front_swims(next(steps)))
+    roll = env.rollout(400, policy, auto_reset=False, break_when_any_done=False, tensordict=env.reset_to(gaps=[30.9], extended=[[True, True], [True, True]]))
+    ends = roll[("next", "terminated")].reshape(-1).nonzero().reshape(-1)
+    assert len(ends) >= 1
+    first = ends[0].item()
+    gap_after = sc.d_lower + roll["state"][0, first + 1, 4].item() * (sc.d_upper - sc.d_lower)
+    assert sc.reset_gap_low <= gap_after < sc.reset_gap_high, gap_after
