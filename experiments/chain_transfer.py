@@ -6,7 +6,8 @@
 (c) the fastest prescribed chain of N-G strokes at that M (`marl.strokes.best_prescribed`:
     400 steps, smallest gap 6; lags 0 - 3 up to 5 swimmers, 0 and 3 beyond).
 
-    python experiments/chain_transfer.py --policy RUN [--trained RUN ...] [--counts 2 3 4 6 8] --out DIR
+    python experiments/chain_transfer.py --policy RUN [--trained RUN ...] [--counts 2 3 4 6 8]
+        [--checkpoint best.pt|last.pt] --out DIR
 
 Every learned ratio is `marl.evaluate`'s: the deterministic replay of best.pt from the
 extension of the paper's start (every arm extended, every gap 20), a whole episode
@@ -28,14 +29,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from marl.cli import use_threads  # noqa: E402
 from marl.io import save_figure, write_csv  # noqa: E402
 
-def replay(run: Path, n_swimmers: int | None, steps: int) -> dict:
-    """`marl.evaluate`'s deterministic whole-episode replay of the run's best.pt (last.pt
-    before its first evaluation) in a chain of `n_swimmers` (default its own)."""
+def replay(run: Path, n_swimmers: int | None, steps: int, checkpoint: str | None = None) -> dict:
+    """`marl.evaluate`'s deterministic whole-episode replay of the run's `checkpoint`
+    (default best.pt, last.pt before its first evaluation) in a chain of `n_swimmers`
+    (default its own)."""
     from marl.evaluate import rollout, summarize
     from marl.policy import load_policy
     from marl.run_folder import find_checkpoint
 
-    actor, cfg, config = load_policy(find_checkpoint(run, None), n_swimmers)
+    actor, cfg, config = load_policy(find_checkpoint(run, checkpoint), n_swimmers)
     s = summarize(rollout(actor, cfg.mode, config, steps, deterministic=True), config)
     lag = s["lag"]
     return {"run": str(run), "n_swimmers": config.n_swimmers, "ratio": s["ratio_to_single"], "steps": s["steps"],
@@ -43,7 +45,7 @@ def replay(run: Path, n_swimmers: int | None, steps: int) -> dict:
             "lag": ";".join("-" if x is None else str(x) for x in lag) if isinstance(lag, list) else ("-" if lag is None else str(lag))}
 
 
-def table(policy: Path, trained: list[Path], counts: list[int], steps: int) -> list[dict]:
+def table(policy: Path, trained: list[Path], counts: list[int], steps: int, checkpoint: str | None = None) -> list[dict]:
     from marl.strokes import best_prescribed
 
     rows = []
@@ -51,9 +53,9 @@ def table(policy: Path, trained: list[Path], counts: list[int], steps: int) -> l
         lags, ratio = best_prescribed(m)
         rows.append({"source": "prescribed", "run": "", "n_swimmers": m, "ratio": ratio, "steps": 400, "terminated": False,
                      "gap_min": 6.0, "gap_max": None, "lag": ";".join(map(str, lags))})
-        rows.append({"source": "one policy", **replay(policy, m, steps)})
+        rows.append({"source": "one policy", **replay(policy, m, steps, checkpoint)})
     for run in trained:
-        rows.append({"source": "trained at M", **replay(run, None, steps)})
+        rows.append({"source": "trained at M", **replay(run, None, steps, checkpoint)})
     return rows
 
 
@@ -85,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trained", nargs="*", type=Path, default=[], help="run folders trained at the chain lengths compared")
     ap.add_argument("--counts", nargs="+", type=int, default=[2, 3, 4, 6, 8], help="chain lengths M (2 to 8), default 2 3 4 6 8")
     ap.add_argument("--steps", type=int, default=16384, help="steps of each replay (default one episode, 16384)")
+    ap.add_argument("--checkpoint", choices=["best.pt", "last.pt"], default=None,
+                    help="the checkpoint every run is replayed from (default best.pt, as marl.evaluate)")
     ap.add_argument("--out", required=True, type=Path, help="folder for transfer.csv and transfer.png")
     args = ap.parse_args(argv)
     bad = [m for m in args.counts if not 2 <= m <= 8]
@@ -104,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
             check_length(read_config(args.policy), m)
     except ValueError as e:
         ap.error(f"--policy {args.policy}: {e}")
-    rows = table(args.policy, args.trained, sorted(set(args.counts)), args.steps)
+    rows = table(args.policy, args.trained, sorted(set(args.counts)), args.steps, args.checkpoint)
     args.out.mkdir(parents=True, exist_ok=True)
     write_csv(args.out / "transfer.csv", rows)
     print(f"{'source':>14} {'M':>3} {'ratio':>7} {'steps':>6} {'ended':>6} {'gaps (last quarter)':>20}  lags")

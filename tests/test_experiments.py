@@ -164,6 +164,12 @@ def test_chain_transfer_replays_one_policy_at_every_length(tmp_path, run_main):
         ev = json.loads(run_main("marl.evaluate", str(run_dir), "--deterministic", "--steps", "64", "--n-swimmers", str(m)).stdout)
         assert float(r["ratio"]) == pytest.approx(ev["ratio_to_single"], rel=1e-6) and int(r["steps"]) == ev["steps"]
     assert (out / "transfer.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    run("experiments/chain_transfer.py", "--policy", str(anyn), "--counts", "2", "--steps", "64", "--checkpoint", "last.pt",
+        "--out", str(out / "last"))
+    with open(out / "last" / "transfer.csv") as f:
+        (one,) = [r for r in csv.DictReader(f) if r["source"] == "one policy"]
+    ev = json.loads(run_main("marl.evaluate", str(anyn), "--deterministic", "--steps", "64", "--checkpoint", "last.pt").stdout)
+    assert float(one["ratio"]) == pytest.approx(ev["ratio_to_single"], rel=1e-6)
 
     bad = run("experiments/chain_transfer.py", "--policy", str(joint), "--counts", "2", "--out", str(out), check=False)
     assert bad.returncode != 0 and "--policy" in bad.stderr and "trained with 3 swimmers" in bad.stderr

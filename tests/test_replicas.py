@@ -40,6 +40,23 @@ def test_a_replicas_first_update_is_the_single_run_of_its_seed(tmp_path, mode):
     assert _max_difference(_last(tmp_path / "k3")["actor"], rep["actor"]) > 1e-2, "another seed, another network"
 
 
+def test_a_replica_trains_as_the_single_run_of_its_seed_over_many_updates(tmp_path):
+    """Eight updates of three epochs, the learning rate falling, evaluations between them:
+    seed 4 beside seeds 3 and 5 ends where seed 4 alone does (float32 rounding only), with
+    Adam's step count, the schedule and the evaluations alike. Runs of 6e6 steps still part
+    (rounding differences grow over hundreds of updates), as two machines' runs do."""
+    tiny = {**TINY, "total_steps": 8192, "epochs": 3, "eval_every": 2048}
+    train_replicas([TrainConfig(seed=s, **tiny) for s in (3, 4, 5)], [tmp_path / f"k{s}" for s in (3, 4, 5)], progress=False)
+    train_replicas([TrainConfig(seed=4, **tiny)], [tmp_path / "single"], progress=False)
+    rep, one = _last(tmp_path / "k4"), _last(tmp_path / "single")
+    assert len(rep["metrics"]) == len(one["metrics"]) == 8
+    for part in ("actor", "critic"):
+        assert _max_difference(rep[part], one[part]) < 1e-5, part
+    assert [m["charts/learning_rate"] for m in rep["metrics"]] == [m["charts/learning_rate"] for m in one["metrics"]]
+    assert _max_difference(rep["optim"]["state"][0], one["optim"]["state"][0]) < 1e-5
+    assert [e["det_return"] for e in rep["evals"]] == pytest.approx([e["det_return"] for e in one["evals"]], rel=1e-5, abs=1e-7)
+
+
 def test_the_gradients_of_replicas_are_each_replicas_own():
     """The summed loss's gradient with respect to replica r's parameters is replica r's loss's
     gradient alone: doubling one replica's advantages changes its gradient only."""
