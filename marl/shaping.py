@@ -69,20 +69,19 @@ class TrainingBound(Transform):
         super().__init__(in_keys=[], out_keys=[])
         if not d_lower < bound < d_upper:
             raise ValueError(f"the training bound must lie in (d_lower = {d_lower:g}, d_upper = {d_upper:g}), got {bound!r}")
-        self.bound, self.n, self.r_terminate = float(bound), n_swimmers, float(r_terminate)
+        self.n, self.r_terminate = n_swimmers, float(r_terminate)
+        self._columns = state_gap_columns(n_swimmers)
         self._scaled = (bound - d_lower) / (d_upper - d_lower)  # the state's gaps are scaled so
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        gaps = next_tensordict.get("state")[..., state_gap_columns(self.n)]
-        hit = (gaps >= self._scaled).any(-1, keepdim=True) & ~next_tensordict.get("terminated")
+        hit = (next_tensordict.get("state")[..., self._columns] >= self._scaled).any(-1, keepdim=True)
+        hit &= ~next_tensordict.get("terminated")
         if not hit.any():
             return next_tensordict
-        r = next_tensordict.get("reward")
-        next_tensordict.set("reward", torch.where(hit, torch.full_like(r, self.r_terminate), r))
-        group_hit = hit.unsqueeze(-2).expand_as(next_tensordict.get((GROUP, "reward")))
-        group_r = next_tensordict.get((GROUP, "reward"))
-        next_tensordict.set((GROUP, "reward"), torch.where(group_hit, torch.full_like(group_r, self.r_terminate), group_r))
-        for key in ("terminated", "done"):
-            next_tensordict.set(key, next_tensordict.get(key) | hit)
-            next_tensordict.set((GROUP, key), next_tensordict.get((GROUP, key)) | group_hit)
+        # The root's entries are [B, 1], the swimmers' [B, N, 1]: every swimmer shares the end.
+        for prefix, mask in (((), hit), ((GROUP,), hit.unsqueeze(-2).expand(*hit.shape[:-1], self.n, 1))):
+            reward = (*prefix, "reward")
+            next_tensordict.set(reward, next_tensordict.get(reward).masked_fill(mask, self.r_terminate))
+            for flag in ((*prefix, "terminated"), (*prefix, "done")):
+                next_tensordict.set(flag, next_tensordict.get(flag) | mask)
         return next_tensordict

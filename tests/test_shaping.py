@@ -77,7 +77,6 @@ def test_training_bound_episodes_restart_from_a_reset():
 
     sc = SwimmerConfig()
     env = TransformedEnv(SwimmerEnv(batch_size=1, seed=2), TrainingBound(31.0, 2, sc.d_lower, sc.d_upper, sc.r_terminate))
-    env.reset_to(gaps=[30.9], extended=[[True, True], [True, True]])
     steps = iter(range(10**6))
     policy = lambda td: td.set(("swimmer", "action"), _front_swims(next(steps)))
     roll = env.rollout(400, policy, auto_reset=False, break_when_any_done=False, tensordict=env.reset_to(gaps=[30.9], extended=[[True, True], [True, True]]))
