@@ -112,7 +112,12 @@ def make_gradient_step(replicas, optim: torch.optim.Optimizer, max_grad_norm: fl
         optim.step()
 
     if compile:
-        losses, update = torch.compile(losses), torch.compile(update)
+        # Guards on tensors only: the step's other inputs (the modules, the loss's settings,
+        # the number of replicas) never change in a run, and checking them at every call cost
+        # ~0.2 ms a call, four calls a step (a tenth of a step; tested against the eager step
+        # as the learning rate and the critic's weight change).
+        options = {"guard_filter_fn": torch.compiler.keep_tensor_guards_unsafe}
+        losses, update = torch.compile(losses, options=options), torch.compile(update, options=options)
 
     def gradient_step(minibatches):
         optim.zero_grad(set_to_none=True)

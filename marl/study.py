@@ -6,10 +6,14 @@ Tune, summarized with the spread across seeds.
         [--total-steps N] [--out DIR] [--address ADDR] [--cpus K] [--cpus-per-group C]
         [--group-size G] [any marl.train flag]
 
-Each (mode, N) cell's seeds are split into groups of ``--group-size`` (default: all of them);
-each group is one Tune trial that runs ``python -m marl.train --seeds ...`` in its own process
-on ``--cpus-per-group`` CPUs and threads (default: every CPU the study has), then replays
-each seed's best.pt and last.pt from the paper's start. Trials run on a local Ray instance
+Each (mode, N) cell's seeds are split into groups of ``--group-size``; each group is one Tune
+trial that runs ``python -m marl.train --seeds ...`` in its own process on
+``--cpus-per-group`` CPUs and threads, then replays each seed's best.pt and last.pt from the
+paper's start. The defaults are the layout measured fastest (docs/RESULTS.md, "Replicated
+training"): one CPU and thread per group (one process of K replicas per core beats one
+process on every core), each cell split into as many groups as the study has CPUs (5 seeds on
+2 CPUs: groups of 3 and 2, so that no core waits idle at the end), the costliest groups
+first (more swimmers, then the decentralized modes, then larger groups). Trials run on a local Ray instance
 with ``--cpus`` CPUs (default: the machine's), or on the cluster at ``--address`` (whose nodes
 need this package installed at the same commit); Tune's dashboard and progress table show
 them. A trial that fails or whose process dies is retried (``--retries``, Tune's
@@ -77,8 +81,9 @@ def parse_study_args(argv: list[str] | None):
     ap.add_argument("--out", type=Path, default=None, help="study folder (default studies/<timestamp>)")
     ap.add_argument("--address", default=None, help="a running Ray cluster (default: a local instance)")
     ap.add_argument("--cpus", type=int, default=os.cpu_count(), help="CPUs of the local instance (default: the cores)")
-    ap.add_argument("--cpus-per-group", type=int, default=None, help="CPUs and threads of each group of seeds (default: --cpus)")
-    ap.add_argument("--group-size", type=int, default=None, help="seeds trained together as replicas (default: all of a cell's)")
+    ap.add_argument("--cpus-per-group", type=int, default=1, help="CPUs and threads of each group of seeds (default 1)")
+    ap.add_argument("--group-size", type=int, default=None,
+                    help="seeds trained together as replicas (default: a cell's seeds shared out over --cpus groups)")
     ap.add_argument("--retries", type=int, default=1, help="retries of a failed group (default 1)")
     ap.add_argument("--final-eval-steps", type=int, default=16384, help="steps of the final replays (default a whole episode)")
     args, train_flags = ap.parse_known_args(argv)
@@ -87,8 +92,8 @@ def parse_study_args(argv: list[str] | None):
         ap.error(f"{own[0]} is set by the study (use --modes, --seeds, --n-swimmers, --out, --cpus-per-group)")
     try:
         args.seeds = parse_seeds(args.seeds)
-        args.cpus_per_group = args.cpus if args.cpus_per_group is None else args.cpus_per_group
-        args.group_size = len(args.seeds) if args.group_size is None else args.group_size
+        if args.group_size is None:
+            args.group_size = math.ceil(len(args.seeds) / max(1, args.cpus // max(1, args.cpus_per_group)))
         if not (args.cpus >= 1 and 1 <= args.cpus_per_group <= 256 and args.group_size >= 1 and args.retries >= 0
                 and 8 <= args.final_eval_steps <= 2**24):
             raise ValueError("--cpus and --cpus-per-group must be >= 1, --group-size >= 1, --retries >= 0, --final-eval-steps "
@@ -108,7 +113,14 @@ def parse_study_args(argv: list[str] | None):
                 cell.append(seed)
             for i in range(0, len(cell), args.group_size):
                 groups.append({"mode": mode, "n_swimmers": n, "seeds": cell[i : i + args.group_size]})
+    groups.sort(key=_cost, reverse=True)  # Tune starts its trials in this order
     return args, train_flags, grid, groups
+
+
+def _cost(group: dict) -> tuple:
+    """The order of a group's training cost: swimmers, then a decentralized mode (1.5 - 1.6x
+    the centralized agent's time per step), then seeds."""
+    return (group["n_swimmers"], group["mode"] != "centralized", len(group["seeds"]))
 
 
 def _die_with_parent():

@@ -149,3 +149,45 @@ def test_the_replicas_batched_evaluation_is_each_replicas_own(mode):
         for key in ("det_return", "det_ratio_to_single", "det_steps", "stoch_return_mean", "stoch_ratio_mean"):
             assert got[r][key] == pytest.approx(alone[key], rel=1e-6, abs=1e-9), (r, key)
     assert got[0]["stoch_return_mean"] != got[1]["stoch_return_mean"]
+
+
+def test_the_compiled_gradient_step_follows_the_learning_rate_and_the_critics_weight():
+    """The compiled step keeps guards on tensors only (`marl.ppo.make_gradient_step`): what
+    changes between its calls must reach it as a tensor. Two replicas stepped compiled and
+    eager from the same start, the schedule's learning rate and the critic's weight changed
+    between steps (as the schedule and the value normalization change them): the same
+    parameters after every step. A value frozen into the compiled step would part them by
+    about the learning rate per step (1e-2 here) against float32 rounding (< 1e-4)."""
+    from torchrl.collectors import Collector
+
+    from marl import algorithms, ppo
+    from marl.replicas import Replicas, replica_policy
+    from marl.torchrl_env import SwimmerEnv
+    from marl.train_config import swimmer_config
+
+    cfgs = [TrainConfig(seed=s, learning_rate=1e-2, lr_schedule="linear", steps_per_update=512, total_steps=8 * 512) for s in (0, 1)]
+    sc = swimmer_config(cfgs[0])
+    runs = []
+    for compiled in (True, False):
+        replicas = Replicas([algorithms.make(c, sc) for c in cfgs], torch.device("cpu"))
+        optim = ppo.make_optimizer(replicas.trainable, cfgs[0].learning_rate, compiled)
+        runs.append((replicas, optim, ppo.make_schedule(optim, cfgs[0], 0), ppo.make_gradient_step(replicas, optim, 0.5, compiled)))
+    replicas = runs[0][0]
+    env = SwimmerEnv(batch_size=32, seed=[0, 1], joint_action=True, **dataclasses.asdict(sc))
+    data = next(iter(Collector(env, replica_policy(replicas, replicas.algorithm.collection_policy(replicas.actor)),
+                               frames_per_batch=2 * 512, total_frames=-1, auto_register_policy_transforms=False)))
+    with torch.no_grad():
+        replicas.values(data)
+        ppo.make_estimator(replicas.base, cfgs[0])(data)
+    ks = replicas.base.tensor_keys
+    mb = data.reshape(2, -1)[:, :256].select(*replicas.base.in_keys, ks.advantage, ks.value_target, ks.value, strict=False)
+    for step, weight in enumerate((0.5, 4.0, 0.0, 2.0, 1.0, 8.0)):
+        for reps, _, schedule, gradient_step in runs:
+            for r in range(2):  # each replica's own weight, as the value normalization sets it
+                with reps.replica(r):
+                    reps.base.critic_coeff.fill_(weight * (r + 1))
+            gradient_step(mb.clone())
+            schedule.step()
+        (a, *_), (b, *_) = runs
+        assert float(runs[0][1].param_groups[0]["lr"]) == pytest.approx(1e-2 * (1 - (step + 1) / 8))
+        assert max(float((x - y).abs().max()) for x, y in zip(a.trainable, b.trainable)) < 1e-4, f"after step {step}"

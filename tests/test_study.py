@@ -18,7 +18,7 @@ def _rows(path):
 def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, run_main):
     pytest.importorskip("ray")  # the study extra; .ci/run installs it
     out = tmp_path / "study"
-    args = ["--modes", "centralized", "ctde", "--seeds", "0-1", "--cpus", "2", "--out", out, *TINY]
+    args = ["--modes", "centralized", "ctde", "--seeds", "0-1", "--cpus", "2", "--group-size", "2", "--out", out, *TINY]
     r = run_main("marl.study", *args)
     rows = _rows(out / "study.csv")
     assert [(x["mode"], x["seed"]) for x in rows] == [("centralized", "0"), ("centralized", "1"), ("ctde", "0"), ("ctde", "1")]
@@ -70,6 +70,23 @@ def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, r
     more = {x["run"]: x for x in _rows(out / "study.csv")}
     assert all(more[f"centralized-n2-s{s}"]["frames"] == "3072" for s in (0, 1))
     assert [s["from_frames"] for s in json.loads((out / "runs" / "centralized-n2-s0" / "provenance.json").read_text())["stretches"]] == [0, 2048]
+
+
+def test_a_studys_seeds_are_shared_out_over_its_cpus_the_costliest_groups_first():
+    """By default every group trains on one CPU and thread, each cell's seeds split into as
+    many groups as there are CPUs, as evenly as they go; the groups run decentralized modes
+    and more swimmers first, so that a cheap group, not a costly one, ends the study."""
+    from marl.study import parse_study_args
+
+    def layout(*argv):
+        args, _, _, groups = parse_study_args(["--modes", "centralized", "ctde", "--seeds", "0-4", *argv])
+        return args.cpus_per_group, [(g["mode"], g["n_swimmers"], g["seeds"]) for g in groups]
+
+    assert layout("--cpus", "2") == (1, [("ctde", 2, [0, 1, 2]), ("ctde", 2, [3, 4]), ("centralized", 2, [0, 1, 2]), ("centralized", 2, [3, 4])])
+    assert layout("--cpus", "8")[1] == [("ctde", 2, [s]) for s in range(5)] + [("centralized", 2, [s]) for s in range(5)]
+    assert layout("--cpus", "2", "--cpus-per-group", "2")[1] == [("ctde", 2, [0, 1, 2, 3, 4]), ("centralized", 2, [0, 1, 2, 3, 4])]
+    _, groups = layout("--cpus", "2", "--group-size", "5", "--n-swimmers", "2", "3")
+    assert [(m, n) for m, n, _ in groups] == [("ctde", 3), ("centralized", 3), ("ctde", 2), ("centralized", 2)]
 
 
 def test_study_arguments_are_checked_before_anything_runs(tmp_path, run_main):
