@@ -20,6 +20,12 @@ today's best use of the machine, two single-seed runs side by side with one thre
 prints seed-steps per second (every replica's steps) of each, the median over the updates
 after the first, and their ratio.
 
+    python experiments/bench_train.py --profile 5 [--mode ctde] [--n-swimmers 3]
+
+profiles the gradient steps of K replicas (``marl.train --seeds``, one thread, in this
+process, two updates): torch.profiler's table of 60 steps of the second update (after the
+compilation) by self time, the median step and its share per replica.
+
     python experiments/bench_train.py --collection [--repeats 3]
 
 times the pieces of a run outside its gradient steps, in this process on one thread:
@@ -191,6 +197,48 @@ def replicas_against_pairs(mode: str, updates: int, n: int, counts: list[int], t
         print(f"{mode}, N = {n}: {k:2d} replicas in each of two processes, one thread each: {both:7.0f} seed-steps/s ({both / pair:.2f}x the pair)", flush=True)
 
 
+def profile_gradient_steps(mode: str, n: int, k: int) -> None:
+    """torch.profiler's view of 60 of K replicas' gradient steps in a real run (the second
+    update's, after the compilation), and the median step over the second update."""
+    import marl.ppo as ppo
+    import marl.train as train
+
+    from marl.train_config import TrainConfig
+
+    make, times = ppo.make_gradient_step, []
+    c = TrainConfig()
+    steps_per_update = c.steps_per_update // c.minibatch_size * c.epochs
+    prof = torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU])
+
+    def profiled(*a, **kw):
+        step = make(*a, **kw)
+
+        def timed(minibatches):
+            i = len(times)
+            if i == steps_per_update + 100:
+                prof.__enter__()
+            t0 = time.perf_counter()
+            out = step(minibatches)
+            times.append(time.perf_counter() - t0)
+            if i == steps_per_update + 160:
+                prof.__exit__(None, None, None)
+            return out
+
+        return timed
+
+    ppo.make_gradient_step = profiled
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            train.main(["--mode", mode, "--n-swimmers", str(n), "--seeds", f"0-{k - 1}", "--threads", "1", "--total-steps",
+                        str(2 * c.steps_per_update), "--eval-every", str(10**9), "--out", str(Path(tmp) / "runs")])
+    finally:
+        ppo.make_gradient_step = make
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
+    ms = statistics.median(times[steps_per_update:]) * 1e3
+    print(f"{mode}, N = {n}, K = {k}, one thread: {ms:.2f} ms per gradient step (median of the second update), "
+          f"{ms / k:.2f} ms per replica")
+
+
 def compare_swimmer_counts(mode: str, updates: int, counts: list[int], repeats: int) -> None:
     """End-to-end and collection rates per swimmer count, counts alternated, medians."""
     rates: dict[int, list[tuple[float, float]]] = {n: [] for n in counts}
@@ -215,7 +263,13 @@ def main() -> None:
     ap.add_argument("--collection", action="store_true", help="only the collector's step and the evaluation, in this process")
     ap.add_argument("--replicas", type=int, nargs="+", help="replica counts K to time against two single-seed runs side by side")
     ap.add_argument("--threads", type=int, default=os.cpu_count(), help="threads of the replicated runs (default every core)")
+    ap.add_argument("--profile", type=int, metavar="K", help="profile the gradient steps of K replicas")
     args = ap.parse_args()
+    if args.profile:
+        os.environ.setdefault("RAYON_NUM_THREADS", "1")
+        for n in args.n_swimmers or [2]:
+            profile_gradient_steps(args.mode, n, args.profile)
+        return
     if args.repeats < 1:
         ap.error(f"--repeats must be >= 1, got {args.repeats}")
     if args.collection:

@@ -13,7 +13,14 @@ costs the team its future within a 1,024-step training episode instead of ~4,000
 It changes the training task (an episode the paper's task would continue ends), toward a
 policy that keeps the chain together; what it is worth is measured in docs/RESULTS.md.
 
-Only training uses either: evaluation always scores the paper's task and reward.
+`OwnCredit` gives each swimmer a share of credit of its own: its reward gets
+w * (N * d_i - sum_j d_j) added, d_i its centroid displacement in the step. The added terms sum
+to zero over the chain, so the team's total (and the root reward the centralized agent and
+the learning curve read) stays the paper's; on a step that pays the displacements (Eq. 4's
+usual case) swimmer i earns (1 - w) * sum_j d_j + w * N * d_i. A swimmer that falls behind
+then sees its own loss instead of a third of the team's.
+
+Only training uses these: evaluation always scores the paper's task and reward.
 """
 
 from __future__ import annotations
@@ -84,4 +91,22 @@ class TrainingBound(Transform):
             next_tensordict.set(reward, next_tensordict.get(reward).masked_fill(mask, self.r_terminate))
             for flag in ((*prefix, "terminated"), (*prefix, "done")):
                 next_tensordict.set(flag, next_tensordict.get(flag) | mask)
+        return next_tensordict
+
+
+class OwnCredit(Transform):
+    """Adds ``w * (N * d_i - sum_j d_j)`` (the root ``"displacement"``, [B, N]) to each
+    swimmer's reward; the root reward is left as it is. Place it before any reward scaling."""
+
+    def __init__(self, share: float, n_swimmers: int):
+        super().__init__(in_keys=[], out_keys=[])
+        if not 0 < share <= 1:
+            raise ValueError(f"the own-credit share must lie in (0, 1], got {share!r}")
+        self.share, self.n = float(share), n_swimmers
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        d = next_tensordict.get("displacement")
+        credit = self.share * (self.n * d - d.sum(-1, keepdim=True))
+        group_r = next_tensordict.get((GROUP, "reward"))
+        next_tensordict.set((GROUP, "reward"), group_r + credit.unsqueeze(-1).to(group_r.dtype))
         return next_tensordict

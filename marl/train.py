@@ -76,7 +76,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     from marl.ppo import EpisodeTracker, make_estimator, make_gradient_step, make_optimizer, make_schedule
     from marl.replicas import Replicas, replica_policy
     from marl.run_folder import load_checkpoint, record_provenance, save_checkpoint, write_csv
-    from marl.shaping import PotentialShaping, TrainingBound
+    from marl.shaping import OwnCredit, PotentialShaping, TrainingBound
     from marl.torchrl_env import SwimmerEnv, stack_observations
 
     _quiet_profiler_notes()
@@ -93,6 +93,8 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     transforms = []  # one TransformedEnv over the base, its transforms in turn
     if cfg.train_gap_bound:  # first: shaping then sees the step as terminal
         transforms.append(TrainingBound(cfg.train_gap_bound, cfg.n_swimmers, sc.d_lower, sc.d_upper, sc.r_terminate))
+    if cfg.own_credit:
+        transforms.append(OwnCredit(cfg.own_credit, cfg.n_swimmers))
     if cfg.shaping_coef:
         transforms.append(PotentialShaping(cfg.shaping_coef, cfg.gamma, cfg.n_swimmers))
     if cfg.reward_scale != 1.0:

@@ -87,6 +87,11 @@ class TrainConfig:
     reaches this bound (`marl.shaping.TrainingBound`), so that losing a swimmer costs its
     future within a training episode; 0 keeps the paper's d_upper alone. Must lie in
     (reset_gap_high, d_upper). Evaluation always keeps the paper's task."""
+    own_credit: float = 0.0
+    """Each swimmer's training reward gets w * (N * d_i - sum_j d_j) added, its own centroid
+    displacement d_i against the chain's mean (`marl.shaping.OwnCredit`): a share w of credit
+    of its own, the team's sum unchanged; in [0, 1], 0 off. For ctde with --critic-input
+    state+obs and ippo (per-swimmer values). Evaluation always scores the team reward."""
     reset_gap_low: float = SwimmerConfig.reset_gap_low
     """Random resets draw gaps from [reset_gap_low, reset_gap_high)."""
     reset_gap_high: float = SwimmerConfig.reset_gap_high
@@ -152,7 +157,7 @@ RESUMABLE = {"total_steps", "device", "compile", "threads"}
 
 ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": SwimmerConfig.d_soft, "sense_chain_ends": False,
                 "swimmer_index": True, "init_actor": "",
-                "train_gap_bound": 0.0}
+                "train_gap_bound": 0.0, "own_credit": 0.0}
 """Fields added after the first runs, with the value that runs saved before them had (None:
 the run's gae_lambda)."""
 
@@ -406,6 +411,8 @@ def validate(cfg: TrainConfig) -> None:
     if cfg.train_gap_bound and not (math.isfinite(cfg.train_gap_bound) and cfg.reset_gap_high < cfg.train_gap_bound < SwimmerConfig.d_upper):
         raise ValueError(f"--train-gap-bound must be 0 (off) or lie in (--reset-gap-high = {cfg.reset_gap_high:g}, "
                          f"d_upper = {SwimmerConfig.d_upper:g}), got {cfg.train_gap_bound!r}")
+    if not (math.isfinite(cfg.own_credit) and 0 <= cfg.own_credit <= 1):
+        raise ValueError(f"--own-credit must be a number in [0, 1], got {cfg.own_credit!r}")
     if not (math.isfinite(cfg.reward_scale) and 1e-6 <= cfg.reward_scale <= 1e6):
         raise ValueError(f"--reward-scale must be a number in [1e-06, 1e+06], got {cfg.reward_scale!r}")
     if not cfg.hidden or len(cfg.hidden) > 8 or any(not 1 <= h <= MAX_LAYER for h in cfg.hidden):

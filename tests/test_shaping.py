@@ -5,7 +5,7 @@ policy is optimal; and the task's own reward is untouched underneath."""
 import torch
 from torchrl.envs import TransformedEnv
 
-from marl.shaping import PotentialShaping, TrainingBound
+from marl.shaping import OwnCredit, PotentialShaping, TrainingBound
 from marl.torchrl_env import SwimmerEnv
 
 START = dict(gaps=[9.0], extended=[[True, True], [True, True]])
@@ -85,3 +85,31 @@ def test_training_bound_episodes_restart_from_a_reset():
     first = ends[0].item()
     gap_after = sc.d_lower + roll["state"][0, first + 1, 4].item() * (sc.d_upper - sc.d_lower)
     assert sc.reset_gap_low <= gap_after < sc.reset_gap_high, gap_after
+
+
+def test_own_credit_pays_each_swimmer_its_own_displacement_and_keeps_the_teams_sum():
+    """A chain of three from gaps 9 and 12: the front swimmer swims the N-G stroke, the others
+    idle (they drift in its flow). Each swimmer's reward is the team's plus w (N d_i - sum d):
+    the added terms sum to zero, the root reward is the task's, and on a displacement step
+    swimmer i earns (1 - w) R + w N d_i, the front swimmer more than an idle one."""
+    w, n = 0.5, 3
+    plain = SwimmerEnv(batch_size=1, seed=2, n_swimmers=n)
+    credited = TransformedEnv(SwimmerEnv(batch_size=1, seed=2, n_swimmers=n), OwnCredit(w, n))
+    start = dict(gaps=[9.0, 12.0], extended=[[True, True]] * n)
+    tp, tc = plain.reset_to(**start), credited.reset_to(**start)
+    earned = torch.zeros(n, dtype=torch.float64)
+    for t in range(200):
+        action = torch.tensor([[0, 0, 1 + t % 2]])
+        tp[("swimmer", "action")], tc[("swimmer", "action")] = action, action
+        op, oc = plain.step(tp)["next"], credited.step(tc)["next"]
+        d = op["displacement"][0].double()
+        team = op["reward"][0, 0].double()
+        own = oc[("swimmer", "reward")][0, :, 0].double()
+        assert oc["reward"].item() == op["reward"].item(), "the root (team) reward is the task's"
+        assert abs(own.sum() - n * team) < 1e-5, "the credits sum to zero over the chain"
+        expected = (1 - w) * team + w * n * d  # a displacement step: R = sum d
+        assert abs(team - d.sum()) < 1e-5
+        assert torch.allclose(own, expected, atol=1e-5), (own, expected)
+        earned += own
+        tp, tc = op, oc
+    assert earned[2] > earned[1] > 0 and earned[2] > earned[0], f"the swimming front swimmer earns most: {earned.tolist()}"

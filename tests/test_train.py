@@ -49,14 +49,15 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, mode, run_main):
 
 
 def test_shaping_scaling_and_frames_make_one_transformed_env(tmp_path, run_main):
-    """The training bound, shaping, reward scaling and stacked frames are one TransformedEnv over the kernel's env,
+    """The training bound, own credit, shaping, reward scaling and stacked frames are one TransformedEnv over the kernel's env,
     their transforms in turn (TorchRL warns about, and unwraps, a TransformedEnv nested in one)."""
     import warnings
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         run_main("marl.train", "--total-steps", "1024", "--out", str(tmp_path / "r"), *TINY,
-                 "--mode", "ctde", "--shaping-coef", "10", "--reward-scale", "0.05", "--obs-frames", "2", "--train-gap-bound", "40")
+                 "--mode", "ctde", "--shaping-coef", "10", "--reward-scale", "0.05", "--obs-frames", "2", "--train-gap-bound", "40",
+                 "--critic-input", "state+obs", "--own-credit", "0.5")
     nested = [str(w.message) for w in caught if "Nested TransformedEnvs" in str(w.message)]
     assert not nested, nested
     assert (tmp_path / "r" / "last.pt").is_file()
@@ -347,6 +348,9 @@ def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
         (["--train-gap-bound", "25"], "--train-gap-bound must be 0 (off) or lie in (--reset-gap-high = 30"),
         (["--train-gap-bound", "70"], "got 70.0"),
         (["--train-gap-bound", "nan"], "got nan"),
+        (["--mode", "ctde", "--critic-input", "state+obs", "--own-credit", "1.5"], "--own-credit must be a number in [0, 1], got 1.5"),
+        (["--own-credit", "0.5"], "--mode centralized learns the team reward"),
+        (["--mode", "ctde", "--own-credit", "0.5"], "add --critic-input state+obs"),
     ],
 )
 def test_bad_arguments_are_refused_clearly(tmp_path, args, needle, run_main):

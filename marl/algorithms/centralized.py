@@ -15,6 +15,9 @@ class Centralized(Algorithm):
 
     @classmethod
     def check(cls, cfg) -> None:
+        if cfg.own_credit:
+            raise ValueError(f"--own-credit {cfg.own_credit:g} gives each swimmer a reward of its own; --mode centralized "
+                             "learns the team reward (use ctde with --critic-input state+obs, or ippo)")
         if cfg.critic_input != "state":
             raise ValueError(f"--critic-input {cfg.critic_input} sets ctde's critic; --mode centralized has its own")
         for flag, off in (("--share-actor", not cfg.share_actor), (f"--obs-frames {cfg.obs_frames}", cfg.obs_frames == 1)):

@@ -21,6 +21,9 @@ class Mappo(Decentralized):
         super().check(cfg)
         if cfg.critic_input not in CRITIC_INPUTS:
             raise ValueError(f"--critic-input must be one of {list(CRITIC_INPUTS)}, got {cfg.critic_input!r}")
+        if cfg.own_credit and cfg.critic_input == "state":
+            raise ValueError(f"--own-credit {cfg.own_credit:g} gives each swimmer a return of its own, which the team's "
+                             "one value cannot learn: add --critic-input state+obs")
 
     def critic(self, obs_size: int):
         from tensordict.nn import TensorDictModule
