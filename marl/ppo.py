@@ -116,8 +116,10 @@ def make_gradient_step(replicas, optim: torch.optim.Optimizer, max_grad_norm: fl
         # the number of replicas) never change in a run, and checking them at every call cost
         # ~0.2 ms a call, four calls a step (a tenth of a step; tested against the eager step
         # as the learning rate and the critic's weight change).
-        options = {"guard_filter_fn": torch.compiler.keep_tensor_guards_unsafe}
-        losses, update = torch.compile(losses, options=options), torch.compile(update, options=options)
+        # Each run's compiled code its own (isolate_recompiles): without the other guards, a
+        # second run in the same process must not find the first one's.
+        compiled = dict(options={"guard_filter_fn": torch.compiler.keep_tensor_guards_unsafe}, isolate_recompiles=True)
+        losses, update = torch.compile(losses, **compiled), torch.compile(update, **compiled)
 
     def gradient_step(minibatches):
         optim.zero_grad(set_to_none=True)

@@ -191,3 +191,12 @@ def test_the_compiled_gradient_step_follows_the_learning_rate_and_the_critics_we
         (a, *_), (b, *_) = runs
         assert float(runs[0][1].param_groups[0]["lr"]) == pytest.approx(1e-2 * (1 - (step + 1) / 8))
         assert max(float((x - y).abs().max()) for x, y in zip(a.trainable, b.trainable)) < 1e-4, f"after step {step}"
+    # A second run in this process, another clipping norm (a number, no tensor): its compiled
+    # step is its own, not the first run's.
+    steps = []
+    for compiled in (True, False):
+        replicas = Replicas([algorithms.make(c, sc) for c in cfgs], torch.device("cpu"))
+        optim = ppo.make_optimizer(replicas.trainable, cfgs[0].learning_rate, compiled)
+        ppo.make_gradient_step(replicas, optim, 1e-6, compiled)(mb.clone())
+        steps.append(replicas.trainable)
+    assert max(float((x - y).abs().max()) for x, y in zip(*steps)) < 1e-6
