@@ -113,11 +113,10 @@ def make_gradient_step(replicas, optim: torch.optim.Optimizer, max_grad_norm: fl
 
     if compile:
         # Guards on tensors only: the step's other inputs (the modules, the loss's settings,
-        # the number of replicas) never change in a run, and checking them at every call cost
-        # ~0.2 ms a call, four calls a step (a tenth of a step; tested against the eager step
-        # as the learning rate and the critic's weight change).
-        # Each run's compiled code its own (isolate_recompiles): without the other guards, a
-        # second run in the same process must not find the first one's.
+        # the number of replicas) never change within a run, and checking them cost ~0.2 ms a
+        # call, four calls a step (a tenth of a step). What changes between steps is a tensor
+        # (the learning rate, the critic's weight). Each run's compiled code is its own
+        # (isolate_recompiles), so a second run in the process cannot pick up the first's.
         compiled = dict(options={"guard_filter_fn": torch.compiler.keep_tensor_guards_unsafe}, isolate_recompiles=True)
         losses, update = torch.compile(losses, **compiled), torch.compile(update, **compiled)
 

@@ -9,11 +9,12 @@ Tune, summarized with the spread across seeds.
 Each (mode, N) cell's seeds are split into groups of ``--group-size``; each group is one Tune
 trial that runs ``python -m marl.train --seeds ...`` in its own process on
 ``--cpus-per-group`` CPUs and threads, then replays each seed's best.pt and last.pt from the
-paper's start. The defaults are the layout measured fastest (docs/RESULTS.md, "Replicated
-training"): one CPU and thread per group (one process of K replicas per core beats one
-process on every core), each cell split into as many groups as the study has CPUs (5 seeds on
-2 CPUs: groups of 3 and 2, so that no core waits idle at the end), the costliest groups
-first (more swimmers, then the decentralized modes, then larger groups). Trials run on a local Ray instance
+paper's start. By default a group has one CPU and thread (one process of K replicas per
+core measured faster than one process on every core: docs/RESULTS.md, "Replicated
+training"), each cell's seeds are shared out over as many groups as the study has CPUs (5
+seeds on 2 CPUs: groups of 3 and 2, so that no core waits idle at the end), and the costliest
+groups start first (more swimmers, then the decentralized modes, then larger groups).
+Trials run on a local Ray instance
 with ``--cpus`` CPUs (default: the machine's), or on the cluster at ``--address`` (whose nodes
 need this package installed at the same commit); Tune's dashboard and progress table show
 them. A trial that fails or whose process dies is retried (``--retries``, Tune's
