@@ -121,7 +121,9 @@ def parse_study_args(argv: list[str] | None):
 def _cost(group: dict) -> tuple:
     """The order of a group's training cost: swimmers, then a decentralized mode (1.5 - 1.6x
     the centralized agent's time per step), then seeds."""
-    return (group["n_swimmers"], group["mode"] != "centralized", len(group["seeds"]))
+    from marl import algorithms
+
+    return (group["n_swimmers"], algorithms.get(group["mode"]).decentralized, len(group["seeds"]))
 
 
 def _die_with_parent():
