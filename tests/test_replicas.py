@@ -23,6 +23,35 @@ def _max_difference(a: dict, b: dict) -> float:
     return max(float((a[k].float() - b[k].float()).abs().max()) for k in a)
 
 
+def _replicas(cfgs):
+    from marl import algorithms
+    from marl.replicas import Replicas
+    from marl.train_config import swimmer_config
+
+    return Replicas([algorithms.make(c, swimmer_config(c)) for c in cfgs], torch.device("cpu"))
+
+
+def _minibatches(replicas, cfgs, systems_per_replica: int = 16):
+    """A first minibatch of 256 per replica (K, 256): one collected batch of 512 steps each,
+    with the critic's values and GAE written in, as a training update has them."""
+    from torchrl.collectors import Collector
+
+    from marl import ppo
+    from marl.replicas import replica_policy
+    from marl.torchrl_env import SwimmerEnv
+    from marl.train_config import swimmer_config
+
+    K = len(cfgs)
+    env = SwimmerEnv(batch_size=K * systems_per_replica, seed=[c.seed for c in cfgs], joint_action=replicas.algorithm.joint_action,
+                     **dataclasses.asdict(swimmer_config(cfgs[0])))
+    data = next(iter(Collector(env, replica_policy(replicas, replicas.algorithm.collection_policy(replicas.actor)),
+                               frames_per_batch=K * 512, total_frames=-1, auto_register_policy_transforms=False)))
+    with torch.no_grad():
+        replicas.values(data)
+        ppo.make_estimator(replicas.base, cfgs[0])(data)
+    return data.reshape(K, -1)[:, :256]
+
+
 @pytest.mark.parametrize("mode", ["centralized", "ctde"])
 def test_a_replicas_first_update_is_the_single_run_of_its_seed(tmp_path, mode):
     """Three seeds as replicas against seed 4 alone: the same losses, the same parameters after
@@ -60,23 +89,9 @@ def test_a_replica_trains_as_the_single_run_of_its_seed_over_many_updates(tmp_pa
 def test_the_gradients_of_replicas_are_each_replicas_own():
     """The summed loss's gradient with respect to replica r's parameters is replica r's loss's
     gradient alone: doubling one replica's advantages changes its gradient only."""
-    from torchrl.collectors import Collector
-
-    from marl import algorithms, ppo
-    from marl.replicas import Replicas, replica_policy
-    from marl.torchrl_env import SwimmerEnv
-    from marl.train_config import swimmer_config
-
     cfgs = [TrainConfig(mode="ctde", seed=s) for s in (0, 1, 2)]
-    sc = swimmer_config(cfgs[0])
-    replicas = Replicas([algorithms.make(c, sc) for c in cfgs], torch.device("cpu"))
-    env = SwimmerEnv(batch_size=48, seed=[0, 1, 2], joint_action=False, **dataclasses.asdict(sc))
-    data = next(iter(Collector(env, replica_policy(replicas, replicas.algorithm.collection_policy(replicas.actor)),
-                               frames_per_batch=3 * 512, total_frames=-1, auto_register_policy_transforms=False)))
-    with torch.no_grad():
-        replicas.values(data)
-        ppo.make_estimator(replicas.base, cfgs[0])(data)
-    mb = data.reshape(3, -1)[:, :256]
+    replicas = _replicas(cfgs)
+    mb = _minibatches(replicas, cfgs)
 
     def grads(minibatches):
         for p in replicas.trainable:
@@ -158,29 +173,17 @@ def test_the_compiled_gradient_step_follows_the_learning_rate_and_the_critics_we
     between steps (as the schedule and the value normalization change them): the same
     parameters after every step. A value frozen into the compiled step would part them by
     about the learning rate per step (1e-2 here) against float32 rounding (< 1e-4)."""
-    from torchrl.collectors import Collector
-
-    from marl import algorithms, ppo
-    from marl.replicas import Replicas, replica_policy
-    from marl.torchrl_env import SwimmerEnv
-    from marl.train_config import swimmer_config
+    from marl import ppo
 
     cfgs = [TrainConfig(seed=s, learning_rate=1e-2, lr_schedule="linear", steps_per_update=512, total_steps=8 * 512) for s in (0, 1)]
-    sc = swimmer_config(cfgs[0])
-    runs = []
-    for compiled in (True, False):
-        replicas = Replicas([algorithms.make(c, sc) for c in cfgs], torch.device("cpu"))
+
+    def stepper(max_grad_norm: float, compiled: bool):
+        replicas = _replicas(cfgs)
         optim = ppo.make_optimizer(replicas.trainable, cfgs[0].learning_rate, compiled)
-        runs.append((replicas, optim, ppo.make_schedule(optim, cfgs[0], 0), ppo.make_gradient_step(replicas, optim, 0.5, compiled)))
-    replicas = runs[0][0]
-    env = SwimmerEnv(batch_size=32, seed=[0, 1], joint_action=True, **dataclasses.asdict(sc))
-    data = next(iter(Collector(env, replica_policy(replicas, replicas.algorithm.collection_policy(replicas.actor)),
-                               frames_per_batch=2 * 512, total_frames=-1, auto_register_policy_transforms=False)))
-    with torch.no_grad():
-        replicas.values(data)
-        ppo.make_estimator(replicas.base, cfgs[0])(data)
-    ks = replicas.base.tensor_keys
-    mb = data.reshape(2, -1)[:, :256].select(*replicas.base.in_keys, ks.advantage, ks.value_target, ks.value, strict=False)
+        return replicas, optim, ppo.make_schedule(optim, cfgs[0], 0), ppo.make_gradient_step(replicas, optim, max_grad_norm, compiled)
+
+    runs = [stepper(0.5, compiled) for compiled in (True, False)]
+    mb = _minibatches(runs[0][0], cfgs)
     for step, weight in enumerate((0.5, 4.0, 0.0, 2.0, 1.0, 8.0)):
         for reps, _, schedule, gradient_step in runs:
             for r in range(2):  # each replica's own weight, as the value normalization sets it
@@ -195,8 +198,7 @@ def test_the_compiled_gradient_step_follows_the_learning_rate_and_the_critics_we
     # step is its own, not the first run's.
     steps = []
     for compiled in (True, False):
-        replicas = Replicas([algorithms.make(c, sc) for c in cfgs], torch.device("cpu"))
-        optim = ppo.make_optimizer(replicas.trainable, cfgs[0].learning_rate, compiled)
-        ppo.make_gradient_step(replicas, optim, 1e-6, compiled)(mb.clone())
+        replicas, _, _, gradient_step = stepper(1e-6, compiled)
+        gradient_step(mb.clone())
         steps.append(replicas.trainable)
     assert max(float((x - y).abs().max()) for x, y in zip(*steps)) < 1e-6
