@@ -189,17 +189,18 @@ def evaluate_policy(algorithm, actor, index: int) -> dict:
     return _evaluation(det, sto, sc)
 
 
-def evaluate_replicas(replicas, index: int) -> list[dict]:
+def evaluate_replicas(replicas, index: int, sc: SwimmerConfig | None = None) -> list[dict]:
     """The evaluations of every replica of a training run (`marl.replicas.Replicas`), as
     `evaluate_policy` makes a single run's, in one batched replay: each replica's deterministic
     replay and its `eval_episodes` stochastic ones are systems of one env, its draws from its
-    own generator seeded as a single run's evaluation is (``seed * 100003 + index``)."""
+    own generator seeded as a single run's evaluation is (``seed * 100003 + index``). `sc`:
+    the task to replay (default the run's; another chain length for an actor of any length)."""
     import torch
 
     from marl.replicas import replica_policy
 
     algorithm, K = replicas.algorithm, replicas.K
-    cfg, sc = algorithm.cfg, algorithm.sc
+    cfg, sc = algorithm.cfg, (algorithm.sc if sc is None else sc)
     E = cfg.eval_episodes
     generators = [torch.Generator().manual_seed(a.cfg.seed * 100_003 + index) for a in replicas.algorithms]
     deterministic = replica_policy(replicas, algorithm.evaluation_policy(replicas.actor))
@@ -208,6 +209,29 @@ def evaluate_replicas(replicas, index: int) -> list[dict]:
         det = rollout(deterministic, cfg.mode, sc, cfg.eval_steps, True, batch=K)
         sto = rollout(stochastic, cfg.mode, sc, cfg.eval_steps, False, batch=K * E)
     return [_evaluation(_systems(det, r, 1), _systems(sto, r * E, E), sc) for r in range(K)]
+
+
+def evaluate_lengths(replicas, index: int, lengths: tuple) -> list[dict]:
+    """`evaluate_replicas` of a run that trains at each of `lengths`: the run's own length's
+    evaluation, and with several lengths also each one's deterministic ratio, return, steps
+    and largest gap (``det_ratio_n3``, ...) and their mean ratio (``det_ratio_lengths_mean``,
+    what picks best.pt)."""
+    from marl.train_config import swimmer_config
+
+    cfg = replicas.algorithm.cfg
+    if len(lengths) == 1:
+        return evaluate_replicas(replicas, index)
+    per_length = {m: evaluate_replicas(replicas, index, swimmer_config(cfg, m)) for m in lengths}
+    out = []
+    for r in range(replicas.K):
+        ev = dict(per_length[cfg.n_swimmers][r])
+        for m in lengths:
+            e = per_length[m][r]
+            ev.update({f"det_ratio_n{m}": e["det_ratio_to_single"], f"det_return_n{m}": e["det_return"],
+                       f"det_steps_n{m}": e["det_steps"], f"det_gap_max_n{m}": e["det_gap_max"]})
+        ev["det_ratio_lengths_mean"] = float(np.mean([per_length[m][r]["det_ratio_to_single"] for m in lengths]))
+        out.append(ev)
+    return out
 
 
 def _systems(trace: dict, first: int, count: int) -> dict:

@@ -64,17 +64,20 @@ def make_estimator(loss, cfg: TrainConfig):
     return estimate
 
 
-def make_schedule(optim: torch.optim.Optimizer, cfg: TrainConfig, frames: int) -> LambdaLR:
+def make_schedule(optim: torch.optim.Optimizer, cfg: TrainConfig, frames: int, update_frames: int | None = None) -> LambdaLR:
     """Adam's step size over the run as torch's `LambdaLR`, stepped once after each update:
     `cfg.learning_rate` held (constant) or falling linearly to 0 at `cfg.total_steps`
     (linear), the update after `f` environment steps using ``learning_rate * (1 - f /
     total_steps)``. `frames` is where the run stands (a resumed run with a new total_steps
-    follows the new line from there). Build it after restoring the optimizer's state."""
+    follows the new line from there); an update adds `update_frames` (default
+    steps_per_update; more when the run trains at several lengths). Build it after restoring
+    the optimizer's state."""
+    step = cfg.steps_per_update if update_frames is None else update_frames
     for group in optim.param_groups:
         group["initial_lr"] = cfg.learning_rate
     if cfg.lr_schedule == "constant":
         return LambdaLR(optim, lambda k: 1.0)
-    return LambdaLR(optim, lambda k: max(0.0, 1.0 - (frames + k * cfg.steps_per_update) / cfg.total_steps))
+    return LambdaLR(optim, lambda k: max(0.0, 1.0 - (frames + k * step) / cfg.total_steps))
 
 
 def _adam_flags(compile: bool) -> dict:

@@ -285,3 +285,26 @@ def _check_float32(config: SwimmerConfig) -> None:
     if not smallest >= _FLOAT32_TINY:
         raise ValueError(f"radius = {config.radius:.3g} makes displacements smaller than float32 resolves "
                          f"(expected radius >= {_FLOAT32_TINY * 1e6:.3g}; marl.env keeps float64)")
+
+
+def fold_swimmers(batch: TensorDictBase) -> TensorDictBase:
+    """A batch (..., S) of a chain of N swimmers, whose every entry is per swimmer (the
+    swimmer group's (..., S, N), and entries such as the advantage of shape (..., S, N, ...)),
+    as one of (..., S * N) samples, each of one swimmer: every swimmer's step its own sample,
+    a chain of one. Batches of chains of different lengths then pool into one (`torch.cat`),
+    as a loss whose networks and terms read each swimmer's own entries (IPPO with a shared
+    actor and critic) sees them: the same terms, the same mean. ValueError naming an entry
+    that is not per swimmer (the joint state)."""
+    group = batch.get(GROUP)
+    lead, n = tuple(group.batch_size[:-1]), group.batch_size[-1]
+    d = len(lead)
+    folded = {}
+    for key, value in batch.items():
+        if key == GROUP:
+            continue
+        if value.shape[d : d + 1] != (n,):
+            raise ValueError(f"only per-swimmer entries can be pooled over chain lengths; {key!r} has shape {tuple(value.shape)} "
+                             f"(a batch of {lead}, {n} swimmers)")
+        folded[key] = value.reshape(*lead[:-1], lead[-1] * n, 1, *value.shape[d + 1 :])
+    folded[GROUP] = group.reshape(*lead[:-1], lead[-1] * n).unsqueeze(-1)
+    return TensorDict(folded, batch_size=(*lead[:-1], lead[-1] * n), device=batch.device)

@@ -36,7 +36,7 @@ import numpy as np
 
 from marl.io import atomic_write_text, remove_stale_temps
 from marl.run_folder import RunLock, RunFolderBusy
-from marl.train_config import RESUMABLE, TrainConfig, parse_args, swimmer_config
+from marl.train_config import RESUMABLE, TrainConfig, lengths_of, parse_args, swimmer_config
 
 
 def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> dict:
@@ -67,17 +67,15 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     import torch
     from torch.utils.tensorboard import SummaryWriter
     from torchrl.collectors import Collector
-    from torchrl.envs import Compose, RewardScaling, TransformedEnv
     from tqdm import tqdm
 
     from marl import algorithms
-    from marl.evaluate import evaluate_replicas
+    from marl.evaluate import evaluate_lengths
     from marl.models import value_norm_of
     from marl.ppo import EpisodeTracker, make_estimator, make_gradient_step, make_optimizer, make_schedule
     from marl.replicas import Replicas, replica_policy
     from marl.run_folder import load_checkpoint, record_provenance, save_checkpoint, write_csv
-    from marl.shaping import OwnCredit, PotentialShaping, TrainingBound
-    from marl.torchrl_env import SwimmerEnv, stack_observations
+    from marl.torchrl_env import fold_swimmers
 
     _quiet_profiler_notes()
     for run_dir in run_dirs:
@@ -87,20 +85,14 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     sc = swimmer_config(cfg)
     algos = [algorithms.make(c, sc) for c in configs]
     E = cfg.n_envs
-    env_kwargs = {**dataclasses.asdict(sc), "max_steps": cfg.train_episode_steps}
-    # Replica r steps systems r*E .. (r+1)*E - 1, drawing its resets from its own seed.
-    base_env = SwimmerEnv(batch_size=K * E, seed=[c.seed for c in configs], joint_action=algos[0].joint_action, **env_kwargs)
-    transforms = []  # one TransformedEnv over the base, its transforms in turn
-    if cfg.train_gap_bound:  # first: shaping then sees the step as terminal
-        transforms.append(TrainingBound(cfg.train_gap_bound, cfg.n_swimmers, sc.d_lower, sc.d_upper, sc.r_terminate))
-    if cfg.own_credit:
-        transforms.append(OwnCredit(cfg.own_credit, cfg.n_swimmers))
-    if cfg.shaping_coef:
-        transforms.append(PotentialShaping(cfg.shaping_coef, cfg.gamma, cfg.n_swimmers))
-    if cfg.reward_scale != 1.0:
-        transforms.append(RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
-    env = TransformedEnv(base_env, Compose(*transforms)) if transforms else base_env
-    env = stack_observations(env, cfg.obs_frames)
+    # One env per chain length trained on (one, unless --train-lengths); the run's own length
+    # is `own`, whose env, tracker and evaluation are the run's headline ones.
+    lengths = lengths_of(cfg)
+    own = lengths.index(cfg.n_swimmers)
+    pooled = len(lengths) > 1  # the swimmers' samples of every length pooled (`fold_swimmers`)
+    base_envs, envs = zip(*(_training_env(configs, m, algos[0].joint_action) for m in lengths))
+    base_env = base_envs[own]
+    update_frames = cfg.steps_per_update * len(lengths)  # a replica's steps per update
     replicas = Replicas(algos, device)
     if cfg.init_actor and not resume:
         start = initial_actor(cfg)
@@ -115,7 +107,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     minibatch_keys += [ks.advantage, ks.value_target, ks.value]
     optim = make_optimizer(replicas.trainable, cfg.learning_rate, cfg.compile)
     gradient_step = make_gradient_step(replicas, optim, cfg.max_grad_norm, cfg.compile)
-    trackers = [EpisodeTracker(E, cfg.reward_scale) for _ in range(K)]
+    trackers = [[EpisodeTracker(E, cfg.reward_scale) for _ in range(K)] for _ in lengths]  # [length][replica]
     metrics, evals = [[] for _ in range(K)], [[] for _ in range(K)]
     frames, updates, elapsed = 0, 0, 0.0
     best = [-math.inf] * K
@@ -127,16 +119,19 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
             raise ValueError(f"the runs stand at different steps ({sorted(at)}): resume them separately")
         for r, ck in enumerate(cks):
             replicas.load_module_states(r, ck["actor"], ck["critic"])
-            trackers[r].load_state_dict(ck["tracker"])
+            for i, m in enumerate(lengths):
+                trackers[i][r].load_state_dict(ck["tracker"] if i == own else ck["tracker_lengths"][str(m)])
             metrics[r], evals[r], best[r] = ck["metrics"], ck["evals"], ck["best"]
         replicas.load_optimizer_states(optim, [ck["optim"] for ck in cks], cfg.compile)
         frames, updates = cks[0]["frames"], cks[0]["updates"]
         elapsed = max(ck["elapsed"] for ck in cks)
-        base_env.restore_on_next_reset({k: np.concatenate([ck["env"][k] for ck in cks]) for k in cks[0]["env"]})
+        for i, (m, env_i) in enumerate(zip(lengths, base_envs)):
+            states = [ck["env"] if i == own else ck["env_lengths"][str(m)] for ck in cks]
+            env_i.restore_on_next_reset({k: np.concatenate([st[k] for st in states]) for k in states[0]})
     else:
         for c, run_dir in zip(configs, run_dirs):
             atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(c), indent=2) + "\n")
-    schedule = make_schedule(optim, cfg, frames)
+    schedule = make_schedule(optim, cfg, frames, update_frames)
     remaining = cfg.total_steps - frames
     if remaining <= 0:
         print(f"{', '.join(map(str, run_dirs))}: complete at {frames} steps (--total-steps {cfg.total_steps}); "
@@ -144,9 +139,9 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
         return [_closing(m, e) for m, e in zip(metrics, evals)]
     for run_dir in run_dirs:
         record_provenance(run_dir, frames)
-    end = frames + math.ceil(remaining / cfg.steps_per_update) * cfg.steps_per_update
+    end = frames + math.ceil(remaining / update_frames) * update_frames
     if end != cfg.total_steps:
-        print(f"note: updates are whole ({cfg.steps_per_update} steps): the run stops at {end} steps, "
+        print(f"note: updates are whole ({update_frames} steps): the run stops at {end} steps, "
               f"not {cfg.total_steps}", file=sys.stderr)
     # The collector's policy: each replica's actor on its systems, its draws from its own
     # generator (`marl.replicas`); without trajectory ids (nothing reads them) and, on the CPU,
@@ -154,10 +149,13 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     # without a spec once to learn what it writes: that draw is kept off the replicas' streams.
     policy = replica_policy(replicas, algos[0].collection_policy(replicas.actor))
     saved_streams = [g.get_state() for g in replicas.generators]
-    collector = Collector(
-        env, policy, frames_per_batch=K * cfg.steps_per_update, total_frames=-1,
-        device=None if device.type == "cpu" else device, track_traj_ids=False, auto_register_policy_transforms=False,
-    )
+    collectors = [
+        Collector(
+            env, policy, frames_per_batch=K * cfg.steps_per_update, total_frames=-1,
+            device=None if device.type == "cpu" else device, track_traj_ids=False, auto_register_policy_transforms=False,
+        )
+        for env in envs
+    ]
     for g, state in zip(replicas.generators, saved_streams if cks is None else [ck["torch_rng"] for ck in cks]):
         g.set_state(state)
     # A resumed run drops the events logged after its checkpoint (step `frames` itself was
@@ -165,23 +163,28 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     writers = [SummaryWriter(str(d / "tb"), purge_step=frames + 1 if resume else None) for d in run_dirs]
     # The bar counts each replica's steps to where the run stops (whole updates).
     bar = tqdm(total=end, initial=frames, unit="step", disable=not progress, dynamic_ncols=True, smoothing=0.1)
-    n_updates = math.ceil(end / cfg.steps_per_update)
+    n_updates = math.ceil(end / update_frames)
     samplers = [a.collection_policy(replicas.actor) for a in algos]  # each replica's, for its logs
     last_rows: list = [m[-1] if m else {} for m in metrics]
     try:
         t_batch = time.perf_counter()
-        for data in collector:
+        for batches in zip(*collectors):  # one batch per length
             t_collect = time.perf_counter() - t_batch
             t0 = time.perf_counter()
-            for r in range(K):
-                trackers[r].update(data[r * E : (r + 1) * E])
+            for i, data in enumerate(batches):
+                for r in range(K):
+                    trackers[i][r].update(data[r * E : (r + 1) * E])
             # The schedule's value itself (Adam holds it as a float32 tensor).
             lr = schedule.base_lrs[0] * schedule.lr_lambdas[0](schedule.last_epoch)
             with torch.no_grad():
-                replicas.values(data)
-                estimate(data)
-            # Each replica's batch, flat: (K, E x T).
-            flat = data.reshape(K, -1)
+                for data in batches:
+                    replicas.values(data)
+                    estimate(data)
+            # Each replica's batch, flat: (K, E x T); only what the loss reads travels into the
+            # minibatches. Several lengths: each swimmer's step one sample, pooled over lengths.
+            flats = [data.reshape(K, -1).select(*minibatch_keys, strict=False) for data in batches]
+            n_steps = sum(f.shape[1] for f in flats)  # a replica's steps this update
+            flat = torch.cat([fold_swimmers(f) for f in flats], 1) if pooled else flats[0]
             if value_norm is not None:
                 # MAPPO's order: the statistics move to this batch's targets, then the critic
                 # learns them in the new units (its loss weighed by 1 / var, `ValueNorm`).
@@ -189,27 +192,29 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                     with replicas.replica(r):
                         value_norm.update(flat[r].get(ks.value_target))
                         loss.critic_coeff.fill_(cfg.vf_coef / float(value_norm.std) ** 2)
-            # Only what the loss reads travels into the minibatches.
-            flat = flat.select(*minibatch_keys, strict=False)
             n = flat.shape[1]
+            # As many gradient steps as a single length's run takes for this many steps; pooled,
+            # a minibatch holds the swimmers of minibatch_size steps on average.
+            n_minibatches = n_steps // cfg.minibatch_size
+            size = n // n_minibatches
             rows = torch.arange(K, device=device)[:, None]
             stats = []
             for _ in range(cfg.epochs):
                 # One gather per epoch (each replica its own permutation); the minibatches are
                 # slices (views) of it.
                 shuffled = flat[rows, replicas.permutations(n, device)]
-                for start in range(0, n - cfg.minibatch_size + 1, cfg.minibatch_size):
-                    stats.append(gradient_step(shuffled[:, start : start + cfg.minibatch_size]))
+                for b in range(n_minibatches):
+                    stats.append(gradient_step(shuffled[:, b * size : (b + 1) * size]))
             schedule.step()
-            frames += n
+            frames += n_steps
             updates += 1
             t_train = time.perf_counter() - t0
             elapsed += t_collect + t_train
             s = torch.stack(stats)  # (gradient steps, K)
-            prev_evals = (frames - n) // cfg.eval_every
+            prev_evals = (frames - n_steps) // cfg.eval_every
             due = frames // cfg.eval_every > prev_evals or frames >= cfg.total_steps
-            # Every replica's evaluation in one batched replay.
-            new_evals = evaluate_replicas(replicas, len(evals[0])) if due else None
+            # Every replica's evaluation in one batched replay (per length).
+            new_evals = evaluate_lengths(replicas, len(evals[0]), lengths) if due else None
             for r in range(K):
                 mean = lambda k: float(s[k][:, r].float().mean()) if k in s.keys() else float("nan")
                 with replicas.replica(r):
@@ -218,12 +223,13 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                     "frames": frames,
                     "updates": updates,
                     "time_s": round(elapsed, 3),
-                    "perf/env_steps_per_s": K * n / (t_collect + t_train),
-                    "perf/collect_steps_per_s": K * n / max(t_collect, 1e-9),
-                    "charts/episodic_reward_ma100": trackers[r].moving_average(),
+                    "perf/env_steps_per_s": K * n_steps / (t_collect + t_train),
+                    "perf/collect_steps_per_s": K * n_steps / max(t_collect, 1e-9),
+                    "charts/episodic_reward_ma100": trackers[own][r].moving_average(),
                     "charts/learning_rate": lr,
-                    "charts/episodes": trackers[r].count,
-                    "charts/terminations": trackers[r].terminations,
+                    "charts/episodes": trackers[own][r].count,
+                    "charts/terminations": trackers[own][r].terminations,
+                    **{f"charts/episodic_reward_ma100_n{m}": trackers[i][r].moving_average() for i, m in enumerate(lengths) if pooled},
                     "losses/policy": mean("loss_objective"),
                     "losses/value": mean("loss_critic"),
                     **logged,
@@ -234,8 +240,8 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                 if due:
                     ev = {"frames": frames, **new_evals[r]}
                     evals[r].append(ev)
-                    if ev["det_return"] > best[r]:
-                        best[r] = ev["det_return"]
+                    if _score(ev) > best[r]:
+                        best[r] = _score(ev)
                         actor_state, _ = replicas.module_states(r)
                         save_checkpoint(run_dirs[r] / "best.pt", {"config": dataclasses.asdict(configs[r]), "actor": actor_state, "frames": frames, "eval": ev})
                     for k, v in ev.items():
@@ -250,8 +256,12 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                 metrics[r].append(row)
                 last_rows[r] = row
                 write_csv(run_dirs[r] / "metrics.csv", metrics[r])
-            env_state = base_env.kernel_state()
+            env_states = [e.kernel_state() for e in base_envs]
             for r in range(K):
+                mine = lambda state: {k: v[r * E : (r + 1) * E] for k, v in state.items()}
+                others = [(str(m), i) for i, m in enumerate(lengths) if i != own]
+                per_length = {"env_lengths": {m: mine(env_states[i]) for m, i in others},
+                              "tracker_lengths": {m: trackers[i][r].state_dict() for m, i in others}} if pooled else {}
                 actor_state, critic_state = replicas.module_states(r)
                 save_checkpoint(
                     run_dirs[r] / "last.pt",
@@ -260,8 +270,9 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                         "actor": actor_state,
                         "critic": critic_state,
                         "optim": replicas.optimizer_state(optim, r),
-                        "tracker": trackers[r].state_dict(),
-                        "env": {k: v[r * E : (r + 1) * E] for k, v in env_state.items()},
+                        "tracker": trackers[own][r].state_dict(),
+                        "env": mine(env_states[own]),
+                        **per_length,
                         "torch_rng": replicas.generators[r].get_state(),
                         "frames": frames,
                         "updates": updates,
@@ -272,7 +283,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                     },
                 )
                 writers[r].flush()
-            bar.update(n)
+            bar.update(n_steps)
             bar.set_description(f"{cfg.mode} {'' if K == 1 else f'x{K} '}update {updates}/{n_updates}")
             if frames >= cfg.total_steps:
                 break
@@ -281,7 +292,8 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
         bar.close()
         for w in writers:
             w.close()
-        collector.shutdown()
+        for collector in collectors:
+            collector.shutdown()
     return [_closing(m, e, row) for m, e, row in zip(metrics, evals, last_rows)]
 
 
@@ -289,16 +301,52 @@ def _closing(metrics: list, evals: list, last_row: dict | None = None) -> dict:
     """The closing summary: the last metrics row and the best deterministic evaluation."""
     row = dict(last_row if last_row is not None else (metrics[-1] if metrics else {}))
     if evals:
-        top = max(evals, key=lambda e: e["det_return"])
+        top = max(evals, key=_score)
         row["best_ratio_to_single"] = top["det_ratio_to_single"]
         row["best_frames"] = top["frames"]
     return row
 
 
+def _score(ev: dict) -> float:
+    """What picks best.pt among a run's evaluations: the deterministic replay's return, or
+    with several training lengths the mean of their ratios (returns grow with the length)."""
+    return ev.get("det_ratio_lengths_mean", ev["det_return"])
+
+
+def _training_env(configs: list[TrainConfig], m: int, joint_action: bool):
+    """(the kernel's env, the transformed env the collector steps) of the replicas of
+    `configs` in chains of `m` swimmers: replica r steps systems r*E .. (r+1)*E - 1, drawing
+    its resets from its own seed (at another length than the run's own, a stream of its own
+    derived from that seed)."""
+    from torchrl.envs import Compose, RewardScaling, TransformedEnv
+
+    from marl.shaping import OwnCredit, PotentialShaping, TrainingBound
+    from marl.torchrl_env import SwimmerEnv, stack_observations
+
+    cfg = configs[0]
+    sc = swimmer_config(cfg, m)
+    seeds = [c.seed if m == cfg.n_swimmers else int(np.random.SeedSequence([c.seed, m]).generate_state(1, np.uint64)[0] >> 1) for c in configs]
+    env_kwargs = {**dataclasses.asdict(sc), "max_steps": cfg.train_episode_steps}
+    base_env = SwimmerEnv(batch_size=len(configs) * cfg.n_envs, seed=seeds, joint_action=joint_action, **env_kwargs)
+    transforms = []  # one TransformedEnv over the base, its transforms in turn
+    if cfg.train_gap_bound:  # first: shaping then sees the step as terminal
+        transforms.append(TrainingBound(cfg.train_gap_bound, m, sc.d_lower, sc.d_upper, sc.r_terminate))
+    if cfg.own_credit:
+        transforms.append(OwnCredit(cfg.own_credit, m))
+    if cfg.shaping_coef:
+        transforms.append(PotentialShaping(cfg.shaping_coef, cfg.gamma, m))
+    if cfg.reward_scale != 1.0:
+        transforms.append(RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
+    env = TransformedEnv(base_env, Compose(*transforms)) if transforms else base_env
+    return base_env, stack_observations(env, cfg.obs_frames)
+
+
 def initial_actor(cfg: TrainConfig) -> dict:
     """The actor state of the run or checkpoint `cfg.init_actor` names, checked to fit this
-    run's actor: the same mode and actor settings, and an actor that acts at this run's
-    length. ValueError saying what does not fit."""
+    run's actor: the same actor settings, the same mode or another decentralized one (ctde's
+    and ippo's actors are one network; their critics differ and start afresh), and an actor
+    that acts at each of this run's lengths. ValueError saying what does not fit."""
+    from marl import algorithms
     from marl.policy import check_length
     from marl.run_folder import find_checkpoint, load_checkpoint
     from marl.train_config import config_from_dict
@@ -306,11 +354,14 @@ def initial_actor(cfg: TrainConfig) -> dict:
     path = Path(cfg.init_actor)
     ck = load_checkpoint(path if path.is_file() else find_checkpoint(path))
     src = config_from_dict(ck["config"])
-    fields = ("mode", "hidden", "obs_encoding", "obs_frames", "share_actor", "swimmer_index", "sense_neighbour_arms", "sense_chain_ends")
+    fields = ("hidden", "obs_encoding", "obs_frames", "share_actor", "swimmer_index", "sense_neighbour_arms", "sense_chain_ends")
     differ = [f"{k}: {getattr(src, k)!r} there, {getattr(cfg, k)!r} here" for k in fields if getattr(src, k) != getattr(cfg, k)]
+    if src.mode != cfg.mode and not (algorithms.get(src.mode).decentralized and algorithms.get(cfg.mode).decentralized):
+        differ.insert(0, f"mode: {src.mode!r} there, {cfg.mode!r} here")
     if differ:
         raise ValueError(f"--init-actor {cfg.init_actor}: its actor is not this run's ({'; '.join(differ)})")
-    check_length(src, cfg.n_swimmers)
+    for m in lengths_of(cfg):
+        check_length(src, m)
     return ck["actor"]
 
 

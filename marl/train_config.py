@@ -38,7 +38,15 @@ class TrainConfig:
     device: str = "cpu"
     """cpu or cuda (the networks; the physics runs on the CPU)."""
     n_swimmers: int = 2
-    """Swimmers per system."""
+    """Swimmers per system (with --train-lengths: the run's own length, at which
+    `marl.policy.load` and `marl.evaluate` act by default)."""
+    train_lengths: tuple = ()
+    """Chain lengths trained on together, such as 2,3,4: one actor learns on chains of every
+    length at once, each length its own n_envs systems and steps_per_update steps per update,
+    their swimmers' samples pooled in the minibatches; evaluations replay every length, and
+    best.pt is the policy of the best mean ratio over them. Needs an actor and a critic
+    defined at any length (--mode ippo --share-actor true --swimmer-index false) and must
+    hold n_swimmers; empty: n_swimmers alone."""
     learning_rate: float = 3e-4
     """Adam step size (Table 1: 1e-4); the start value under --lr-schedule linear."""
     lr_schedule: str = "linear"
@@ -122,8 +130,10 @@ class TrainConfig:
     length (`marl.policy.load` then runs it at another N; ippo's critic is shared alike)."""
     init_actor: str = ""
     """A run folder (its best.pt) or a checkpoint whose actor starts this run's: a curriculum,
-    such as a pair's policy continued in a chain of three. The actor must act at any length
-    (--share-actor true --swimmer-index false) or have been trained at this N."""
+    such as a pair's policy continued in a chain of three. The actor must have this run's
+    actor settings and act at any length (--share-actor true --swimmer-index false) or have
+    been trained at this N; a ctde actor may start an ippo run and back (one network; the
+    critic starts afresh)."""
     critic_input: str = "state"
     """ctde's critic: state (the joint state, one value for the team) or state+obs (MAPPO's
     agent-specific global state: the joint state, the swimmer's own observation and index,
@@ -157,7 +167,7 @@ RESUMABLE = {"total_steps", "device", "compile", "threads"}
 
 ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": SwimmerConfig.d_soft, "sense_chain_ends": False,
                 "swimmer_index": True, "init_actor": "",
-                "train_gap_bound": 0.0, "own_credit": 0.0}
+                "train_gap_bound": 0.0, "own_credit": 0.0, "train_lengths": ()}
 """Fields added after the first runs, with the value that runs saved before them had (None:
 the run's gae_lambda)."""
 
@@ -355,8 +365,8 @@ def _convert(name: str, value):
             if low in ("0", "false", "no", "off"):
                 return False
             raise ValueError
-        if name == "hidden":
-            return tuple(int(v) for v in value.split(","))
+        if kind is tuple:  # hidden, train_lengths
+            return tuple(int(v) for v in value.split(",")) if value.strip() else ()
         if kind is int:
             v = float(value)
             if not v.is_integer():
@@ -365,7 +375,7 @@ def _convert(name: str, value):
         if kind is float:
             return float(value)
     except (ValueError, OverflowError):
-        expected = "integers like 128,128,64" if name == "hidden" else "true or false" if kind is bool else kind.__name__
+        expected = {"hidden": "integers like 128,128,64", "train_lengths": "integers like 2,3,4"}.get(name) if kind is tuple else "true or false" if kind is bool else kind.__name__
         raise ValueError(f"--{name.replace('_', '-')} expects {expected}, got {value!r}") from None
     return value
 
@@ -388,7 +398,8 @@ def validate(cfg: TrainConfig) -> None:
     """Raises ValueError naming the first bad setting (types too: a config may come from a
     file). Light: no torch, no kernel table."""
     for f in dataclasses.fields(TrainConfig):
-        _typed(f.name, getattr(cfg, f.name) if f.name != "hidden" else list(cfg.hidden))
+        v = getattr(cfg, f.name)
+        _typed(f.name, list(v) if isinstance(v, tuple) else v)
     algorithms.get(cfg.mode)  # the mode exists
     for name, (lo, hi) in COUNTS.items():
         v = getattr(cfg, name)
@@ -425,10 +436,26 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"--preset must be one of {sorted(PRESETS)}, got {cfg.preset!r}")
     if not (cfg.device == "cpu" or cfg.device == "cuda" or (cfg.device.startswith("cuda:") and cfg.device[5:].isdigit())):
         raise ValueError(f"--device must be cpu or cuda[:N], got {cfg.device!r}")
+    if cfg.train_lengths:
+        lengths = cfg.train_lengths
+        lo, hi = COUNTS["n_swimmers"]
+        if len(lengths) < 2 or len(set(lengths)) != len(lengths) or any(not lo <= m <= hi for m in lengths):
+            raise ValueError(f"--train-lengths must list two or more different chain lengths in [{lo}, {hi}], got {','.join(map(str, lengths))}")
+        if cfg.n_swimmers not in lengths:
+            raise ValueError(f"--train-lengths {','.join(map(str, lengths))} must hold the run's own length --n-swimmers {cfg.n_swimmers}")
+        if not algorithms.get(cfg.mode).trains_at_any_length(cfg):
+            raise ValueError(f"--train-lengths trains one actor and one critic on chains of several lengths: --mode {cfg.mode} with these "
+                             "settings has a network whose input depends on the length; use --mode ippo --share-actor true --swimmer-index false")
     algorithms.get(cfg.mode).check(cfg)
     from marl import _kernel
 
-    _kernel.check_settings(cfg.n_swimmers, **swimmer_config(cfg).kernel_kwargs())
+    for m in lengths_of(cfg):
+        _kernel.check_settings(m, **swimmer_config(cfg, m).kernel_kwargs())
+
+
+def lengths_of(cfg: TrainConfig) -> tuple:
+    """The chain lengths a run trains on: --train-lengths, or --n-swimmers alone."""
+    return tuple(cfg.train_lengths) or (cfg.n_swimmers,)
 
 
 def swimmer_config(cfg: TrainConfig, n_swimmers: int | None = None) -> SwimmerConfig:

@@ -63,9 +63,11 @@ def test_shaping_scaling_and_frames_make_one_transformed_env(tmp_path, run_main)
     assert (tmp_path / "r" / "last.pt").is_file()
 
 
-@pytest.mark.parametrize("extra", [[], ["--mode", "ctde", "--share-actor", "true", "--critic-input", "state+obs", "--value-norm", "true"]])
+@pytest.mark.parametrize("extra", [[], ["--mode", "ctde", "--share-actor", "true", "--critic-input", "state+obs", "--value-norm", "true"],
+                                   ["--mode", "ippo", "--share-actor", "true", "--swimmer-index", "false", "--train-lengths", "2,3"]])
 def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path, run_main, extra):
-    """Also with MAPPO's options: the value normalization's statistics resume with the critic."""
+    """Also with MAPPO's options (the value normalization's statistics resume with the
+    critic) and over several chain lengths (each length's systems and episodes resume)."""
     straight, split = tmp_path / "straight", tmp_path / "split"
     const = ["--lr-schedule", "constant", *extra]  # a changed --total-steps would move the linear one
     run_main("marl.train", "--total-steps", "4096", "--seed", "3", "--out", str(straight), *TINY, *const)
@@ -289,6 +291,112 @@ def test_the_multi_agent_estimates_are_torchrl_s_recursion(mode):
             torch.testing.assert_close(got[key], ref.value_estimator(data.clone())[key])
 
 
+ANY_LENGTH_IPPO = ["--mode", "ippo", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true"]
+
+
+def test_pooling_swimmers_leaves_ippo_s_loss_as_it_is_and_refuses_the_joint_state():
+    """A batch of a chain folded into one sample per swimmer (`fold_swimmers`, what a run
+    over several chain lengths trains on) gives IPPO's loss with a shared actor and critic
+    the terms of the unfolded batch; batches of two lengths pool into one. A batch holding
+    the joint state (ctde's critic input) is refused, naming it."""
+    import dataclasses
+
+    from marl import algorithms, ppo
+    from marl.train_config import TrainConfig, swimmer_config
+    from marl.torchrl_env import SwimmerEnv, fold_swimmers
+    from torchrl.collectors import Collector
+
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(TrainConfig(), mode="ippo", share_actor=True, swimmer_index=False, sense_chain_ends=True)
+    batches = {}
+    for n in (2, 3):
+        algorithm = algorithms.make(dataclasses.replace(cfg, n_swimmers=n), swimmer_config(cfg, n))
+        if n == 2:
+            actor, critic = algorithm.networks()
+            loss = algorithm.loss(actor, critic)
+            loss.reduction = "none"  # as `marl.replicas` reduces it
+            estimate = ppo.make_estimator(loss, cfg)
+        env = SwimmerEnv(batch_size=4, seed=n, joint_action=False, **{**dataclasses.asdict(swimmer_config(cfg, n)), "max_steps": 150})
+        data = next(iter(Collector(env, actor, frames_per_batch=256, total_frames=-1, auto_register_policy_transforms=False)))
+        with torch.no_grad():
+            estimate(data)
+        keys = [k for k in loss.in_keys if not (isinstance(k, tuple) and k[0] == "next")]
+        batches[n] = data.reshape(-1).select(*keys, loss.tensor_keys.advantage, loss.tensor_keys.value_target, strict=False)
+    with torch.no_grad():
+        for n, batch in batches.items():
+            folded = fold_swimmers(batch)
+            assert folded.batch_size == (256 * n,)
+            a, b = loss(batch), loss(folded)
+            for k in ("loss_objective", "loss_critic"):  # reduced as the training step reduces them
+                torch.testing.assert_close(b[k].mean(), a[k].mean(), rtol=1e-5, atol=1e-7)
+        pooled = torch.cat([fold_swimmers(b) for b in batches.values()])
+        assert pooled.batch_size == (256 * 5,) and bool(torch.isfinite(loss(pooled)["loss_objective"]).all())
+    with pytest.raises(ValueError, match="'state'"):
+        fold_swimmers(batches[2].update({"state": torch.zeros(256, 20)}))
+
+
+def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main):
+    """--train-lengths 2,3: each update collects steps_per_update steps at each length and
+    takes as many gradient steps as that many steps take in a single length's run, its
+    minibatches pooling the swimmers of both; every evaluation replays both lengths, best.pt
+    holds the best mean ratio over them, and the run's policy acts at another length."""
+    import csv
+
+    from marl import policy
+
+    out = tmp_path / "r"
+    run_main("marl.train", *ANY_LENGTH_IPPO, "--train-lengths", "2,3", "--total-steps", "4096", "--out", str(out), *TINY)
+    ck = torch.load(out / "last.pt", weights_only=False)
+    assert ck["frames"] == 4096 and ck["updates"] == 2
+    assert {float(v["step"]) for v in ck["optim"]["state"].values()} == {2 * 2 * (2 * 1024 // 256)}
+    assert set(ck["env_lengths"]) == {"3"} and ck["env_lengths"]["3"]["rear"].shape == (16, 3)  # its 16 systems of three swimmers
+    evals = list(csv.DictReader(open(out / "eval.csv")))
+    assert len(evals) == 2
+    for e in evals:
+        mean = (float(e["det_ratio_n2"]) + float(e["det_ratio_n3"])) / 2
+        assert float(e["det_ratio_lengths_mean"]) == pytest.approx(mean)
+        assert float(e["det_ratio_n2"]) == pytest.approx(float(e["det_ratio_to_single"]))
+    best = torch.load(out / "best.pt", weights_only=False)
+    assert best["eval"]["det_ratio_lengths_mean"] == pytest.approx(max(float(e["det_ratio_lengths_mean"]) for e in evals))
+    assert "charts/episodic_reward_ma100_n3" in open(out / "metrics.csv").readline()
+    assert policy.load(out, n_swimmers=5).n_swimmers == 5
+    from marl.train import _closing
+
+    # The closing summary picks the same evaluation as best.pt: the mean ratio, not the own length's return.
+    evs = [{"frames": 1, "det_return": 5.0, "det_ratio_to_single": 1.1, "det_ratio_lengths_mean": 1.0},
+           {"frames": 2, "det_return": 4.0, "det_ratio_to_single": 1.0, "det_ratio_lengths_mean": 1.2}]
+    assert _closing([], evs)["best_frames"] == 2
+
+
+def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
+    """--init-actor: a pair's any-length ctde actor starts an ippo run over chains of two and
+    three (after one update at a negligible step size the actor is still the pair's, not a
+    fresh one); an actor of the centralized agent, of other layers, or one that acts at two
+    swimmers only is refused before anything is written, naming why."""
+    pair, fixed, central = tmp_path / "pair", tmp_path / "fixed", tmp_path / "central"
+    any_length = ["--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true"]
+    run_main("marl.train", "--mode", "ctde", *any_length, "--total-steps", "1024", "--out", str(pair), *TINY)
+    start = torch.load(pair / "best.pt", weights_only=False)["actor"]
+    chain = ["--mode", "ippo", *any_length, "--train-lengths", "2,3", "--total-steps", "2048", "--learning-rate", "1e-9", *TINY]
+    run_main("marl.train", *chain, "--init-actor", str(pair), "--out", str(tmp_path / "a"))
+    run_main("marl.train", *chain, "--out", str(tmp_path / "b"))
+    a, b = (torch.load(tmp_path / d / "last.pt", weights_only=False)["actor"] for d in "ab")
+    assert set(a) == set(start)
+    for k in start:
+        torch.testing.assert_close(a[k], start[k], rtol=0, atol=1e-6)
+    assert any(not torch.allclose(b[k], start[k], atol=1e-3) for k in start), "a fresh actor is not the pair's"
+    run_main("marl.train", "--mode", "ctde", "--total-steps", "1024", "--out", str(fixed), *TINY)
+    run_main("marl.train", "--mode", "centralized", "--total-steps", "1024", "--out", str(central), *TINY)
+    for source, args, needle in (
+        (central, ["--mode", "ctde"], "mode: 'centralized' there, 'ctde' here"),
+        (pair, ["--mode", "ctde", *any_length, "--hidden", "64,64"], "hidden: (128, 128, 64) there, (64, 64) here"),
+        (fixed, ["--mode", "ctde", "--n-swimmers", "3"], "trained with 2 swimmers"),
+    ):
+        r = run_main("marl.train", *args, "--init-actor", str(source), "--out", str(tmp_path / "x"), *TINY, check=False)
+        assert r.returncode == 2 and needle in r.stderr, r.stderr
+        assert not (tmp_path / "x" / "config.json").exists()
+
+
 def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
     """Episode returns (in the paper's units: reward / scale, less the shaping term), their
     order, the carried partial returns and the termination count, against a plain loop over
@@ -351,6 +459,12 @@ def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
         (["--mode", "ctde", "--critic-input", "state+obs", "--own-credit", "1.5"], "--own-credit must be a number in [0, 1], got 1.5"),
         (["--own-credit", "0.5"], "--mode centralized learns the team reward"),
         (["--mode", "ctde", "--own-credit", "0.5"], "add --critic-input state+obs"),
+        ([*ANY_LENGTH_IPPO, "--train-lengths", "2,x"], "--train-lengths expects integers like 2,3,4, got '2,x'"),
+        ([*ANY_LENGTH_IPPO, "--train-lengths", "2,2"], "two or more different chain lengths in [2, 64], got 2,2"),
+        ([*ANY_LENGTH_IPPO, "--train-lengths", "2,65"], "got 2,65"),
+        ([*ANY_LENGTH_IPPO, "--train-lengths", "3,4"], "must hold the run's own length --n-swimmers 2"),
+        (["--mode", "ctde", "--share-actor", "true", "--swimmer-index", "false", "--train-lengths", "2,3"], "--mode ctde with these settings"),
+        (["--mode", "ippo", "--share-actor", "true", "--train-lengths", "2,3"], "a network whose input depends on the length"),
     ],
 )
 def test_bad_arguments_are_refused_clearly(tmp_path, args, needle, run_main):

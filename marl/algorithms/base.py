@@ -41,6 +41,14 @@ class Algorithm:
         not depend on the number of swimmers), so that it can run at another N."""
         return False
 
+    @classmethod
+    def trains_at_any_length(cls, cfg: TrainConfig) -> bool:
+        """Whether the actor and the critic are both defined at any length, so that one run
+        can train them on chains of several lengths at once (``--train-lengths``) and pool
+        the swimmers' samples: each sample is then one swimmer's step, whose loss reads that
+        swimmer's own entries only."""
+        return False
+
     def networks(self):
         """(actor, critic): a TorchRL `ProbabilisticActor` and a value `TensorDictModule`,
         freshly initialized from torch's generator."""

@@ -18,6 +18,10 @@ class Ippo(Decentralized):
         if cfg.critic_input != "state":
             raise ValueError(f"--critic-input {cfg.critic_input} sets ctde's critic; --mode ippo has its own")
 
+    @classmethod
+    def trains_at_any_length(cls, cfg) -> bool:
+        return cls.any_length(cfg)  # the critic is then shared and reads what the actor reads
+
     def critic(self, obs_size: int):
         from tensordict.nn import TensorDictModule
 
