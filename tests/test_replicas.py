@@ -52,20 +52,24 @@ def _minibatches(replicas, cfgs, systems_per_replica: int = 16):
     return data.reshape(K, -1)[:, :256]
 
 
-@pytest.mark.parametrize("mode", ["centralized", "ctde"])
-def test_a_replicas_first_update_is_the_single_run_of_its_seed(tmp_path, mode):
+@pytest.mark.parametrize("settings", [dict(mode="centralized"), dict(mode="ctde"),
+                                      dict(mode="ippo", share_actor=True, swimmer_index=False, train_lengths=(2, 3))],
+                         ids=["centralized", "ctde", "ippo-lengths-2-3"])
+def test_a_replicas_first_update_is_the_single_run_of_its_seed(tmp_path, settings):
     """Three seeds as replicas against seed 4 alone: the same losses, the same parameters after
-    the update (to float32 rounding), the same evaluation; the other seeds' differ."""
-    cfgs = [TrainConfig(mode=mode, seed=s, **TINY) for s in (3, 4, 5)]
+    the update (to float32 rounding), the same evaluation; the other seeds' differ. Also for
+    a run over chains of two and three swimmers."""
+    cfgs = [TrainConfig(seed=s, **settings, **TINY) for s in (3, 4, 5)]
     train_replicas(cfgs, [tmp_path / f"k{s}" for s in (3, 4, 5)], progress=False)
-    train_replicas([TrainConfig(mode=mode, seed=4, **TINY)], [tmp_path / "single"], progress=False)
+    train_replicas([TrainConfig(seed=4, **settings, **TINY)], [tmp_path / "single"], progress=False)
     rep, one = _last(tmp_path / "k4"), _last(tmp_path / "single")
     for key in ("losses/policy", "losses/value", "losses/approx_kl", "losses/entropy"):
         assert rep["metrics"][0][key] == pytest.approx(one["metrics"][0][key], rel=1e-4, abs=1e-7), key
     for part in ("actor", "critic"):
         assert _max_difference(rep[part], one[part]) < 1e-5, part
     assert _max_difference(rep["optim"]["state"][0], one["optim"]["state"][0]) < 1e-5
-    assert rep["evals"][0]["det_return"] == pytest.approx(one["evals"][0]["det_return"], rel=1e-6, abs=1e-9)
+    for key in ("det_return", *(("det_return_n3",) if "train_lengths" in settings else ())):
+        assert rep["evals"][0][key] == pytest.approx(one["evals"][0][key], rel=1e-6, abs=1e-9), key
     assert _max_difference(_last(tmp_path / "k3")["actor"], rep["actor"]) > 1e-2, "another seed, another network"
 
 
