@@ -91,7 +91,6 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     own = lengths.index(cfg.n_swimmers)
     pooled = len(lengths) > 1  # the swimmers' samples of every length pooled (`fold_swimmers`)
     base_envs, envs = zip(*(_training_env(configs, m, algos[0].joint_action) for m in lengths))
-    base_env = base_envs[own]
     update_frames = cfg.steps_per_update * len(lengths)  # a replica's steps per update
     replicas = Replicas(algos, device)
     if cfg.init_actor and not resume:
