@@ -4,6 +4,8 @@
     python -m marl.train --mode ctde                   # per-swimmer actors, critic on the joint state
     python -m marl.train --mode ippo                   # per-swimmer actors and critics
     python -m marl.train --preset paper ...            # exactly Table 1 of the paper
+    python -m marl.train --mode ippo --share-actor true --swimmer-index false --train-lengths 2,3,4
+                                                       # one swimmer policy over chains of 2, 3 and 4
     python -m marl.train --resume RUN_DIR [--total-steps N]
 
 Every `TrainConfig` field is a flag (``--learning-rate 3e-4``, ``--hidden 128,128,64``, ...).
