@@ -121,14 +121,14 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
         for r, ck in enumerate(cks):
             replicas.load_module_states(r, ck["actor"], ck["critic"])
             for i, m in enumerate(lengths):
-                trackers[i][r].load_state_dict(ck["tracker"] if i == own else ck["tracker_lengths"][str(m)])
+                trackers[i][r].load_state_dict(_length_state(ck, "tracker", m))
             metrics[r], evals[r], best[r] = ck["metrics"], ck["evals"], ck["best"]
         replicas.load_optimizer_states(optim, [ck["optim"] for ck in cks], cfg.compile)
         frames, updates = cks[0]["frames"], cks[0]["updates"]
         elapsed = max(ck["elapsed"] for ck in cks)
-        for i, (m, env_i) in enumerate(zip(lengths, base_envs)):
-            states = [ck["env"] if i == own else ck["env_lengths"][str(m)] for ck in cks]
-            env_i.restore_on_next_reset({k: np.concatenate([st[k] for st in states]) for k in states[0]})
+        for m, env_m in zip(lengths, base_envs):
+            states = [_length_state(ck, "env", m) for ck in cks]
+            env_m.restore_on_next_reset({k: np.concatenate([st[k] for st in states]) for k in states[0]})
     else:
         for c, run_dir in zip(configs, run_dirs):
             atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(c), indent=2) + "\n")
@@ -258,11 +258,12 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                 last_rows[r] = row
                 write_csv(run_dirs[r] / "metrics.csv", metrics[r])
             env_states = [e.kernel_state() for e in base_envs]
+            others = [i for i in range(len(lengths)) if i != own]
             for r in range(K):
                 mine = lambda state: {k: v[r * E : (r + 1) * E] for k, v in state.items()}
-                others = [(str(m), i) for i, m in enumerate(lengths) if i != own]
-                per_length = {"env_lengths": {m: mine(env_states[i]) for m, i in others},
-                              "tracker_lengths": {m: trackers[i][r].state_dict() for m, i in others}} if pooled else {}
+                # The own length's env and tracker where a single length's run keeps them, the others' by length.
+                per_length = {"env_lengths": {str(lengths[i]): mine(env_states[i]) for i in others},
+                              "tracker_lengths": {str(lengths[i]): trackers[i][r].state_dict() for i in others}} if pooled else {}
                 actor_state, critic_state = replicas.module_states(r)
                 save_checkpoint(
                     run_dirs[r] / "last.pt",
@@ -306,6 +307,13 @@ def _closing(metrics: list, evals: list, last_row: dict | None = None) -> dict:
         row["best_ratio_to_single"] = top["det_ratio_to_single"]
         row["best_frames"] = top["frames"]
     return row
+
+
+def _length_state(ck: dict, key: str, m: int) -> dict:
+    """A last.pt's `key` ("env" or "tracker") state at chain length `m`: the run's own
+    length's under `key`, another training length's under ``key + "_lengths"``."""
+    own = ck["config"]["n_swimmers"]
+    return ck[key] if m == own else ck[f"{key}_lengths"][str(m)]
 
 
 def _score(ev: dict) -> float:
