@@ -7,7 +7,7 @@ from TorchRL modules, and the collection sampler.
   alike); `per_swimmer`: an encoder and TorchRL's decentralized `MultiAgentMLP` (one parameter
   set per swimmer, or one shared reading a one-hot `SwimmerIndex`);
 - `SharedValue` (a joint-state value handed to every swimmer), `AgentSpecificState` (MAPPO's
-  critic input), `ValueNorm` (MAPPO's value normalization, `normalized`);
+  critic input), `NeighbourhoodValue` (a swimmer's own and its neighbours' observations), `ValueNorm` (MAPPO's value normalization, `normalized`);
 - `sampler`: the actor as the collector's policy, its network unrolled.
 
 Hidden layers are the paper's 128, 128, 64 with tanh unless the config says otherwise.
@@ -110,6 +110,23 @@ class AgentSpecificState(nn.Module):
         s = self.state_enc(state)
         s = s.unsqueeze(-2).expand(*s.shape[:-1], self.n_agents, s.shape[-1])
         return self.net(self.index(torch.cat([s, self.obs_enc(obs)], dim=-1)))
+
+
+class NeighbourhoodValue(nn.Module):
+    """A per-swimmer value of the swimmer's own observation and its neighbours' (as
+    `marl.torchrl_env.NeighbourObservations` writes them: 2R rows of D entries and an
+    "exists" flag), each row encoded as the actor encodes its own: (obs (..., N, D),
+    neighbours (..., N, 2R (D + 1))) -> (..., N, 1), one network shared by the swimmers and
+    defined at any chain length."""
+
+    def __init__(self, obs_enc: nn.Module, row_enc: nn.Module, net: nn.Module, obs_dim: int):
+        super().__init__()
+        self.obs_enc, self.row_enc, self.net, self.obs_dim = obs_enc, row_enc, net, obs_dim
+
+    def forward(self, obs: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
+        rows = neighbours.unflatten(-1, (-1, self.obs_dim + 1))  # (..., N, 2R, D + 1)
+        rows = torch.cat([self.row_enc(rows[..., : self.obs_dim]), rows[..., self.obs_dim :]], -1)
+        return self.net(torch.cat([self.obs_enc(obs), rows.flatten(-2)], -1))
 
 
 class SharedValue(nn.Module):

@@ -19,6 +19,7 @@ Keys (TorchRL's multi-agent convention, group ``"swimmer"`` of N agents):
 | ``"state"`` | [B, 3N - 1] float32 | the joint state |
 | ``"done"``, ``"terminated"``, ``"truncated"`` | [B, 1] bool | also under ``"swimmer"`` as [B, N, 1] |
 | ``"displacement"`` | [B, N] float32 | each centroid's motion over the step |
+| ``("swimmer", "neighbours")`` | [B, N, 2R (D + 1)] float32 | with `NeighbourObservations(R)` only: the observations of each swimmer's R neighbours on either side |
 
 Resets are the TorchRL way: the env is reset where ``"_reset"`` (or ``("swimmer",
 "_reset")``) is true; ``reset(TensorDict({"gaps": ..., "extended": ...}))`` is not offered,
@@ -31,7 +32,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import CatFrames, Compose, EnvBase, TransformedEnv
+from torchrl.envs import CatFrames, Compose, EnvBase, Transform, TransformedEnv
 
 from marl import joint, torchrl_private
 from marl.config import SwimmerConfig
@@ -244,11 +245,57 @@ def stack_observations(env: EnvBase, frames: int) -> EnvBase:
         raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
     if frames == 1:
         return env
-    cat = CatFrames(N=frames, dim=-1, in_keys=[(GROUP, "observation")], reset_key="_reset")
-    if isinstance(env, TransformedEnv):  # one TransformedEnv with the transforms in turn
-        env.append_transform(cat)
+    return with_transforms(env, [CatFrames(N=frames, dim=-1, in_keys=[(GROUP, "observation")], reset_key="_reset")])
+
+
+class NeighbourObservations(Transform):
+    """Writes ``("swimmer", "neighbours")`` [B, N, 2R (D + 1)]: for swimmer k, the observations
+    of swimmers k - R .. k - 1 and k + 1 .. k + R (each row's D entries, zeros past the chain's
+    ends) and after each a flag, 1 where that neighbour exists. What a critic reads of a
+    swimmer's neighbourhood (ctde's ``--critic-input neighbours``): its size depends on the
+    reach R, not on the chain's length. It reads the observation as the env's transforms before
+    it leave it (after `stack_observations`, the stacked frames)."""
+
+    def __init__(self, reach: int):
+        if isinstance(reach, bool) or not isinstance(reach, int) or reach < 1:
+            raise ValueError(f"reach must be an integer >= 1, got {reach!r}")
+        super().__init__(in_keys=[], out_keys=[])
+        self.reach = reach
+
+    def neighbours(self, obs: torch.Tensor) -> torch.Tensor:
+        """(..., N, D) -> (..., N, 2R (D + 1))."""
+        R, n = self.reach, obs.shape[-2]
+        rows = torch.cat([obs, torch.ones_like(obs[..., :1])], -1)  # each row with its "exists" flag
+        pad = rows.new_zeros(*rows.shape[:-2], R, rows.shape[-1])
+        padded = torch.cat([pad, rows, pad], -2)
+        return torch.cat([padded[..., R + o : R + o + n, :] for o in (*range(-R, 0), *range(1, R + 1))], -1)
+
+    def _set(self, td: TensorDictBase) -> TensorDictBase:
+        td.set((GROUP, "neighbours"), self.neighbours(td.get((GROUP, "observation"))))
+        return td
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._set(next_tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._set(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        obs = observation_spec[(GROUP, "observation")]
+        shape = (*obs.shape[:-1], 2 * self.reach * (obs.shape[-1] + 1))
+        observation_spec[(GROUP, "neighbours")] = Bounded(0.0, 1.0, shape=shape, dtype=torch.float32, device=obs.device)
+        return observation_spec
+
+
+def with_transforms(env: EnvBase, transforms: list) -> EnvBase:
+    """The env with `transforms` appended, in turn (one TransformedEnv); `env` itself if none."""
+    if not transforms:
         return env
-    return TransformedEnv(env, cat)
+    if isinstance(env, TransformedEnv):
+        for t in transforms:
+            env.append_transform(t)
+        return env
+    return TransformedEnv(env, Compose(*transforms))
 
 
 def restart_history(env: EnvBase, td: TensorDictBase, indices) -> TensorDictBase:

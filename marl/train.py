@@ -6,6 +6,8 @@
     python -m marl.train --preset paper ...            # exactly Table 1 of the paper
     python -m marl.train --mode ippo --share-actor true --swimmer-index false --train-lengths 2,3,4
                                                        # one swimmer policy over chains of 2, 3 and 4
+    python -m marl.train --mode ctde --share-actor true --swimmer-index false --critic-input neighbours --train-lengths 2,3,4
+                                                       # the same with a critic on each swimmer's neighbours
     python -m marl.train --resume RUN_DIR [--total-steps N]
 
 Every `TrainConfig` field is a flag (``--learning-rate 3e-4``, ``--hidden 128,128,64``, ...).
@@ -92,7 +94,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     lengths = lengths_of(cfg)
     own = lengths.index(cfg.n_swimmers)
     pooled = len(lengths) > 1  # the swimmers' samples of every length pooled (`fold_swimmers`)
-    base_envs, envs = zip(*(_training_env(configs, m, algos[0].joint_action) for m in lengths))
+    base_envs, envs = zip(*(_training_env(configs, m, algos[0]) for m in lengths))
     update_frames = cfg.steps_per_update * len(lengths)  # a replica's steps per update
     replicas = Replicas(algos, device)
     if cfg.init_actor and not resume:
@@ -322,21 +324,21 @@ def _score(ev: dict) -> float:
     return ev.get("det_ratio_lengths_mean", ev["det_return"])
 
 
-def _training_env(configs: list[TrainConfig], m: int, joint_action: bool):
+def _training_env(configs: list[TrainConfig], m: int, algo):
     """(the kernel's env, the transformed env the collector steps) of the replicas of
-    `configs` in chains of `m` swimmers: replica r steps systems r*E .. (r+1)*E - 1, drawing
+    `configs` in chains of `m` swimmers, with the transforms of the mode `algo`'s networks: replica r steps systems r*E .. (r+1)*E - 1, drawing
     its resets from its own seed (at another length than the run's own, a stream of its own
     derived from that seed)."""
     from torchrl.envs import Compose, RewardScaling, TransformedEnv
 
     from marl.shaping import OwnCredit, PotentialShaping, TrainingBound
-    from marl.torchrl_env import SwimmerEnv, stack_observations
+    from marl.torchrl_env import SwimmerEnv, stack_observations, with_transforms
 
     cfg = configs[0]
     sc = swimmer_config(cfg, m)
     seeds = [c.seed if m == cfg.n_swimmers else int(np.random.SeedSequence([c.seed, m]).generate_state(1, np.uint64)[0] >> 1) for c in configs]
     env_kwargs = {**dataclasses.asdict(sc), "max_steps": cfg.train_episode_steps}
-    base_env = SwimmerEnv(batch_size=len(configs) * cfg.n_envs, seed=seeds, joint_action=joint_action, **env_kwargs)
+    base_env = SwimmerEnv(batch_size=len(configs) * cfg.n_envs, seed=seeds, joint_action=algo.joint_action, **env_kwargs)
     transforms = []  # one TransformedEnv over the base, its transforms in turn
     if cfg.train_gap_bound:  # first: shaping then sees the step as terminal
         transforms.append(TrainingBound(cfg.train_gap_bound, m, sc.d_lower, sc.d_upper, sc.r_terminate))
@@ -347,7 +349,7 @@ def _training_env(configs: list[TrainConfig], m: int, joint_action: bool):
     if cfg.reward_scale != 1.0:
         transforms.append(RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
     env = TransformedEnv(base_env, Compose(*transforms)) if transforms else base_env
-    return base_env, stack_observations(env, cfg.obs_frames)
+    return base_env, with_transforms(stack_observations(env, cfg.obs_frames), algo.env_transforms())
 
 
 def initial_actor(cfg: TrainConfig) -> dict:

@@ -135,9 +135,14 @@ class TrainConfig:
     been trained at this N; a ctde actor may start an ippo run and back (one network; the
     critic starts afresh)."""
     critic_input: str = "state"
-    """ctde's critic: state (the joint state, one value for the team) or state+obs (MAPPO's
+    """ctde's critic: state (the joint state, one value for the team), state+obs (MAPPO's
     agent-specific global state: the joint state, the swimmer's own observation and index,
-    one network shared by the swimmers)."""
+    one network shared by the swimmers) or neighbours (the swimmer's own observation and
+    those of its --critic-reach neighbours on each side, one network shared by the swimmers:
+    defined at any chain length, so that ctde trains with --train-lengths)."""
+    critic_reach: int = 2
+    """ctde with --critic-input neighbours: how many swimmers on each side of a swimmer its
+    critic reads (`marl.torchrl_env.NeighbourObservations`)."""
     value_norm: bool = False
     """The critic predicts returns normalized by their running mean and standard deviation
     (MAPPO's ValueNorm, `marl.models.ValueNorm`)."""
@@ -167,7 +172,7 @@ RESUMABLE = {"total_steps", "device", "compile", "threads"}
 
 ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": SwimmerConfig.d_soft, "sense_chain_ends": False,
                 "swimmer_index": True, "init_actor": "",
-                "train_gap_bound": 0.0, "own_credit": 0.0, "train_lengths": ()}
+                "train_gap_bound": 0.0, "own_credit": 0.0, "train_lengths": (), "critic_reach": 2}
 """Fields added after the first runs, with the value that runs saved before them had (None:
 the run's gae_lambda)."""
 
@@ -386,6 +391,7 @@ COUNTS = {
     "total_steps": (1, 10**12), "steps_per_update": (1, 2**24), "minibatch_size": (1, 2**24), "epochs": (1, 1000),
     "n_envs": (1, 2**16), "n_swimmers": (2, 64), "obs_frames": (1, 64), "eval_every": (1, 10**12),
     "eval_steps": (1, 2**20), "eval_episodes": (1, 1024), "train_episode_steps": (1, 2**40), "threads": (1, 256),
+    "critic_reach": (1, 63),
 }
 MAX_LAYER = 4096
 """Largest hidden layer (a 4096 x 4096 layer is 64 MiB of float32 weights)."""
@@ -446,7 +452,10 @@ def validate(cfg: TrainConfig) -> None:
             raise ValueError(f"--train-lengths {','.join(map(str, lengths))} must hold the run's own length --n-swimmers {cfg.n_swimmers}")
         if not algorithms.get(cfg.mode).trains_at_any_length(cfg):
             raise ValueError(f"--train-lengths trains one actor and one critic on chains of several lengths: --mode {cfg.mode} with these "
-                             "settings has a network whose input depends on the length; use --mode ippo --share-actor true --swimmer-index false")
+                             "settings has a network whose input depends on the length; use --share-actor true --swimmer-index false with --mode ippo, "
+                             "or with --mode ctde --critic-input neighbours")
+    if cfg.critic_reach != TrainConfig.critic_reach and cfg.critic_input != "neighbours":
+        raise ValueError(f"--critic-reach {cfg.critic_reach} sets the critic of --critic-input neighbours (ctde), not {cfg.critic_input!r}")
     algorithms.get(cfg.mode).check(cfg)
     from marl import _kernel
 

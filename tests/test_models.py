@@ -100,6 +100,35 @@ def test_mappo_options_share_the_actor_and_give_each_swimmer_its_own_value():
         build("centralized", share_actor=True)
 
 
+def test_a_neighbourhood_critic_reads_the_swimmers_within_its_reach_at_any_length():
+    """critic_input="neighbours": one network for every swimmer, at any chain length (built
+    for a pair, it values each swimmer of a chain of five); a swimmer's value moves with its
+    neighbours within the reach and not with a swimmer beyond it; swimmers that see the same
+    (all observations alike, both neighbours present) get the same value, the chain's ends
+    (a flag missing) another."""
+    from tensordict import TensorDict
+
+    from marl.torchrl_env import NeighbourObservations
+
+    _, critic = build("ctde", share_actor=True, swimmer_index=False, sense_chain_ends=True, critic_input="neighbours", critic_reach=1)
+    window = NeighbourObservations(1)
+    value = lambda obs: critic(TensorDict({("swimmer", "observation"): obs, ("swimmer", "neighbours"): window.neighbours(obs)},
+                                          batch_size=[obs.shape[0]]))["swimmer", "state_value"]
+    obs = torch.rand(7, 5, 6)
+    v = value(obs)
+    assert v.shape == (7, 5, 1)
+    near, far = obs.clone(), obs.clone()
+    near[:, 1] = torch.rand(7, 6)
+    far[:, 2] = torch.rand(7, 6)
+    assert not torch.allclose(value(near)[:, 0], v[:, 0])
+    torch.testing.assert_close(value(far)[:, 0], v[:, 0])
+    alike = obs[:, :1].expand(7, 5, 6).contiguous()
+    va = value(alike)
+    torch.testing.assert_close(va[:, 1], va[:, 2])
+    torch.testing.assert_close(va[:, 1], va[:, 3])
+    assert not torch.allclose(va[:, 0], va[:, 1]) and not torch.allclose(va[:, 0], va[:, 4])
+
+
 def test_checkpoints_of_a_shared_network_load_after_a_compiled_call():
     """A compiled call of TorchRL's MultiAgentMLP with shared parameters leaves a second copy
     of them in its state_dict (under ``_empty_net``), which a fresh network refuses; what a

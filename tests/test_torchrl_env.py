@@ -9,13 +9,39 @@ from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 from torchrl.envs.utils import check_env_specs
 
 from marl.env import parallel_env
-from marl.torchrl_env import SwimmerEnv, restart_history, stack_observations
+from marl.torchrl_env import NeighbourObservations, SwimmerEnv, restart_history, stack_observations, with_transforms
 from test_env import closing_actions
 
 
 @pytest.mark.parametrize("joint_action", [False, True])
 def test_check_env_specs(joint_action):
     check_env_specs(SwimmerEnv(batch_size=4, joint_action=joint_action), seed=0)
+
+
+@pytest.mark.parametrize("frames", [1, 2])
+def test_neighbour_observations_are_each_swimmers_neighbours_within_reach(frames):
+    """`NeighbourObservations(R)`: swimmer k's entry holds the observations (the stacked frames,
+    when stacked) of swimmers k - R .. k - 1, k + 1 .. k + R in turn, each followed by a flag,
+    1 where that swimmer exists and all zeros past the chain's ends, at resets and steps alike;
+    its spec is what the env writes."""
+    n, R = 4, 2
+    env = with_transforms(stack_observations(SwimmerEnv(batch_size=3, seed=5, n_swimmers=n, sense_chain_ends=True), frames),
+                          [NeighbourObservations(R)])
+    check_env_specs(env, seed=0)
+    td = env.rollout(6, break_when_any_done=False)
+    for t in (td, td["next"]):  # the reset's output and the steps'
+        obs, nb = t["swimmer", "observation"], t["swimmer", "neighbours"]
+        D = obs.shape[-1]
+        assert D == 6 * frames and nb.shape == (3, 6, n, 2 * R * (D + 1))  # (systems, steps, ...)
+        rows = nb.unflatten(-1, (2 * R, D + 1))
+        for k in range(n):
+            for j, o in enumerate((-2, -1, 1, 2)):
+                if 0 <= k + o < n:
+                    assert torch.equal(rows[..., k, j, :D], obs[..., k + o, :]) and bool((rows[..., k, j, D] == 1).all())
+                else:
+                    assert not rows[..., k, j, :].any()
+    with pytest.raises(ValueError, match="reach must be an integer >= 1, got 0"):
+        NeighbourObservations(0)
 
 
 def test_keys_and_partial_resets():

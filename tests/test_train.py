@@ -64,7 +64,9 @@ def test_shaping_scaling_and_frames_make_one_transformed_env(tmp_path, run_main)
 
 
 @pytest.mark.parametrize("extra", [[], ["--mode", "ctde", "--share-actor", "true", "--critic-input", "state+obs", "--value-norm", "true"],
-                                   ["--mode", "ippo", "--share-actor", "true", "--swimmer-index", "false", "--train-lengths", "2,3"]])
+                                   ["--mode", "ippo", "--share-actor", "true", "--swimmer-index", "false", "--train-lengths", "2,3"],
+                                   ["--mode", "ctde", "--share-actor", "true", "--swimmer-index", "false", "--train-lengths", "2,3",
+                                    "--critic-input", "neighbours", "--critic-reach", "1"]])
 def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path, run_main, extra):
     """Also with MAPPO's options (the value normalization's statistics resume with the
     critic) and over several chain lengths (each length's systems and episodes resume)."""
@@ -292,22 +294,26 @@ def test_the_multi_agent_estimates_are_torchrl_s_recursion(mode):
 
 
 ANY_LENGTH_IPPO = ["--mode", "ippo", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true"]
+ANY_LENGTH_CTDE = ["--mode", "ctde", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true",
+                   "--critic-input", "neighbours"]
 
 
-def test_pooling_swimmers_leaves_ippo_s_loss_as_it_is_and_refuses_the_joint_state():
+@pytest.mark.parametrize("settings", [dict(mode="ippo"), dict(mode="ctde", critic_input="neighbours")], ids=["ippo", "ctde-neighbours"])
+def test_pooling_swimmers_leaves_the_loss_as_it_is_and_refuses_the_joint_state(settings):
     """A batch of a chain folded into one sample per swimmer (`fold_swimmers`, what a run
-    over several chain lengths trains on) gives IPPO's loss with a shared actor and critic
-    the terms of the unfolded batch; batches of two lengths pool into one. A batch holding
-    the joint state (ctde's critic input) is refused, naming it."""
+    over several chain lengths trains on) gives IPPO's loss with a shared actor and critic,
+    and MAPPO's with a critic on each swimmer's neighbourhood, the terms of the unfolded
+    batch; batches of two lengths pool into one. A batch holding the joint state (the input
+    of ctde's other critics) is refused, naming it."""
     import dataclasses
 
     from marl import algorithms, ppo
     from marl.train_config import TrainConfig, swimmer_config
-    from marl.torchrl_env import SwimmerEnv, fold_swimmers
+    from marl.torchrl_env import SwimmerEnv, fold_swimmers, with_transforms
     from torchrl.collectors import Collector
 
     torch.manual_seed(0)
-    cfg = dataclasses.replace(TrainConfig(), mode="ippo", share_actor=True, swimmer_index=False, sense_chain_ends=True)
+    cfg = dataclasses.replace(TrainConfig(), share_actor=True, swimmer_index=False, sense_chain_ends=True, **settings)
     batches = {}
     for n in (2, 3):
         algorithm = algorithms.make(dataclasses.replace(cfg, n_swimmers=n), swimmer_config(cfg, n))
@@ -317,6 +323,7 @@ def test_pooling_swimmers_leaves_ippo_s_loss_as_it_is_and_refuses_the_joint_stat
             loss.reduction = "none"  # as `marl.replicas` reduces it
             estimate = ppo.make_estimator(loss, cfg)
         env = SwimmerEnv(batch_size=4, seed=n, joint_action=False, **{**dataclasses.asdict(swimmer_config(cfg, n)), "max_steps": 150})
+        env = with_transforms(env, algorithm.env_transforms())
         data = next(iter(Collector(env, actor, frames_per_batch=256, total_frames=-1, auto_register_policy_transforms=False)))
         with torch.no_grad():
             estimate(data)
@@ -335,7 +342,8 @@ def test_pooling_swimmers_leaves_ippo_s_loss_as_it_is_and_refuses_the_joint_stat
         fold_swimmers(batches[2].update({"state": torch.zeros(256, 20)}))
 
 
-def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main):
+@pytest.mark.parametrize("mode", [ANY_LENGTH_IPPO, ANY_LENGTH_CTDE], ids=["ippo", "ctde-neighbours"])
+def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main, mode):
     """--train-lengths 2,3: each update collects steps_per_update steps at each length and
     takes as many gradient steps as that many steps take in a single length's run, its
     minibatches pooling the swimmers of both; every evaluation replays both lengths, best.pt
@@ -345,7 +353,7 @@ def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main):
     from marl import policy
 
     out = tmp_path / "r"
-    run_main("marl.train", *ANY_LENGTH_IPPO, "--train-lengths", "2,3", "--total-steps", "4096", "--out", str(out), *TINY)
+    run_main("marl.train", *mode, "--train-lengths", "2,3", "--total-steps", "4096", "--out", str(out), *TINY)
     ck = torch.load(out / "last.pt", weights_only=False)
     assert ck["frames"] == 4096 and ck["updates"] == 2
     assert {float(v["step"]) for v in ck["optim"]["state"].values()} == {2 * 2 * (2 * 1024 // 256)}
@@ -464,6 +472,9 @@ def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
         ([*ANY_LENGTH_IPPO, "--train-lengths", "2,65"], "got 2,65"),
         ([*ANY_LENGTH_IPPO, "--train-lengths", "3,4"], "must hold the run's own length --n-swimmers 2"),
         (["--mode", "ctde", "--share-actor", "true", "--swimmer-index", "false", "--train-lengths", "2,3"], "--mode ctde with these settings"),
+        (["--mode", "ctde", "--critic-input", "neighbours", "--share-actor", "true", "--train-lengths", "2,3"], "--mode ctde with these settings"),
+        (["--mode", "ctde", "--critic-reach", "3"], "--critic-reach 3 sets the critic of --critic-input neighbours (ctde), not 'state'"),
+        (["--mode", "ctde", "--critic-input", "neighbours", "--critic-reach", "0"], "--critic-reach must be an integer in [1, 63], got 0"),
         (["--mode", "ippo", "--share-actor", "true", "--train-lengths", "2,3"], "a network whose input depends on the length"),
     ],
 )

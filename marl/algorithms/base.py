@@ -49,6 +49,12 @@ class Algorithm:
         swimmer's own entries only."""
         return False
 
+    def env_transforms(self) -> list:
+        """TorchRL transforms the training env appends for this mode's networks, after its
+        own (the reward's and the stacked observations): entries its critic reads that the
+        env does not write."""
+        return []
+
     def networks(self):
         """(actor, critic): a TorchRL `ProbabilisticActor` and a value `TensorDictModule`,
         freshly initialized from torch's generator."""
