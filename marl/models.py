@@ -7,7 +7,8 @@ from TorchRL modules, and the collection sampler.
   alike); `per_swimmer`: an encoder and TorchRL's decentralized `MultiAgentMLP` (one parameter
   set per swimmer, or one shared reading a one-hot `SwimmerIndex`);
 - `SharedValue` (a joint-state value handed to every swimmer), `AgentSpecificState` (MAPPO's
-  critic input), `NeighbourhoodValue` (a swimmer's own and its neighbours' observations), `ValueNorm` (MAPPO's value normalization, `normalized`);
+  critic input), `NeighbourhoodValue` (a swimmer's own and its neighbours' observations),
+  `ValueNorm` (MAPPO's value normalization, `normalized`);
 - `sampler`: the actor as the collector's policy, its network unrolled.
 
 Hidden layers are the paper's 128, 128, 64 with tanh unless the config says otherwise.

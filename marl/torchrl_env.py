@@ -253,8 +253,8 @@ class NeighbourObservations(Transform):
     of swimmers k - R .. k - 1 and k + 1 .. k + R (each row's D entries, zeros past the chain's
     ends) and after each a flag, 1 where that neighbour exists. What a critic reads of a
     swimmer's neighbourhood (ctde's ``--critic-input neighbours``): its size depends on the
-    reach R, not on the chain's length. It reads the observation as the env's transforms before
-    it leave it (after `stack_observations`, the stacked frames)."""
+    reach R, not on the chain's length. It reads the observation as the transforms before it
+    leave it (after `stack_observations`, the stacked frames)."""
 
     def __init__(self, reach: int):
         if isinstance(reach, bool) or not isinstance(reach, int) or reach < 1:
