@@ -326,10 +326,10 @@ def _score(ev: dict) -> float:
 
 def _training_env(configs: list[TrainConfig], m: int, algo):
     """(the kernel's env, the transformed env the collector steps) of the replicas of
-    `configs` in chains of `m` swimmers, with the transforms of the mode `algo`'s networks: replica r steps systems r*E .. (r+1)*E - 1, drawing
-    its resets from its own seed (at another length than the run's own, a stream of its own
-    derived from that seed)."""
-    from torchrl.envs import Compose, RewardScaling, TransformedEnv
+    `configs` in chains of `m` swimmers, with the transforms of the mode `algo`'s networks:
+    replica r steps systems r*E .. (r+1)*E - 1, drawing its resets from its own seed (at
+    another length than the run's own, a stream of its own derived from that seed)."""
+    from torchrl.envs import RewardScaling
 
     from marl.shaping import OwnCredit, PotentialShaping, TrainingBound
     from marl.torchrl_env import SwimmerEnv, stack_observations, with_transforms
@@ -348,8 +348,8 @@ def _training_env(configs: list[TrainConfig], m: int, algo):
         transforms.append(PotentialShaping(cfg.shaping_coef, cfg.gamma, m))
     if cfg.reward_scale != 1.0:
         transforms.append(RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
-    env = TransformedEnv(base_env, Compose(*transforms)) if transforms else base_env
-    return base_env, with_transforms(stack_observations(env, cfg.obs_frames), algo.env_transforms())
+    env = stack_observations(with_transforms(base_env, transforms), cfg.obs_frames)
+    return base_env, with_transforms(env, algo.env_transforms())
 
 
 def initial_actor(cfg: TrainConfig) -> dict:

@@ -47,16 +47,15 @@ class Mappo(Decentralized):
         from marl.torchrl_env import GROUP
 
         cfg, sc = self.cfg, self.sc
+        if cfg.critic_input == "neighbours":  # defined at any length: no joint state
+            R = cfg.critic_reach
+            mlp = models.joint_mlp(nn.Identity(), (2 * R + 1) * obs_size + 2 * R, 1, cfg.hidden)
+            net = models.NeighbourhoodValue(self.observation_encoder()[0], self.observation_encoder()[0], mlp, self.observation_size()[0])
+            return TensorDictModule(models.normalized(net, cfg.value_norm), in_keys=[(GROUP, "observation"), (GROUP, "neighbours")],
+                                    out_keys=[(GROUP, "state_value")])
         n = sc.n_swimmers
         enc, extra = models.encoder(cfg.obs_encoding, state_gap_columns(n), sc.d_lower, sc.d_upper)
         n_state = state_dim(n) + extra
-        if cfg.critic_input == "neighbours":
-            dim = self.observation_size()[0]
-            R = cfg.critic_reach
-            mlp = models.joint_mlp(nn.Identity(), (2 * R + 1) * obs_size + 2 * R, 1, cfg.hidden)
-            net = models.NeighbourhoodValue(self.observation_encoder()[0], self.observation_encoder()[0], mlp, dim)
-            return TensorDictModule(models.normalized(net, cfg.value_norm), in_keys=[(GROUP, "observation"), (GROUP, "neighbours")],
-                                    out_keys=[(GROUP, "state_value")])
         if cfg.critic_input == "state+obs":
             mlp = models.agents_mlp(n_state + obs_size + n, 1, n, cfg.hidden, share=True)
             net = models.normalized(models.AgentSpecificState(enc, self.observation_encoder()[0], mlp, n), cfg.value_norm)
