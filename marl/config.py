@@ -67,6 +67,11 @@ class SwimmerConfig:
     sense_chain_ends: bool = _CORE["sense_chain_ends"]
     """Each swimmer also senses whether it has a neighbour behind and ahead (1 / 0): its place
     in the chain, a code that exists at every chain length."""
+    sense_ahead_only: bool = _CORE["sense_ahead_only"]
+    """Each swimmer senses only its neighbour ahead: the gap, arms and presence of the one
+    behind read as where there is none (`marl.layout`'s absent values). A follower in a chain
+    then sees what a pair's rear swimmer sees and the chain's head what a pair's front one
+    sees (its own arms only): a policy learned on a pair meets no new input in a chain."""
 
     @property
     def layout(self) -> ObservationLayout:

@@ -180,6 +180,7 @@ pub static SETTINGS: &[Setting] = &[
     number!(task.reset_gap_high, true),
     flag!("sense_neighbour_arms", task.sensing.neighbour_arms, true),
     flag!("sense_chain_ends", task.sensing.chain_ends, true),
+    flag!("sense_ahead_only", task.sensing.ahead_only, true),
 ];
 
 /// The setting called `name`, if there is one.

@@ -32,6 +32,11 @@ pub struct Sensing {
     /// Whether there is a neighbour behind and one ahead (1 / 0): the swimmer's place in the
     /// chain, a code that exists at every chain length (unlike a swimmer index).
     pub chain_ends: bool,
+    /// Each swimmer senses only its neighbour ahead: the gap, arms and presence of the one
+    /// behind read as where there is none (1, 0, 0). Every follower in a chain then sees
+    /// what a pair's rear swimmer sees, and the chain's head, like a pair's front swimmer,
+    /// sees its own arms only: a policy learned on a pair meets no new input in a chain.
+    pub ahead_only: bool,
 }
 
 /// What a field of an observation holds.
@@ -383,14 +388,15 @@ impl Task {
     /// [`Sensing::fields`] in order) and the joint state (`state_dim(N)`). Arm states are 1
     /// (extended) or 0; gaps are scaled by [`TaskParams::normalize_gap`]; a swimmer without a
     /// neighbour behind or ahead sees 1 there, as if that neighbour were at `d_upper`, 0 for
-    /// that neighbour's arms and 0 for its presence.
+    /// that neighbour's arms and 0 for its presence (as does every swimmer behind it with
+    /// [`Sensing::ahead_only`]).
     pub fn observe(&self, agent_obs: &mut [f32], state: &mut [f32]) {
         let n = self.chain.n_swimmers();
         let sensing = self.params.sensing;
         let dim = sensing.obs_dim();
         let arms = |k: usize| self.chain.arms(k).map(|a| a as u8 as f32);
         for k in 0..n {
-            let (behind, ahead) = (k > 0, k + 1 < n);
+            let (behind, ahead) = (k > 0 && !sensing.ahead_only, k + 1 < n);
             let gap_behind = if behind { self.params.normalize_gap(self.chain.gap(k - 1)) } else { 1.0 };
             let gap_ahead = if ahead { self.params.normalize_gap(self.chain.gap(k)) } else { 1.0 };
             let o = &mut agent_obs[k * dim..(k + 1) * dim];
