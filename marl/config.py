@@ -67,11 +67,13 @@ class SwimmerConfig:
     sense_chain_ends: bool = _CORE["sense_chain_ends"]
     """Each swimmer also senses whether it has a neighbour behind and ahead (1 / 0): its place
     in the chain, a code that exists at every chain length."""
-    sense_ahead_only: bool = _CORE["sense_ahead_only"]
-    """Each swimmer senses only its neighbour ahead: the gap, arms and presence of the one
-    behind read as where there is none (`marl.layout`'s absent values). A follower in a chain
-    then sees what a pair's rear swimmer sees and the chain's head what a pair's front one
-    sees (its own arms only): a policy learned on a pair meets no new input in a chain."""
+    sense_behind: str = _CORE["sense_behind"]
+    """Which swimmers sense their neighbour behind: "all"; "head" (only the chain's head, which
+    has no neighbour ahead: every follower senses its leader only, as a pair's rear swimmer
+    does, and the head its follower, as a pair's front one does; a pair senses as with "all",
+    so a pair's policy meets in a chain of any length only inputs it was trained on); or
+    "none" (the head senses its own arms only). The others read the fields of the one behind
+    as where there is none (`marl.layout`'s absent values)."""
 
     @property
     def layout(self) -> ObservationLayout:

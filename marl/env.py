@@ -21,10 +21,11 @@ show). With ``sense_neighbour_arms=True`` also its neighbours' arm states (``[ar
 of the swimmer behind, then of the one ahead; ``0, 0`` on a side without a neighbour), as a
 swimmer could sense a neighbour's shape through the flow it makes. With
 ``sense_chain_ends=True`` also whether it has a neighbour behind and ahead: its place in the
-chain, defined at every chain length. With ``sense_ahead_only=True`` a swimmer senses only its
-neighbour ahead: the fields of the one behind read as where there is none, so that a follower
-in a chain sees what a pair's rear swimmer sees of its leader, and the head what a pair's front
-swimmer sees (its own arms). The env's default is the paper's observation; the Rust
+chain, defined at every chain length. ``sense_behind`` says which swimmers sense their
+neighbour behind: ``"all"`` (the default), ``"head"`` (only the chain's head: every follower
+senses its leader only, as a pair's rear swimmer does, the head its follower, as a pair's front
+swimmer does; a pair senses as with "all") or ``"none"``; the others read the fields of the one
+behind as where there is none. The env's default is the paper's observation; the Rust
 core builds every variant. `marl.train` trains its decentralized modes (ctde, ippo) with the
 neighbours' arms sensed (``--sense-neighbour-arms``, default true), the variant in which
 ctde learns the centralized agent's gait.

@@ -365,8 +365,13 @@ def initial_actor(cfg: TrainConfig) -> dict:
     path = Path(cfg.init_actor)
     ck = load_checkpoint(path if path.is_file() else find_checkpoint(path))
     src = config_from_dict(ck["config"])
-    fields = ("hidden", "obs_encoding", "obs_frames", "share_actor", "swimmer_index", "sense_neighbour_arms", "sense_chain_ends", "sense_ahead_only")
-    differ = [f"{k}: {getattr(src, k)!r} there, {getattr(cfg, k)!r} here" for k in fields if getattr(src, k) != getattr(cfg, k)]
+    fields = ("hidden", "obs_encoding", "obs_frames", "share_actor", "swimmer_index", "sense_neighbour_arms", "sense_chain_ends", "sense_behind")
+
+    def same_inputs(k: str) -> bool:  # a pair senses with sense_behind "head" as with "all": a pair's actor of either fits
+        return getattr(src, k) == getattr(cfg, k) or (
+            k == "sense_behind" and lengths_of(src) == (2,) and {src.sense_behind, cfg.sense_behind} == {"all", "head"})
+
+    differ = [f"{k}: {getattr(src, k)!r} there, {getattr(cfg, k)!r} here" for k in fields if not same_inputs(k)]
     if src.mode != cfg.mode and not (algorithms.get(src.mode).decentralized and algorithms.get(cfg.mode).decentralized):
         differ.insert(0, f"mode: {src.mode!r} there, {cfg.mode!r} here")
     if differ:

@@ -117,10 +117,10 @@ class TrainConfig:
     sense_chain_ends: bool = SwimmerConfig.sense_chain_ends
     """ctde / ippo: each swimmer also senses whether it has a neighbour behind and ahead
     (`SwimmerConfig.sense_chain_ends`): its place in the chain at any chain length."""
-    sense_ahead_only: bool = SwimmerConfig.sense_ahead_only
-    """ctde / ippo: each swimmer senses only its neighbour ahead (`SwimmerConfig.
-    sense_ahead_only`): followers see their leader, the head its own arms; a pair's policy
-    then meets in a chain of any length only inputs it was trained on."""
+    sense_behind: str = SwimmerConfig.sense_behind
+    """ctde / ippo: which swimmers sense their neighbour behind (`SwimmerConfig.sense_behind`):
+    all, head (followers sense their leader only, the head its follower: a pair senses as
+    with all, and its policy meets in a chain only inputs it was trained on) or none."""
     obs_frames: int = 1
     """ctde / ippo: each swimmer's actor (and ippo critic) reads its last k observations,
     stacked by TorchRL's CatFrames (padded at an episode's start with its first one); 1 is
@@ -177,7 +177,7 @@ RESUMABLE = {"total_steps", "device", "compile", "threads"}
 ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": SwimmerConfig.d_soft, "sense_chain_ends": False,
                 "swimmer_index": True, "init_actor": "",
                 "train_gap_bound": 0.0, "own_credit": 0.0, "train_lengths": (), "critic_reach": 2,
-                "sense_ahead_only": False}
+                "sense_behind": "all"}
 """Fields added after the first runs, with the value that runs saved before them had (None:
 the run's gae_lambda)."""
 
@@ -478,4 +478,4 @@ def swimmer_config(cfg: TrainConfig, n_swimmers: int | None = None) -> SwimmerCo
     sensing (at `n_swimmers`, default the run's)."""
     return SwimmerConfig(n_swimmers=cfg.n_swimmers if n_swimmers is None else n_swimmers, reset_gap_low=cfg.reset_gap_low,
                          reset_gap_high=cfg.reset_gap_high, d_soft=cfg.d_soft, sense_neighbour_arms=cfg.sense_neighbour_arms,
-                         sense_chain_ends=cfg.sense_chain_ends, sense_ahead_only=cfg.sense_ahead_only)
+                         sense_chain_ends=cfg.sense_chain_ends, sense_behind=cfg.sense_behind)

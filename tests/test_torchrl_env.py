@@ -197,37 +197,45 @@ def test_swimmers_can_sense_their_neighbours_arms_in_both_views():
         np.testing.assert_array_equal(o[f"swimmer_{k}"], obs[k])
 
 
-def test_swimmers_that_sense_ahead_only_see_their_leader_as_a_pairs_rear_swimmer_does():
-    """sense_ahead_only: every swimmer's fields of the neighbour behind read as absent (gap 1,
-    arms 0, presence 0) at resets and steps, in both views, while its fields ahead and the
-    joint state are those of full sensing; so a chain's middle swimmer sees what a pair's rear
-    swimmer sees of the same leader, and the head what a pair's front swimmer sees."""
+@pytest.mark.parametrize("who", ["none", "head"])
+def test_followers_that_sense_only_their_leader_see_what_a_pairs_rear_swimmer_sees(who):
+    """sense_behind "none" / "head": the fields of the neighbour behind read as absent (gap 1,
+    arms 0, presence 0) at resets and steps, in both views, for every swimmer ("none") or
+    every swimmer with a neighbour ahead ("head"), while every other field and the joint
+    state are those of full sensing ("all"); so a chain's middle swimmer sees what a pair's
+    rear swimmer sees of the same leader, and the head what a pair's front swimmer sees."""
     from pettingzoo.test import parallel_api_test
 
     sensing = {"sense_neighbour_arms": True, "sense_chain_ends": True}
-    parallel_api_test(parallel_env(n_swimmers=3, sense_ahead_only=True, **sensing), num_cycles=200)
-    blind, full = (SwimmerEnv(batch_size=2, n_swimmers=3, seed=4, sense_ahead_only=a, **sensing) for a in (True, False))
+    parallel_api_test(parallel_env(n_swimmers=3, sense_behind=who, **sensing), num_cycles=200)
+    blind, full = (SwimmerEnv(batch_size=2, n_swimmers=3, seed=4, sense_behind=b, **sensing) for b in (who, "all"))
     check_env_specs(blind)
     layout = SwimmerConfig(**sensing).layout
-    behind = [f for f in layout.fields if f.name in ("gap_behind", "behind_arm_1", "behind_arm_2", "has_behind")]
-    others = [f.column for f in layout.fields if f not in behind]
-    assert len(behind) == 4
+    behind = [f.column for f in layout.fields if f.name in ("gap_behind", "behind_arm_1", "behind_arm_2", "has_behind")]
+    absent = torch.tensor([layout.fields[c].absent for c in behind])
+    blinded = [0, 1, 2] if who == "none" else [0, 1]  # the swimmers that read the one behind as absent
     ext = [[True, False], [False, True], [True, True]]
     tds = [env.reset_to(gaps=[12.0, 15.0], extended=ext) for env in (blind, full)]
     actions = torch.tensor([[1, 2, 0], [2, 0, 1]])
     for step in range(4):
         b, f = (td["swimmer", "observation"] for td in tds)
         assert f[:, 1:, layout.column("has_behind")].eq(1).all(), "full sensing sees the swimmers behind"
-        for field in behind:
-            assert b[..., field.column].eq(field.absent).all(), (step, field.name)
-        torch.testing.assert_close(b[..., others], f[..., others], rtol=0, atol=0)
+        expected = f.clone()
+        for k in blinded:
+            expected[:, k, behind] = absent
+        torch.testing.assert_close(b, expected, rtol=0, atol=0, msg=f"step {step}")
         torch.testing.assert_close(tds[0]["state"], tds[1]["state"], rtol=0, atol=0)
-        for td, env in zip(tds, (blind, full)):
+        for td in tds:
             td["swimmer", "action"] = actions
         tds = [env.step(td)["next"] for td, env in zip(tds, (blind, full))]
-    chain, _ = parallel_env(n_swimmers=3, sense_ahead_only=True, **sensing).reset(seed=0, options={"gaps": [12.0, 15.0], "extended": ext})
-    pair, _ = parallel_env(n_swimmers=2, sense_ahead_only=True, **sensing).reset(seed=0, options={"gaps": [15.0], "extended": ext[1:]})
+    start = {"gaps": [12.0, 15.0], "extended": ext}
+    chain, _ = parallel_env(n_swimmers=3, sense_behind=who, **sensing).reset(seed=0, options=start)
+    pair, _ = parallel_env(n_swimmers=2, sense_behind=who, **sensing).reset(seed=0, options={"gaps": [15.0], "extended": ext[1:]})
     full_pair, _ = parallel_env(n_swimmers=2, **sensing).reset(seed=0, options={"gaps": [15.0], "extended": ext[1:]})
     np.testing.assert_array_equal(pair["swimmer_0"], full_pair["swimmer_0"])  # a pair's rear swimmer has no one behind anyway
+    if who == "head":  # a pair senses as with "all"
+        np.testing.assert_array_equal(pair["swimmer_1"], full_pair["swimmer_1"])
     np.testing.assert_array_equal(chain["swimmer_1"], pair["swimmer_0"])
     np.testing.assert_array_equal(chain["swimmer_2"], pair["swimmer_1"])
+    with pytest.raises(ValueError, match='sense_behind "ahead": expected "all", "head" or "none"'):
+        parallel_env(n_swimmers=3, sense_behind="ahead")

@@ -378,15 +378,17 @@ def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main, mo
 
 def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
     """--init-actor: a pair's any-length ctde actor starts an ippo run over chains of two and
-    three (after one update at a negligible step size the actor is still the pair's, not a
-    fresh one); an actor of the centralized agent, of other layers, of other sensing, or one
+    three, its followers sensing only their leader (after one update at a negligible step size
+    the actor is still the pair's, not a fresh one); an actor of the centralized agent, of other layers, of other sensing, or one
     that acts at two swimmers only is refused before anything is written, naming why."""
     pair, fixed, central = tmp_path / "pair", tmp_path / "fixed", tmp_path / "central"
     any_length = ["--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true"]
     run_main("marl.train", "--mode", "ctde", *any_length, "--total-steps", "1024", "--out", str(pair), *TINY)
     start = torch.load(pair / "best.pt", weights_only=False)["actor"]
     chain = ["--mode", "ippo", *any_length, "--train-lengths", "2,3", "--total-steps", "2048", "--learning-rate", "1e-9", *TINY]
-    run_main("marl.train", *chain, "--init-actor", str(pair), "--out", str(tmp_path / "a"))
+    # The pair's actor (sense_behind "all") fits a chain whose followers sense only their leader
+    # ("head"): a pair senses alike either way.
+    run_main("marl.train", *chain, "--sense-behind", "head", "--init-actor", str(pair), "--out", str(tmp_path / "a"))
     run_main("marl.train", *chain, "--out", str(tmp_path / "b"))
     a, b = (torch.load(tmp_path / d / "last.pt", weights_only=False)["actor"] for d in "ab")
     assert set(a) == set(start)
@@ -398,7 +400,7 @@ def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
     for source, args, needle in (
         (central, ["--mode", "ctde"], "mode: 'centralized' there, 'ctde' here"),
         (pair, ["--mode", "ctde", *any_length, "--hidden", "64,64"], "hidden: (128, 128, 64) there, (64, 64) here"),
-        (pair, ["--mode", "ctde", *any_length, "--sense-ahead-only", "true"], "sense_ahead_only: False there, True here"),
+        (pair, ["--mode", "ctde", *any_length, "--sense-behind", "none"], "sense_behind: 'all' there, 'none' here"),
         (fixed, ["--mode", "ctde", "--n-swimmers", "3"], "trained with 2 swimmers"),
     ):
         r = run_main("marl.train", *args, "--init-actor", str(source), "--out", str(tmp_path / "x"), *TINY, check=False)

@@ -103,6 +103,9 @@ pub enum SwimmerError {
     /// An integrator name other than "collocation" or "rk4".
     #[error("unknown integrator {0:?}: expected \"collocation\" or \"rk4\"")]
     UnknownIntegrator(String),
+    /// A sense_behind name other than "all", "head" or "none".
+    #[error("unknown sense_behind {0:?}: expected \"all\", \"head\" or \"none\"")]
+    UnknownSenseBehind(String),
     /// An action code other than 0 (idle), 1 (toggle arm 1), 2 (toggle arm 2).
     #[error("action {value} for swimmer {swimmer} is not a valid action: expected 0 (idle), 1 (toggle arm 1) or 2 (toggle arm 2)")]
     UnknownAction {

@@ -30,4 +30,6 @@ pub use collocation::MAX_COLLOCATED_SWIMMERS;
 pub use error::SwimmerError;
 pub use params::{Integrator, Mobility, SwimmerParams, MAX_SUBSTEPS, MAX_SWIMMERS, RADIUS_RANGE};
 pub use table::{Lookup, StepTable};
-pub use task::{state_dim, FieldKind, ObsField, Outcome, Sensing, Task, TaskParams, TaskSnapshot, MAX_GAP_RADII, MAX_POSITION_RADII};
+pub use task::{
+    state_dim, FieldKind, ObsField, Outcome, SenseBehind, Sensing, Task, TaskParams, TaskSnapshot, MAX_GAP_RADII, MAX_POSITION_RADII,
+};

@@ -4,7 +4,7 @@
 
 use crate::error::SwimmerError;
 use crate::params::{Integrator, Mobility, SwimmerParams};
-use crate::task::TaskParams;
+use crate::task::{SenseBehind, TaskParams};
 
 /// The value of one setting.
 #[derive(Clone, Debug, PartialEq)]
@@ -180,7 +180,19 @@ pub static SETTINGS: &[Setting] = &[
     number!(task.reset_gap_high, true),
     flag!("sense_neighbour_arms", task.sensing.neighbour_arms, true),
     flag!("sense_chain_ends", task.sensing.chain_ends, true),
-    flag!("sense_ahead_only", task.sensing.ahead_only, true),
+    Setting {
+        name: "sense_behind",
+        kind: Kind::Name(&["all", "head", "none"]),
+        task: true,
+        get: |s| Value::Name(s.task.sensing.behind.name().to_string()),
+        set: |s, v| match v {
+            Value::Name(x) => {
+                s.task.sensing.behind = SenseBehind::from_name(&x)?;
+                Ok(())
+            }
+            other => wrong("sense_behind", "a string", other),
+        },
+    },
 ];
 
 /// The setting called `name`, if there is one.

@@ -32,11 +32,54 @@ pub struct Sensing {
     /// Whether there is a neighbour behind and one ahead (1 / 0): the swimmer's place in the
     /// chain, a code that exists at every chain length (unlike a swimmer index).
     pub chain_ends: bool,
-    /// Each swimmer senses only its neighbour ahead: the gap, arms and presence of the one
-    /// behind read as where there is none (1, 0, 0). Every follower in a chain then sees
-    /// what a pair's rear swimmer sees, and the chain's head, like a pair's front swimmer,
-    /// sees its own arms only: a policy learned on a pair meets no new input in a chain.
-    pub ahead_only: bool,
+    /// Which swimmers sense their neighbour behind ([`SenseBehind`]); the others read the
+    /// gap, arms and presence of the one behind as where there is none (1, 0, 0).
+    pub behind: SenseBehind,
+}
+
+/// Which swimmers sense their neighbour behind (each always senses the one ahead).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SenseBehind {
+    /// Every swimmer ("all").
+    #[default]
+    All,
+    /// Only the chain's head, which has no neighbour ahead ("head"): every follower senses
+    /// its leader only, as a pair's rear swimmer does, and the head its follower, as a pair's
+    /// front swimmer does. A pair senses as with "all"; a pair's policy meets in a chain of
+    /// any length only inputs it was trained on.
+    Head,
+    /// No swimmer ("none"): followers sense their leader only, the head its own arms only.
+    None,
+}
+
+impl SenseBehind {
+    /// Parses the names used on the Python side (`"all"`, `"head"`, `"none"`).
+    pub fn from_name(name: &str) -> Result<Self, SwimmerError> {
+        match name {
+            "all" => Ok(Self::All),
+            "head" => Ok(Self::Head),
+            "none" => Ok(Self::None),
+            other => Err(SwimmerError::UnknownSenseBehind(other.to_string())),
+        }
+    }
+
+    /// The name accepted by [`SenseBehind::from_name`].
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::All => "all",
+            Self::Head => "head",
+            Self::None => "none",
+        }
+    }
+
+    /// Whether a swimmer that has a neighbour behind senses it, given whether it has one ahead.
+    pub fn senses(self, has_ahead: bool) -> bool {
+        match self {
+            Self::All => true,
+            Self::Head => !has_ahead,
+            Self::None => false,
+        }
+    }
 }
 
 /// What a field of an observation holds.
@@ -388,15 +431,16 @@ impl Task {
     /// [`Sensing::fields`] in order) and the joint state (`state_dim(N)`). Arm states are 1
     /// (extended) or 0; gaps are scaled by [`TaskParams::normalize_gap`]; a swimmer without a
     /// neighbour behind or ahead sees 1 there, as if that neighbour were at `d_upper`, 0 for
-    /// that neighbour's arms and 0 for its presence (as does every swimmer behind it with
-    /// [`Sensing::ahead_only`]).
+    /// that neighbour's arms and 0 for its presence (so does a swimmer that
+    /// [`Sensing::behind`] keeps from sensing the one behind).
     pub fn observe(&self, agent_obs: &mut [f32], state: &mut [f32]) {
         let n = self.chain.n_swimmers();
         let sensing = self.params.sensing;
         let dim = sensing.obs_dim();
         let arms = |k: usize| self.chain.arms(k).map(|a| a as u8 as f32);
         for k in 0..n {
-            let (behind, ahead) = (k > 0 && !sensing.ahead_only, k + 1 < n);
+            let ahead = k + 1 < n;
+            let behind = k > 0 && sensing.behind.senses(ahead);
             let gap_behind = if behind { self.params.normalize_gap(self.chain.gap(k - 1)) } else { 1.0 };
             let gap_ahead = if ahead { self.params.normalize_gap(self.chain.gap(k)) } else { 1.0 };
             let o = &mut agent_obs[k * dim..(k + 1) * dim];
