@@ -379,8 +379,9 @@ def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main, mo
 def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
     """--init-actor: a pair's any-length ctde actor starts an ippo run over chains of two and
     three, its followers sensing only their leader (after one update at a negligible step size
-    the actor is still the pair's, not a fresh one); an actor of the centralized agent, of other layers, of other sensing, or one
-    that acts at two swimmers only is refused before anything is written, naming why."""
+    the actor is still the pair's, not a fresh one); an actor of the centralized agent, of
+    other layers, of other sensing, or one that acts at two swimmers only is refused before
+    anything is written, naming why."""
     pair, fixed, central = tmp_path / "pair", tmp_path / "fixed", tmp_path / "central"
     any_length = ["--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true"]
     run_main("marl.train", "--mode", "ctde", *any_length, "--total-steps", "1024", "--out", str(pair), *TINY)

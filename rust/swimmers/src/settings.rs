@@ -112,38 +112,30 @@ macro_rules! flag {
     };
 }
 
+/// A setting that takes one of `$names`, parsed by `$ty::from_name` and shown by its `name()`.
+macro_rules! named {
+    ($name:literal, $($path:ident).+, $ty:ident, $names:expr, $task:expr) => {
+        Setting {
+            name: $name,
+            kind: Kind::Name($names),
+            task: $task,
+            get: |s| Value::Name(s.$($path).+.name().to_string()),
+            set: |s, v| match v {
+                Value::Name(x) => { s.$($path).+ = $ty::from_name(&x)?; Ok(()) },
+                other => wrong($name, "a string", other),
+            },
+        }
+    };
+}
+
 /// Every setting, physics first, in the order the front ends list them.
 pub static SETTINGS: &[Setting] = &[
     number!(swimmer.radius, false),
     number!(swimmer.arm_extended, false),
     number!(swimmer.arm_contracted, false),
     number!(swimmer.viscosity, false),
-    Setting {
-        name: "mobility",
-        kind: Kind::Name(&["oseen", "rpy"]),
-        task: false,
-        get: |s| Value::Name(s.swimmer.mobility.name().to_string()),
-        set: |s, v| match v {
-            Value::Name(x) => {
-                s.swimmer.mobility = Mobility::from_name(&x)?;
-                Ok(())
-            }
-            other => wrong("mobility", "a string", other),
-        },
-    },
-    Setting {
-        name: "integrator",
-        kind: Kind::Name(&["collocation", "rk4"]),
-        task: false,
-        get: |s| Value::Name(s.swimmer.integrator.name().to_string()),
-        set: |s, v| match v {
-            Value::Name(x) => {
-                s.swimmer.integrator = Integrator::from_name(&x)?;
-                Ok(())
-            }
-            other => wrong("integrator", "a string", other),
-        },
-    },
+    named!("mobility", swimmer.mobility, Mobility, &["oseen", "rpy"], false),
+    named!("integrator", swimmer.integrator, Integrator, &["collocation", "rk4"], false),
     Setting {
         name: "substeps",
         kind: Kind::Count,
@@ -180,19 +172,7 @@ pub static SETTINGS: &[Setting] = &[
     number!(task.reset_gap_high, true),
     flag!("sense_neighbour_arms", task.sensing.neighbour_arms, true),
     flag!("sense_chain_ends", task.sensing.chain_ends, true),
-    Setting {
-        name: "sense_behind",
-        kind: Kind::Name(&["all", "head", "none"]),
-        task: true,
-        get: |s| Value::Name(s.task.sensing.behind.name().to_string()),
-        set: |s, v| match v {
-            Value::Name(x) => {
-                s.task.sensing.behind = SenseBehind::from_name(&x)?;
-                Ok(())
-            }
-            other => wrong("sense_behind", "a string", other),
-        },
-    },
+    named!("sense_behind", task.sensing.behind, SenseBehind, &["all", "head", "none"], true),
 ];
 
 /// The setting called `name`, if there is one.
