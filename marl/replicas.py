@@ -67,6 +67,10 @@ class Replicas:
         for t in self.trainable:
             t.requires_grad_(True)
         self.generators = [replica_generator(a.cfg.seed) for a in algorithms]
+        # The weight of the actor's loss terms in a gradient step: 0 while only the critic
+        # learns (--critic-warmup-steps). A tensor, set in place: a compiled step reads it.
+        self.actor_weight = torch.ones((), device=device)
+        self.actor_leaves = [t for (name, _), t in zip(self.base.named_parameters(), self.trainable) if name.startswith("actor_network.")]
 
     # -- running the base module with each replica's parameters ------------------------------
     def vmap(self, fn, *batched):
@@ -111,12 +115,14 @@ class Replicas:
         replica's loss terms and diagnostics (a TensorDict (K,), detached). The gradient of the
         sum is each replica's own: the replicas share no parameter."""
         loss = self.base
+        w = self.actor_weight
 
         def one(mb):
             out = loss(mb)
-            total = out["loss_objective"].mean() + out["loss_critic"].mean()
+            actor = out["loss_objective"].mean()
             if "loss_entropy" in out.keys():
-                total = total + out["loss_entropy"].mean()
+                actor = actor + out["loss_entropy"].mean()
+            total = w * actor + out["loss_critic"].mean()
             terms = {k: (out[k].mean() if k.startswith("loss_") else out[k].float().mean()) for k in out.keys() if not isinstance(out[k], TensorDictBase)}
             return total, TensorDict(terms, []).detach()
 
@@ -132,6 +138,21 @@ class Replicas:
         coef = (max_norm / (norm + 1e-6)).clamp(max=1.0)
         for g in grads:
             g.mul_(coef.reshape(K, *([1] * (g.dim() - 1))))
+
+    def freeze_actor(self, frozen: bool) -> None:
+        """Leaves the actor's terms out of the gradient steps (frozen) or puts them back. Its
+        gradients are then exactly zero, so Adam, whose moments of the actor stay zero, moves
+        it by exactly nothing; `restart_actor_moments` when it learns again."""
+        self.actor_weight.fill_(0.0 if frozen else 1.0)
+
+    def restart_actor_moments(self, optim: torch.optim.Optimizer) -> None:
+        """The actor's Adam state as at a run's first step: moments zero (they are, after
+        steps with zero gradients) and step counts 0, so that its first updates get Adam's
+        bias correction rather than a step several times the learning rate."""
+        for t in self.actor_leaves:
+            for k, v in optim.state.get(t, {}).items():
+                if torch.is_tensor(v):
+                    v.zero_()
 
     def permutations(self, n: int, device) -> torch.Tensor:
         """A random permutation of `n` samples per replica, from its own stream: (K, n)."""
@@ -182,9 +203,11 @@ class Replicas:
         from marl.ppo import load_optimizer_state
 
         first = states[0]
-        steps = {float(s["state"][i]["step"]) for s in states for i in s["state"]} if first["state"] else set()
-        if len(steps) > 1:
-            raise ValueError(f"the runs' optimizers stand at different steps ({sorted(steps)}): resume them separately")
+        # Per parameter (the actor's count restarts after --critic-warmup-steps; the critic's runs on).
+        for i in first["state"]:
+            steps = {float(s["state"][i]["step"]) for s in states}
+            if len(steps) > 1:
+                raise ValueError(f"the runs' optimizers stand at different steps ({sorted(steps)}): resume them separately")
         merged = {"param_groups": first["param_groups"], "state": {}}
         for i, s in first["state"].items():
             merged["state"][i] = {k: (torch.stack([st["state"][i][k] for st in states]) if torch.is_tensor(v) and v.dim() > 0 and k != "step" else v)

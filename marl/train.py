@@ -201,6 +201,8 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
             n_minibatches = n_steps // cfg.minibatch_size
             size = n // n_minibatches
             rows = torch.arange(K, device=device)[:, None]
+            warming = frames < cfg.critic_warmup_steps  # only the critic learns (--critic-warmup-steps)
+            replicas.freeze_actor(warming)
             stats = []
             for _ in range(cfg.epochs):
                 # One gather per epoch (each replica its own permutation); the minibatches are
@@ -211,6 +213,8 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
             schedule.step()
             frames += n_steps
             updates += 1
+            if warming and frames >= cfg.critic_warmup_steps:
+                replicas.restart_actor_moments(optim)
             t_train = time.perf_counter() - t0
             elapsed += t_collect + t_train
             s = torch.stack(stats)  # (gradient steps, K)

@@ -138,6 +138,12 @@ class TrainConfig:
     actor settings and act at any length (--share-actor true --swimmer-index false) or have
     been trained at this N; a ctde actor may start an ippo run and back (one network; the
     critic starts afresh)."""
+    critic_warmup_steps: int = 0
+    """Steps at the run's start in which only the critic learns: the actor acts (its samples
+    are the batches) but its loss terms are left out of every gradient step, so it stays
+    exactly as it started; its Adam moments start afresh at the first update after. For a run
+    that continues an actor (--init-actor) with a fresh critic, whose first advantages would
+    otherwise be noise. 0: off; less than --total-steps."""
     critic_input: str = "state"
     """ctde's critic: state (the joint state, one value for the team), state+obs (MAPPO's
     agent-specific global state: the joint state, the swimmer's own observation and index,
@@ -177,7 +183,7 @@ RESUMABLE = {"total_steps", "device", "compile", "threads"}
 ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": SwimmerConfig.d_soft, "sense_chain_ends": False,
                 "swimmer_index": True, "init_actor": "",
                 "train_gap_bound": 0.0, "own_credit": 0.0, "train_lengths": (), "critic_reach": 2,
-                "sense_behind": "all"}
+                "sense_behind": "all", "critic_warmup_steps": 0}
 """Fields added after the first runs, with the value that runs saved before them had (None:
 the run's gae_lambda)."""
 
@@ -396,7 +402,7 @@ COUNTS = {
     "total_steps": (1, 10**12), "steps_per_update": (1, 2**24), "minibatch_size": (1, 2**24), "epochs": (1, 1000),
     "n_envs": (1, 2**16), "n_swimmers": (2, 64), "obs_frames": (1, 64), "eval_every": (1, 10**12),
     "eval_steps": (1, 2**20), "eval_episodes": (1, 1024), "train_episode_steps": (1, 2**40), "threads": (1, 256),
-    "critic_reach": (1, 63),
+    "critic_reach": (1, 63), "critic_warmup_steps": (0, 10**12),
 }
 MAX_LAYER = 4096
 """Largest hidden layer (a 4096 x 4096 layer is 64 MiB of float32 weights)."""
@@ -419,6 +425,9 @@ def validate(cfg: TrainConfig) -> None:
             raise ValueError(f"{_flag(name)} must be an integer in [{lo}, {hi}], got {v!r}")
     if not 0 <= cfg.seed < 2**63:
         raise ValueError(f"--seed must be an integer in [0, 2**63), got {cfg.seed!r}")
+    if cfg.critic_warmup_steps >= cfg.total_steps and cfg.critic_warmup_steps:
+        raise ValueError(f"--critic-warmup-steps ({cfg.critic_warmup_steps}) must be less than --total-steps ({cfg.total_steps}): "
+                         "the actor would never learn")
     if cfg.steps_per_update % cfg.n_envs:
         raise ValueError(f"--steps-per-update ({cfg.steps_per_update}) must be a multiple of --n-envs ({cfg.n_envs})")
     if cfg.minibatch_size > cfg.steps_per_update:

@@ -409,6 +409,45 @@ def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
         assert not (tmp_path / "x" / "config.json").exists()
 
 
+@pytest.mark.parametrize("compiled", ["false", "true"])
+def test_a_critic_warmup_leaves_the_started_actor_exactly_as_it_was(tmp_path, run_main, compiled):
+    """--critic-warmup-steps: while it lasts the critic learns and the actor, started from a
+    pair's, stays bit for bit the pair's (compiled too: the step reads the actor's weight at
+    each call); after it the actor learns with Adam's step counts started afresh (the
+    critic's run on), and a run resumed across the switch is the straight run."""
+    pair = tmp_path / "pair"
+    any_length = ["--mode", "ctde", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true"]
+    run_main("marl.train", *any_length, "--total-steps", "1024", "--out", str(pair), *TINY)
+    start = torch.load(pair / "best.pt", weights_only=False)["actor"]
+    tiny = [a for a in TINY if a not in ("--compile", "false")] + ["--compile", compiled]
+    chain = [*any_length, "--n-swimmers", "3", "--init-actor", str(pair), "--critic-warmup-steps", "1536",
+             "--lr-schedule", "constant", "--seed", "5", *tiny]
+    split, straight = tmp_path / "split", tmp_path / "straight"
+    run_main("marl.train", *chain, "--total-steps", "2048", "--out", str(split))  # two updates, both warming up
+    warm = torch.load(split / "last.pt", weights_only=False)
+    for k in start:
+        assert torch.equal(warm["actor"][k], start[k]), k
+    # The same run's first update alone (its warm-up 1000 steps): the second update moved the critic.
+    one = [*chain[: chain.index("1536")], "1000", *chain[chain.index("1536") + 1 :]]
+    run_main("marl.train", *one, "--total-steps", "1024", "--out", str(tmp_path / "one"))
+    first = torch.load(tmp_path / "one" / "last.pt", weights_only=False)["critic"]
+    assert any(not torch.equal(warm["critic"][k], first[k]) for k in first), "the critic learned"
+    # The policy of its samples (up to the float rounding of two ways of computing it).
+    assert all(e["losses/approx_kl"] < 1e-7 and e["losses/clip_fraction"] == 0 for e in warm["metrics"])
+    per_update = 2 * 1024 // 256
+    assert {float(v["step"]) for v in warm["optim"]["state"].values()} == {0.0, 2 * per_update}  # the actor's restarted
+    if compiled == "true":
+        return
+    run_main("marl.train", "--resume", str(split), "--total-steps", "3072")
+    run_main("marl.train", *chain, "--total-steps", "3072", "--out", str(straight))
+    a, b = (torch.load(d / "last.pt", weights_only=False) for d in (straight, split))
+    assert any(not torch.equal(a["actor"][k], start[k]) for k in start), "the actor learns after the warm-up"
+    assert {float(v["step"]) for v in a["optim"]["state"].values()} == {per_update, 3 * per_update}
+    for part in ("actor", "critic"):
+        for k in a[part]:
+            assert torch.equal(a[part][k], b[part][k]), f"{part}.{k}"
+
+
 def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
     """Episode returns (in the paper's units: reward / scale, less the shaping term), their
     order, the carried partial returns and the termination count, against a plain loop over
@@ -480,6 +519,8 @@ def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
         (["--mode", "ctde", "--critic-reach", "3"], "--critic-reach 3 sets the critic of --critic-input neighbours (ctde), not 'state'"),
         (["--mode", "ctde", "--critic-input", "neighbours", "--critic-reach", "0"], "--critic-reach must be an integer in [1, 63], got 0"),
         (["--mode", "ippo", "--share-actor", "true", "--train-lengths", "2,3"], "a network whose input depends on the length"),
+        (["--critic-warmup-steps", "6000000"], "--critic-warmup-steps (6000000) must be less than --total-steps (6000000)"),
+        (["--critic-warmup-steps", "-1"], "--critic-warmup-steps must be an integer in [0, 1000000000000], got -1"),
     ],
 )
 def test_bad_arguments_are_refused_clearly(tmp_path, args, needle, run_main):
