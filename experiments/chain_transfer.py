@@ -14,8 +14,18 @@ extension of the paper's start (every arm extended, every gap 20), a whole episo
 (``--steps``, default 16,384); of an episode that ends early (a swimmer lost at d_upper, or
 a collision) the ratio is over the steps it lasted, and ``steps`` and ``terminated`` say so.
 Prints the table and writes DIR/transfer.csv
-(source, run, n_swimmers, ratio, steps, terminated, gap_min, gap_max, lag) and
-DIR/transfer.png (ratio against M for (a), (b) and (c)).
+(source, run, n_swimmers, ratio, steps, terminated, gap_min, gap_max, lag, swimmer_ratios:
+each swimmer's own, rear first) and DIR/transfer.png (ratio against M for (a), (b) and (c)).
+
+Variants of (b), the policy run unchanged:
+
+- ``--sense-behind all|head|none``: its swimmers sense their neighbour behind as this says
+  (`marl.config.SwimmerConfig.sense_behind`), not as in its training;
+- ``--compose-pair-views``: a pair's policy in a chain, each swimmer with neighbours on both
+  sides acting on the product of the policy's two distributions for what a pair's swimmers
+  see of its neighbours: its rear view (the leader only, the fields behind read as absent)
+  and its front view (the follower only); a chain's ends, and a pair, act on their own
+  observation as they are. Needs ``sense_chain_ends`` (whether a neighbour is there).
 """
 
 from __future__ import annotations
@@ -29,31 +39,78 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from marl.cli import use_threads  # noqa: E402
 from marl.io import save_figure, write_csv  # noqa: E402
 
-def replay(run: Path, n_swimmers: int | None, steps: int, checkpoint: str | None = None) -> dict:
+def pair_views_policy(actor, layout):
+    """The deterministic policy of `--compose-pair-views` for an actor shared by the swimmers
+    (a TensorDict module with the collection sampler's keys): a swimmer with neighbours on
+    both sides takes the most likely action of log pi(rear view) + log pi(front view)."""
+    import torch
+    from tensordict.nn import TensorDictModule
+    from torch import nn
+
+    from marl import models
+
+    sampler = models.sampler(actor, deterministic=True)
+    fields = {f.name: f for f in layout.fields}
+    if "has_behind" not in fields:
+        raise ValueError("--compose-pair-views needs a policy trained with --sense-chain-ends true (whether a neighbour is there)")
+    side = lambda where: [(f.column, f.absent) for f in layout.fields if f.absent is not None and where in f.name]
+
+    class PairViews(nn.Module):
+        def __init__(self, draw):
+            super().__init__()
+            self.draw, self.behind, self.ahead = draw, side("behind"), side("ahead")
+            self.has_behind, self.has_ahead = fields["has_behind"].column, fields["has_ahead"].column
+
+        def view(self, x, absent):
+            v = x.clone()
+            for column, value in absent:
+                v[..., column] = value
+            return v
+
+        def logits(self, x):
+            rear = torch.log_softmax(self.draw.logits(self.view(x, self.behind)), -1)  # senses its leader only
+            front = torch.log_softmax(self.draw.logits(self.view(x, self.ahead)), -1)  # senses its follower only
+            ahead, behind = x[..., self.has_ahead, None], x[..., self.has_behind, None]
+            return ahead * rear + behind * front
+
+        def forward(self, x):
+            logits = self.logits(x)
+            action = logits.argmax(-1)
+            return logits, action, torch.log_softmax(logits, -1).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+
+    return TensorDictModule(PairViews(sampler.module), in_keys=list(sampler.in_keys), out_keys=list(sampler.out_keys))
+
+
+def replay(run: Path, n_swimmers: int | None, steps: int, checkpoint: str | None = None, sense_behind: str | None = None,
+           pair_views: bool = False) -> dict:
     """`marl.evaluate`'s deterministic whole-episode replay of the run's `checkpoint`
     (default best.pt, last.pt before its first evaluation) in a chain of `n_swimmers`
-    (default its own)."""
+    (default its own), its swimmers sensing as `sense_behind` says (default as in training),
+    with `pair_views` each acting on its two pair views (`pair_views_policy`)."""
     from marl.evaluate import rollout, summarize
     from marl.policy import load_policy
     from marl.run_folder import find_checkpoint
 
-    actor, cfg, config = load_policy(find_checkpoint(run, checkpoint), n_swimmers)
-    s = summarize(rollout(actor, cfg.mode, config, steps, deterministic=True), config)
+    actor, cfg, config = load_policy(find_checkpoint(run, checkpoint), n_swimmers, sense_behind)
+    policy = pair_views_policy(actor, config.layout) if pair_views else actor
+    s = summarize(rollout(policy, cfg.mode, config, steps, deterministic=True), config)
     lag = s["lag"]
     return {"run": str(run), "n_swimmers": config.n_swimmers, "ratio": s["ratio_to_single"], "steps": s["steps"],
             "terminated": s["terminated"], "gap_min": s["gap_min"], "gap_max": s["gap_max"],
-            "lag": ";".join("-" if x is None else str(x) for x in lag) if isinstance(lag, list) else ("-" if lag is None else str(lag))}
+            "lag": ";".join("-" if x is None else str(x) for x in lag) if isinstance(lag, list) else ("-" if lag is None else str(lag)),
+            "swimmer_ratios": ";".join(f"{r:.3f}" for r in s["swimmer_ratios"])}
 
 
-def table(policy: Path, trained: list[Path], counts: list[int], steps: int, checkpoint: str | None = None) -> list[dict]:
+def table(policy: Path, trained: list[Path], counts: list[int], steps: int, checkpoint: str | None = None,
+          sense_behind: str | None = None, pair_views: bool = False) -> list[dict]:
     from marl.strokes import best_prescribed
 
     rows = []
     for m in counts:
         lags, ratio = best_prescribed(m)
         rows.append({"source": "prescribed", "run": "", "n_swimmers": m, "ratio": ratio, "steps": 400, "terminated": False,
-                     "gap_min": 6.0, "gap_max": None, "lag": ";".join(map(str, lags))})
-        rows.append({"source": "one policy", **replay(policy, m, steps, checkpoint)})
+                     "gap_min": 6.0, "gap_max": None, "lag": ";".join(map(str, lags)), "swimmer_ratios": ""})
+        rows.append({"source": "one policy", **replay(policy, m, steps, checkpoint, sense_behind, pair_views)})
     for run in trained:
         rows.append({"source": "trained at M", **replay(run, None, steps, checkpoint)})
     return rows
@@ -89,6 +146,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=16384, help="steps of each replay (default one episode, 16384)")
     ap.add_argument("--checkpoint", choices=["best.pt", "last.pt"], default=None,
                     help="the checkpoint every run is replayed from (default best.pt, as marl.evaluate)")
+    ap.add_argument("--sense-behind", choices=["all", "head", "none"], default=None,
+                    help="the one policy's swimmers sense their neighbour behind as this says (default as in its training)")
+    ap.add_argument("--compose-pair-views", action="store_true",
+                    help="the one policy's swimmers with two neighbours act on the product of their two pair views")
     ap.add_argument("--out", required=True, type=Path, help="folder for transfer.csv and transfer.png")
     args = ap.parse_args(argv)
     bad = [m for m in args.counts if not 2 <= m <= 8]
@@ -104,17 +165,21 @@ def main(argv: list[str] | None = None) -> int:
     from marl.run_folder import read_config
 
     try:
+        cfg = read_config(args.policy)
         for m in args.counts:
-            check_length(read_config(args.policy), m)
+            check_length(cfg, m)
+        if args.compose_pair_views and not cfg.sense_chain_ends:
+            raise ValueError("--compose-pair-views needs a policy trained with --sense-chain-ends true (whether a neighbour is there)")
     except ValueError as e:
         ap.error(f"--policy {args.policy}: {e}")
-    rows = table(args.policy, args.trained, sorted(set(args.counts)), args.steps, args.checkpoint)
+    rows = table(args.policy, args.trained, sorted(set(args.counts)), args.steps, args.checkpoint, args.sense_behind, args.compose_pair_views)
     args.out.mkdir(parents=True, exist_ok=True)
     write_csv(args.out / "transfer.csv", rows)
-    print(f"{'source':>14} {'M':>3} {'ratio':>7} {'steps':>6} {'ended':>6} {'gaps (last quarter)':>20}  lags")
+    print(f"{'source':>14} {'M':>3} {'ratio':>7} {'steps':>6} {'ended':>6} {'gaps (last quarter)':>20}  {'lags':>8}  swimmers, rear first")
     for r in sorted(rows, key=lambda r: (r["n_swimmers"], r["source"])):
         gaps = f"{r['gap_min']:.2f} - {r['gap_max']:.2f}" if r["gap_max"] is not None else "(smallest 6)"
-        print(f"{r['source']:>14} {r['n_swimmers']:>3} {r['ratio']:>7.3f} {r['steps']:>6} {'yes' if r['terminated'] else 'no':>6} {gaps:>20}  {r['lag']}")
+        print(f"{r['source']:>14} {r['n_swimmers']:>3} {r['ratio']:>7.3f} {r['steps']:>6} {'yes' if r['terminated'] else 'no':>6} {gaps:>20}  "
+              f"{r['lag']:>8}  {r['swimmer_ratios'].replace(';', ' ')}")
     plot(rows, args.out / "transfer.png")
     print(f"wrote {args.out / 'transfer.csv'} and {args.out / 'transfer.png'}")
     return 0

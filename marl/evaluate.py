@@ -163,6 +163,8 @@ def summarize(trace: dict, config: SwimmerConfig) -> dict:
         "mean_displacement_per_step": mean,
         "single_displacement_per_step": v_single,
         "ratio_to_single": mean / v_single,
+        # Each swimmer's own (rear first): in a chain that loses a swimmer, who it is.
+        "swimmer_ratios": (disp.sum(axis=0) / max(steps, 1) / v_single).tolist(),
         "gap_min": float(gaps[q].min()) if n > 1 else None,
         "gap_max": float(gaps[q].max()) if n > 1 else None,
     }
@@ -265,6 +267,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", default=None, help="checkpoint file in RUN_DIR (default best.pt, last.pt if the run has no best.pt yet)")
     ap.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the stochastic replay")
     ap.add_argument("--n-swimmers", type=int, default=None, help="replay in a chain of this many swimmers (an actor that acts at any length)")
+    ap.add_argument("--sense-behind", choices=["all", "head", "none"], default=None,
+                    help="replay with these swimmers sensing their neighbour behind (default: the run's own sensing)")
     ap.add_argument("--threads", type=int, default=1, help="torch and kernel threads (default 1)")
     args = ap.parse_args(argv)
     if not 8 <= args.steps <= 2**24:
@@ -284,12 +288,12 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.manual_seed(args.seed)
     try:
-        actor, cfg, config = load_policy(path, args.n_swimmers)
+        actor, cfg, config = load_policy(path, args.n_swimmers, args.sense_behind)
     except ValueError as e:
         ap.error(str(e))
     trace = rollout(actor, cfg.mode, config, args.steps, args.deterministic, seed=args.seed, progress=True)
     result = {"run": str(args.run_dir), "checkpoint": path.name, "mode": cfg.mode, "deterministic": args.deterministic,
-              "n_swimmers": config.n_swimmers}
+              "n_swimmers": config.n_swimmers, "sense_behind": config.sense_behind}
     result.update(summarize(trace, config))
     json.dump(result, sys.stdout, indent=2)
     print()

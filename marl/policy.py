@@ -32,17 +32,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from marl import algorithms, joint, models
+from marl import _kernel, algorithms, joint, models
 from marl.config import SwimmerConfig
 from marl.layout import state_dim
 from marl.run_folder import find_checkpoint, load_checkpoint, load_module_state
 from marl.train_config import TrainConfig, config_from_dict, swimmer_config
 
 
-def load_policy(path: Path, n_swimmers: int | None = None) -> tuple:
+def load_policy(path: Path, n_swimmers: int | None = None, sense_behind: str | None = None) -> tuple:
     """(actor, TrainConfig, SwimmerConfig) of a best.pt or last.pt, the actor built for a
-    chain of `n_swimmers` (default the run's own) and the task config at that length. A run
-    whose actor is tied to its own length refuses another (ValueError saying why)."""
+    chain of `n_swimmers` (default the run's own) and the task config at that length, its
+    swimmers sensing their neighbour behind as `sense_behind` says (default the run's own).
+    A run whose actor is tied to its own length refuses another (ValueError saying why)."""
     ck = load_checkpoint(path)
     cfg = config_from_dict(ck["config"])
     algorithm = algorithms.get(cfg.mode)
@@ -50,7 +51,11 @@ def load_policy(path: Path, n_swimmers: int | None = None) -> tuple:
     if m != cfg.n_swimmers:
         check_length(cfg, m)
     cfg_m = dataclasses.replace(cfg, n_swimmers=m)
+    if sense_behind is not None:
+        cfg_m = dataclasses.replace(cfg_m, sense_behind=sense_behind)
     sc = swimmer_config(cfg_m)
+    if sense_behind is not None:
+        _kernel.check_settings(m, **sc.kernel_kwargs())  # a bad name: ValueError naming it
     actor, _ = algorithm(cfg_m, sc).networks()
     load_module_state(actor, ck["actor"])
     actor.eval()
@@ -162,15 +167,16 @@ def _vector(value, shape: tuple, name: str) -> np.ndarray:
 
 
 def load(run_dir, deterministic: bool = True, checkpoint: str | None = None, n_swimmers: int | None = None,
-         threads: int | None = 1) -> Policy:
+         threads: int | None = 1, sense_behind: str | None = None) -> Policy:
     """The policy of the run in `run_dir` (best.pt, or last.pt before its first evaluation;
     `checkpoint` names another file), for a chain of `n_swimmers` (default the run's; another
     length needs an actor that acts at any length). `deterministic` takes each swimmer's most
     likely action (as ``marl.evaluate --deterministic``); otherwise actions are sampled with
     torch's global generator (seed it with ``torch.manual_seed``). `threads` sets torch's
     threads (one-observation forwards are several times faster on one than on many; None
-    leaves them as they are)."""
+    leaves them as they are). `sense_behind` (all, head or none) replays the policy with other
+    swimmers sensing their neighbour behind than it was trained with (`env_config` then says so)."""
     if threads is not None:
         torch.set_num_threads(threads)
-    actor, cfg, config = load_policy(find_checkpoint(Path(run_dir), checkpoint), n_swimmers)
+    actor, cfg, config = load_policy(find_checkpoint(Path(run_dir), checkpoint), n_swimmers, sense_behind)
     return Policy(actor, cfg, config, deterministic)

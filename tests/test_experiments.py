@@ -134,6 +134,46 @@ def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path, run_m
     assert bad.returncode != 0 and "0.5" in bad.stderr and "0.9" in bad.stderr
 
 
+def test_pair_views_act_on_the_product_of_a_pair_swimmers_two_distributions():
+    """--compose-pair-views: a middle swimmer's log-probabilities are those of its rear view
+    (the leader only) plus its front view's (the follower only), up to normalization; a
+    chain's ends act on their own observations as the plain policy does."""
+    import importlib.util
+
+    import torch
+
+    from marl import algorithms, models
+    from marl.train_config import TrainConfig, swimmer_config
+
+    spec = importlib.util.spec_from_file_location("chain_transfer", ROOT / "experiments" / "chain_transfer.py")
+    ct = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ct)
+    cfg = TrainConfig(mode="ctde", n_swimmers=3, share_actor=True, swimmer_index=False, sense_chain_ends=True)
+    sc = swimmer_config(cfg)
+    torch.manual_seed(0)
+    actor, _ = algorithms.get("ctde")(cfg, sc).networks()
+    layout = sc.layout
+    composed = ct.pair_views_policy(actor, layout).module
+    plain = models.sampler(actor).module.logits
+    x = torch.rand(5, 3, layout.dim)
+    x[..., layout.column("has_behind")] = torch.tensor([0.0, 1.0, 1.0])
+    x[..., layout.column("has_ahead")] = torch.tensor([1.0, 1.0, 0.0])
+    for f in layout.fields:  # nobody behind the rear end, nobody ahead of the head
+        if f.absent is not None:
+            x[..., 0 if "behind" in f.name else 2, f.column] = f.absent
+    rear, front = x.clone(), x.clone()
+    for f in layout.fields:
+        if f.absent is not None:
+            (rear if "behind" in f.name else front)[..., f.column] = f.absent
+    logits, action, _ = composed(x)
+    log_p = torch.log_softmax(plain(x), -1)
+    expected_middle = torch.log_softmax(plain(rear), -1) + torch.log_softmax(plain(front), -1)
+    torch.testing.assert_close(logits[:, 1], expected_middle[:, 1])
+    torch.testing.assert_close(logits[:, 0], log_p[:, 0])  # the rear end: only a leader
+    torch.testing.assert_close(logits[:, 2], log_p[:, 2])  # the head: only a follower
+    assert torch.equal(action, logits.argmax(-1))
+
+
 @pytest.mark.slow
 def test_chain_transfer_replays_one_policy_at_every_length(tmp_path, run_main):
     """chain_transfer.py's learned ratios are marl.evaluate's (deterministic, from the
@@ -171,8 +211,30 @@ def test_chain_transfer_replays_one_policy_at_every_length(tmp_path, run_main):
     ev = json.loads(run_main("marl.evaluate", str(anyn), "--deterministic", "--steps", "64", "--checkpoint", "last.pt").stdout)
     assert float(one["ratio"]) == pytest.approx(ev["ratio_to_single"], rel=1e-6)
 
+    # Each swimmer's own ratio, rear first: their mean is the chain's.
+    for r in rows:
+        if r["source"] != "prescribed":
+            own = [float(x) for x in r["swimmer_ratios"].split(";")]
+            assert len(own) == int(r["n_swimmers"]) and np.mean(own) == pytest.approx(float(r["ratio"]), abs=2e-3)
+
+    # Replays with other sensing: a pair senses alike with "head" and, each of its swimmers
+    # having one neighbour, acts on its pair views as it is; a chain of three with "head" is
+    # marl.evaluate's replay with that sensing.
+    def one_policy(*extra):
+        run("experiments/chain_transfer.py", "--policy", str(anyn), "--counts", "2", "3", "--steps", "64", *extra, "--out", str(out / "v"))
+        with open(out / "v" / "transfer.csv") as f:
+            return {int(r["n_swimmers"]): r for r in csv.DictReader(f) if r["source"] == "one policy"}
+
+    plain, head, views = one_policy(), one_policy("--sense-behind", "head"), one_policy("--compose-pair-views")
+    for variant in (head, views):
+        assert {k: variant[2][k] for k in ("ratio", "steps", "swimmer_ratios")} == {k: plain[2][k] for k in ("ratio", "steps", "swimmer_ratios")}
+    ev = json.loads(run_main("marl.evaluate", str(anyn), "--deterministic", "--steps", "64", "--n-swimmers", "3", "--sense-behind", "head").stdout)
+    assert ev["sense_behind"] == "head" and float(head[3]["ratio"]) == pytest.approx(ev["ratio_to_single"], rel=1e-6)
+
     bad = run("experiments/chain_transfer.py", "--policy", str(joint), "--counts", "2", "--out", str(out), check=False)
     assert bad.returncode != 0 and "--policy" in bad.stderr and "trained with 3 swimmers" in bad.stderr
+    bad = run("experiments/chain_transfer.py", "--policy", str(joint), "--counts", "3", "--compose-pair-views", "--out", str(out), check=False)
+    assert bad.returncode != 0 and "--sense-chain-ends true" in bad.stderr
     bad = run("experiments/chain_transfer.py", "--policy", str(anyn), "--counts", "9", "--out", str(out), check=False)
     assert bad.returncode != 0 and "[9]" in bad.stderr
 
