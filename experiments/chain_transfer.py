@@ -165,14 +165,12 @@ def main(argv: list[str] | None = None) -> int:
     from marl.run_folder import read_config
 
     try:
-        cfg = read_config(args.policy)
         for m in args.counts:
-            check_length(cfg, m)
-        if args.compose_pair_views and not cfg.sense_chain_ends:
-            raise ValueError("--compose-pair-views needs a policy trained with --sense-chain-ends true (whether a neighbour is there)")
+            check_length(read_config(args.policy), m)
+        # A policy that --compose-pair-views cannot compose is refused by its first replay.
+        rows = table(args.policy, args.trained, sorted(set(args.counts)), args.steps, args.checkpoint, args.sense_behind, args.compose_pair_views)
     except ValueError as e:
         ap.error(f"--policy {args.policy}: {e}")
-    rows = table(args.policy, args.trained, sorted(set(args.counts)), args.steps, args.checkpoint, args.sense_behind, args.compose_pair_views)
     args.out.mkdir(parents=True, exist_ok=True)
     write_csv(args.out / "transfer.csv", rows)
     print(f"{'source':>14} {'M':>3} {'ratio':>7} {'steps':>6} {'ended':>6} {'gaps (last quarter)':>20}  {'lags':>8}  swimmers, rear first")

@@ -154,7 +154,8 @@ def summarize(trace: dict, config: SwimmerConfig) -> dict:
     arms = trace["arms"][: steps + 1, 0]
     kernel = {k: getattr(config, k) for k in ("radius", "arm_extended", "arm_contracted", "viscosity", "mobility", "integrator", "substeps")}
     v_single = single_swimmer_speed(**kernel)
-    mean = float(disp.mean(axis=1).sum() / max(steps, 1))
+    own = disp.sum(axis=0) / max(steps, 1)  # each swimmer's mean displacement per step
+    mean = float(own.mean())
     q = slice(3 * (steps + 1) // 4, steps + 1)
     out = {
         "steps": steps,
@@ -164,7 +165,7 @@ def summarize(trace: dict, config: SwimmerConfig) -> dict:
         "single_displacement_per_step": v_single,
         "ratio_to_single": mean / v_single,
         # Each swimmer's own (rear first): in a chain that loses a swimmer, who it is.
-        "swimmer_ratios": (disp.sum(axis=0) / max(steps, 1) / v_single).tolist(),
+        "swimmer_ratios": (own / v_single).tolist(),
         "gap_min": float(gaps[q].min()) if n > 1 else None,
         "gap_max": float(gaps[q].max()) if n > 1 else None,
     }

@@ -50,9 +50,7 @@ def load_policy(path: Path, n_swimmers: int | None = None, sense_behind: str | N
     m = cfg.n_swimmers if n_swimmers is None else n_swimmers
     if m != cfg.n_swimmers:
         check_length(cfg, m)
-    cfg_m = dataclasses.replace(cfg, n_swimmers=m)
-    if sense_behind is not None:
-        cfg_m = dataclasses.replace(cfg_m, sense_behind=sense_behind)
+    cfg_m = dataclasses.replace(cfg, n_swimmers=m, sense_behind=cfg.sense_behind if sense_behind is None else sense_behind)
     sc = swimmer_config(cfg_m)
     if sense_behind is not None:
         _kernel.check_settings(m, **sc.kernel_kwargs())  # a bad name: ValueError naming it
