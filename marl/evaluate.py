@@ -8,7 +8,10 @@ when the run has not been evaluated yet and ``--checkpoint`` is not given), ``mo
 replay), ``terminated`` (it ended at a bound or in contact), ``return`` (sum of the paper's
 rewards, Eq. 4), ``mean_displacement_per_step`` (the swimmers' mean centroid displacement),
 ``single_displacement_per_step`` (a lone N-G swimmer's), ``ratio_to_single`` (their ratio),
-``gap_min`` / ``gap_max`` over the last quarter, ``switch_step`` (where the approach ends: the
+``gap_min`` / ``gap_max`` over the last quarter, ``ratio_last_quarter`` (the ratio over the
+last quarter of the steps it lasted: the gait it holds, without the approach from d = 20 that
+the whole-episode ratio pays for; what compares with the prescribed chains of
+`marl.strokes`, which start closed up), ``switch_step`` (where the approach ends: the
 arm states and gaps repeat with period ``gait_period`` for 5 periods; None if they never
 do), ``stages`` (each with ``name``, ``start``, ``end``) and ``lag`` (the front swimmer lags
 the back one by k steps when a_front(t) = a_back(t - k) for the N-G stroke 1, 2, 1, 2, k mod
@@ -164,6 +167,7 @@ def summarize(trace: dict, config: SwimmerConfig) -> dict:
         "mean_displacement_per_step": mean,
         "single_displacement_per_step": v_single,
         "ratio_to_single": mean / v_single,
+        "ratio_last_quarter": float(disp[3 * steps // 4 :].mean()) / v_single if steps else 0.0,
         # Each swimmer's own (rear first): in a chain that loses a swimmer, who it is.
         "swimmer_ratios": (own / v_single).tolist(),
         "gap_min": float(gaps[q].min()) if n > 1 else None,
@@ -217,7 +221,7 @@ def evaluate_replicas(replicas, index: int, sc: SwimmerConfig | None = None) -> 
 def evaluate_lengths(replicas, index: int, lengths: tuple) -> list[dict]:
     """`evaluate_replicas` of a run that trains at each of `lengths`: the run's own length's
     evaluation, and with several lengths also each one's deterministic ratio, return, steps
-    and largest gap (``det_ratio_n3``, ...) and their mean ratio (``det_ratio_lengths_mean``,
+    largest gap and last quarter's ratio (``det_ratio_n3``, ...) and their mean ratio (``det_ratio_lengths_mean``,
     what picks best.pt)."""
     from marl.train_config import swimmer_config
 
@@ -231,7 +235,8 @@ def evaluate_lengths(replicas, index: int, lengths: tuple) -> list[dict]:
         for m in lengths:
             e = per_length[m][r]
             ev.update({f"det_ratio_n{m}": e["det_ratio_to_single"], f"det_return_n{m}": e["det_return"],
-                       f"det_steps_n{m}": e["det_steps"], f"det_gap_max_n{m}": e["det_gap_max"]})
+                       f"det_steps_n{m}": e["det_steps"], f"det_gap_max_n{m}": e["det_gap_max"],
+                       f"det_ratio_last_quarter_n{m}": e["det_ratio_last_quarter"]})
         ev["det_ratio_lengths_mean"] = float(np.mean([per_length[m][r]["det_ratio_to_single"] for m in lengths]))
         out.append(ev)
     return out
@@ -250,6 +255,7 @@ def _evaluation(det_trace: dict, sto: dict, sc: SwimmerConfig) -> dict:
     return {
         "det_return": det["return"],
         "det_ratio_to_single": det["ratio_to_single"],
+        "det_ratio_last_quarter": det["ratio_last_quarter"],
         "det_gap_min": det["gap_min"],
         "det_gap_max": det["gap_max"],
         "det_lag": det.get("lag"),

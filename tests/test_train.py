@@ -576,3 +576,24 @@ def test_reading_settings_and_run_folders_needs_neither_torch_nor_torchrl():
             "heavy = sorted(m for m in ('torch', 'torchrl', 'tensordict', 'ray') if m in sys.modules)\nprint(heavy)\n")
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "[]", (r.stdout, r.stderr[-2000:])
+
+
+def test_the_last_quarters_ratio_is_the_held_gait_without_the_approach():
+    """A pair from the paper's start idles for the first 300 of 400 steps (idle swimmers do not
+    move: zero displacement), then both swim the N-G stroke: the last quarter's ratio is the
+    stroke's own (> 1 beside a neighbour), the whole replay's a quarter of it; a replay of 200
+    steps, all idle, scores 0 on both."""
+    from marl.config import SwimmerConfig
+    from marl.evaluate import rollout, summarize
+
+    sc = SwimmerConfig()
+    steps = iter(range(10**6))
+    stroke = lambda t: torch.tensor([[0, 0]]) if t < 300 else torch.tensor([[1 + t % 2, 1 + t % 2]])
+    policy = lambda td: td.set(("swimmer", "action"), stroke(next(steps)))
+    out = summarize(rollout(policy, "ctde", sc, 400, deterministic=True), sc)
+    assert out["steps"] == 400
+    assert out["ratio_last_quarter"] > 1.0
+    assert out["ratio_to_single"] == pytest.approx(out["ratio_last_quarter"] / 4, rel=1e-6)  # float32 displacements
+    steps = iter(range(10**6))
+    short = summarize(rollout(policy, "ctde", sc, 200, deterministic=True), sc)
+    assert short["ratio_last_quarter"] == 0.0 and short["ratio_to_single"] == 0.0
