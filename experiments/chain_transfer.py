@@ -14,8 +14,9 @@ extension of the paper's start (every arm extended, every gap 20), a whole episo
 (``--steps``, default 16,384); of an episode that ends early (a swimmer lost at d_upper, or
 a collision) the ratio is over the steps it lasted, and ``steps`` and ``terminated`` say so.
 Prints the table and writes DIR/transfer.csv
-(source, run, n_swimmers, ratio, steps, terminated, gap_min, gap_max, lag, swimmer_ratios:
-each swimmer's own, rear first) and DIR/transfer.png (ratio against M for (a), (b) and (c)).
+(source, run, n_swimmers, ratio, last_quarter: the ratio over the last quarter of the steps
+it lasted, the gait held without the approach from gap 20; steps, terminated, gap_min, gap_max,
+lag, swimmer_ratios: each swimmer's own, rear first) and DIR/transfer.png (ratio against M for (a), (b) and (c)).
 
 Variants of (b), the policy run unchanged:
 
@@ -95,8 +96,8 @@ def replay(run: Path, n_swimmers: int | None, steps: int, checkpoint: str | None
     policy = pair_views_policy(actor, config.layout) if pair_views else actor
     s = summarize(rollout(policy, cfg.mode, config, steps, deterministic=True), config)
     lag = s["lag"]
-    return {"run": str(run), "n_swimmers": config.n_swimmers, "ratio": s["ratio_to_single"], "steps": s["steps"],
-            "terminated": s["terminated"], "gap_min": s["gap_min"], "gap_max": s["gap_max"],
+    return {"run": str(run), "n_swimmers": config.n_swimmers, "ratio": s["ratio_to_single"],
+            "last_quarter": s["ratio_last_quarter"], "steps": s["steps"], "terminated": s["terminated"], "gap_min": s["gap_min"], "gap_max": s["gap_max"],
             "lag": ";".join("-" if x is None else str(x) for x in lag) if isinstance(lag, list) else ("-" if lag is None else str(lag)),
             "swimmer_ratios": ";".join(f"{r:.3f}" for r in s["swimmer_ratios"])}
 
@@ -108,7 +109,7 @@ def table(policy: Path, trained: list[Path], counts: list[int], steps: int, chec
     rows = []
     for m in counts:
         lags, ratio = best_prescribed(m)
-        rows.append({"source": "prescribed", "run": "", "n_swimmers": m, "ratio": ratio, "steps": 400, "terminated": False,
+        rows.append({"source": "prescribed", "run": "", "n_swimmers": m, "ratio": ratio, "last_quarter": None, "steps": 400, "terminated": False,
                      "gap_min": 6.0, "gap_max": None, "lag": ";".join(map(str, lags)), "swimmer_ratios": ""})
         rows.append({"source": "one policy", **replay(policy, m, steps, checkpoint, sense_behind, pair_views)})
     for run in trained:
@@ -173,10 +174,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--policy {args.policy}: {e}")
     args.out.mkdir(parents=True, exist_ok=True)
     write_csv(args.out / "transfer.csv", rows)
-    print(f"{'source':>14} {'M':>3} {'ratio':>7} {'steps':>6} {'ended':>6} {'gaps (last quarter)':>20}  {'lags':>8}  swimmers, rear first")
+    print(f"{'source':>14} {'M':>3} {'ratio':>7} {'held':>6} {'steps':>6} {'ended':>6} {'gaps (last quarter)':>20}  {'lags':>8}  swimmers, rear first")
     for r in sorted(rows, key=lambda r: (r["n_swimmers"], r["source"])):
         gaps = f"{r['gap_min']:.2f} - {r['gap_max']:.2f}" if r["gap_max"] is not None else "(smallest 6)"
-        print(f"{r['source']:>14} {r['n_swimmers']:>3} {r['ratio']:>7.3f} {r['steps']:>6} {'yes' if r['terminated'] else 'no':>6} {gaps:>20}  "
+        held = "-" if r["last_quarter"] is None else f"{r['last_quarter']:.3f}"  # the last quarter's ratio
+        print(f"{r['source']:>14} {r['n_swimmers']:>3} {r['ratio']:>7.3f} {held:>6} {r['steps']:>6} {'yes' if r['terminated'] else 'no':>6} {gaps:>20}  "
               f"{r['lag']:>8}  {r['swimmer_ratios'].replace(';', ' ')}")
     plot(rows, args.out / "transfer.png")
     print(f"wrote {args.out / 'transfer.csv'} and {args.out / 'transfer.png'}")

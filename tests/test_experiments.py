@@ -203,6 +203,7 @@ def test_chain_transfer_replays_one_policy_at_every_length(tmp_path, run_main):
         run_dir = anyn if r["source"] == "one policy" else joint
         ev = json.loads(run_main("marl.evaluate", str(run_dir), "--deterministic", "--steps", "64", "--n-swimmers", str(m)).stdout)
         assert float(r["ratio"]) == pytest.approx(ev["ratio_to_single"], rel=1e-6) and int(r["steps"]) == ev["steps"]
+        assert float(r["last_quarter"]) == pytest.approx(ev["ratio_last_quarter"], rel=1e-6)
     assert (out / "transfer.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     run("experiments/chain_transfer.py", "--policy", str(anyn), "--counts", "2", "--steps", "64", "--checkpoint", "last.pt",
         "--out", str(out / "last"))
