@@ -30,11 +30,13 @@ The study folder (``--out``, default ``studies/<timestamp>``):
   provenance.json give its full config and commit), plus ``evaluation.json``: the
   deterministic whole-episode replay from the paper's start (`marl.evaluate`) of best.pt
   (``best``) and of last.pt (``final``), and ``train.log`` (its group's marl.train output);
-- ``study.csv``: a row per run: status, best and final ratio to a lone swimmer, lag, gaps, the
+- ``study.csv``: a row per run: status, best and final ratio to a lone swimmer, best.pt's held
+  gait (the last quarter's ratio, without the approach from gap 20), lag, gaps, the
   steps the replay lasted and whether it ended early (terminated), steps to the first
   4096-step evaluation with ratio >= 1.05 and >= 1.2 and the training wall time when it came,
   steps, wall time, commit;
-- ``summary.csv`` / ``summary.md``: per (mode, N) the median and range across seeds, and a
+- ``summary.csv`` / ``summary.md``: per (mode, N) the median and range across seeds (and the
+  held gait's median), and a
   warning when the runs do not all come from one unmodified commit;
 - ``ratio_n<N>.png``: each mode's evaluation ratio against environment steps, the median
   across seeds with the band from the lowest to the highest seed;
@@ -272,7 +274,9 @@ def run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str 
     firsts = {lv: time_to(evals, metrics, float(lv)) for lv in ("1.05", "1.2")}
     return {
         "run": name, "mode": cfg.mode, "n_swimmers": cfg.n_swimmers, "seed": cfg.seed, "status": status, "error": error,
-        "best_ratio": best.get("ratio_to_single"), "best_lag": _lag(best.get("lag")) if best else None, "best_gap_min": best.get("gap_min"),
+        "best_ratio": best.get("ratio_to_single"),
+        # The gait held after the approach (the last quarter's ratio; absent in older replays).
+        "best_held": best.get("ratio_last_quarter"), "best_lag": _lag(best.get("lag")) if best else None, "best_gap_min": best.get("gap_min"),
         "best_gap_max": best.get("gap_max"), "best_switch_step": best.get("switch_step"),
         # A replay that ended early (a collision, a gap at the bounds): its ratio is over these steps.
         "best_steps": best.get("steps"), "best_terminated": best.get("terminated"),
@@ -286,17 +290,19 @@ def run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str 
 
 
 def summarize(rows: list[dict]) -> list[dict]:
-    """Per (mode, N): runs, finished, median / min / max of the best ratio, seeds >= 1.2, lags,
-    replays that ended early."""
+    """Per (mode, N): runs, finished, median / min / max of the best ratio, seeds >= 1.2, the
+    median of the gait held after the approach, lags, replays that ended early."""
     out = []
     for key in dict.fromkeys((r["mode"], r["n_swimmers"]) for r in rows):
         group = [r for r in rows if (r["mode"], r["n_swimmers"]) == key]
         ratios = [r["best_ratio"] for r in group if r["best_ratio"] is not None]
+        held = [r["best_held"] for r in group if r.get("best_held") is not None]
         firsts = [r["first_1.05"] for r in group if r["first_1.05"] is not None]
         out.append({
             "mode": key[0], "n_swimmers": key[1], "runs": len(group), "done": sum(r["status"] == "done" for r in group),
             "ratio_median": statistics.median(ratios) if ratios else None, "ratio_min": min(ratios, default=None),
             "ratio_max": max(ratios, default=None), "seeds_at_1.2": sum(x >= 1.2 for x in ratios),
+            "held_median": statistics.median(held) if held else None,
             "ended_early": sum(bool(r["best_terminated"]) for r in group if r["best_terminated"] is not None),
             "lags": " ".join(f"{lag}:{n}" for lag, n in sorted(Counter(str(r["best_lag"]) for r in group).items())),
             "first_1.05_median": statistics.median(firsts) if firsts else None,

@@ -28,6 +28,8 @@ def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, r
         for ck, key in (("best.pt", "best_ratio"), ("last.pt", "final_ratio")):
             ev = json.loads(run_main("marl.evaluate", out / "runs" / x["run"], "--deterministic", "--steps", "100", "--checkpoint", ck).stdout)
             assert float(x[key]) == pytest.approx(ev["ratio_to_single"], rel=1e-9, abs=1e-12), (x["run"], ck)
+            if ck == "best.pt":
+                assert float(x["best_held"]) == pytest.approx(ev["ratio_last_quarter"], rel=1e-9, abs=1e-12), x["run"]
         assert 0 < int(x["best_steps"]) <= 100 and x["best_terminated"] in ("True", "False")  # --final-eval-steps 100
         assert int(x["best_steps"]) == 100 or x["best_terminated"] == "True"  # a replay ends early only by termination
         run = out / "runs" / x["run"]
@@ -45,6 +47,8 @@ def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, r
         ratios = [float(x["best_ratio"]) for x in rows if x["mode"] == s["mode"]]
         assert float(s["ratio_min"]) == min(ratios) and float(s["ratio_max"]) == max(ratios)
         assert float(s["ratio_median"]) == pytest.approx(sum(ratios) / 2)
+        held = [float(x["best_held"]) for x in rows if x["mode"] == s["mode"]]
+        assert float(s["held_median"]) == pytest.approx(sum(held) / 2)
     assert "commit" in (out / "summary.md").read_text()
     assert (out / "ratio_n2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "centralized" in r.stdout
@@ -109,10 +113,11 @@ def test_a_run_row_gives_the_replays_length_and_the_steps_and_wall_time_of_the_f
     evals = [(200, 1.01), (400, 1.07), (600, 1.04), (800, 1.21)]
     write_csv(tmp_path / "eval.csv", [{"frames": f, "det_ratio_to_single": r} for f, r in evals])
     write_csv(tmp_path / "metrics.csv", [{"frames": 200 * k, "time_s": 10.0 * k + 1} for k in range(1, 6)])
-    replay = {"ratio_to_single": 1.09, "lag": [3, 3], "gap_min": 8.3, "gap_max": 70.0, "steps": 6885, "terminated": True}
+    replay = {"ratio_to_single": 1.09, "ratio_last_quarter": 1.12, "lag": [3, 3], "gap_min": 8.3, "gap_max": 70.0, "steps": 6885, "terminated": True}
     (tmp_path / "evaluation.json").write_text(json.dumps({"best": replay, "final": {**replay, "steps": 16384, "terminated": False}}))
     row = run_row("ctde-n2-s0", TrainConfig(mode="ctde"), tmp_path, "done")
     assert (row["best_ratio"], row["best_lag"], row["best_steps"], row["best_terminated"]) == (1.09, "3;3", 6885, True)
+    assert row["best_held"] == 1.12
     assert (row["final_steps"], row["final_terminated"]) == (16384, False)
     assert (row["first_1.05"], row["wall_to_1.05_s"]) == (400, 21.0)
     assert (row["first_1.2"], row["wall_to_1.2_s"]) == (800, 41.0)
