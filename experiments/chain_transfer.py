@@ -16,7 +16,8 @@ a collision) the ratio is over the steps it lasted, and ``steps`` and ``terminat
 Prints the table and writes DIR/transfer.csv
 (source, run, n_swimmers, ratio, last_quarter: the ratio over the last quarter of the steps
 it lasted, the gait held without the approach from gap 20; steps, terminated, gap_min, gap_max,
-lag, swimmer_ratios: each swimmer's own, rear first) and DIR/transfer.png (ratio against M for (a), (b) and (c)).
+lag, swimmer_ratios: each swimmer's own, rear first) and DIR/transfer.png (ratio against M for (a), (b) and (c), and
+the gait (b) holds).
 
 Variants of (b), the policy run unchanged:
 
@@ -131,6 +132,10 @@ def plot(rows: list[dict], path: Path) -> Path:
         if pts:
             ax.plot(*zip(*pts), label={"trained at M": "(a) trained at M", "one policy": "(b) one policy, run unchanged",
                                        "prescribed": "(c) best prescribed chain"}[source], **style)
+    # The gait (b) holds after its approach: the last quarter of replays that lasted.
+    held = sorted((r["n_swimmers"], r["last_quarter"]) for r in rows if r["source"] == "one policy" and not r["terminated"])
+    if held:
+        ax.plot(*zip(*held), marker="^", markerfacecolor="none", linestyle=":", color="C1", label="(b) held: the last quarter")
     ax.axhline(1.0, color="grey", linewidth=0.8, linestyle=":")
     ax.set_xticks(sorted({r["n_swimmers"] for r in rows}))
     ax.set_xlabel("swimmers in the chain M")
