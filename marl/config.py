@@ -60,6 +60,11 @@ class SwimmerConfig:
     """Random resets draw each gap uniformly from [reset_gap_low, reset_gap_high)."""
     reset_gap_high: float = _CORE["reset_gap_high"]
     """Upper end of the random reset gaps (covers the paper's evaluation start d = 20)."""
+    reset_start_share: float = _CORE["reset_start_share"]
+    """Share of random resets that are the evaluation start instead of a draw (every arm
+    extended, every gap reset_start_gap); in [0, 1], 0: every reset drawn."""
+    reset_start_gap: float = _CORE["reset_start_gap"]
+    """The gap of the evaluation start those resets take (the paper's 20)."""
     sense_neighbour_arms: bool = _CORE["sense_neighbour_arms"]
     """Each swimmer also senses the arm states of its neighbours (behind, then ahead; 0, 0
     where there is none): what a swimmer could sense of its neighbours' shape through the

@@ -31,7 +31,9 @@ neighbours' arms sensed (``--sense-neighbour-arms``, default true), the variant 
 ctde learns the centralized agent's gait.
 
 Reset: ``reset(seed, options)``; without options the arm states are uniformly random and each
-gap uniform in ``[reset_gap_low, reset_gap_high)`` (default [6, 30)). ``options={"gaps":
+gap uniform in ``[reset_gap_low, reset_gap_high)`` (default [6, 30)), or, with probability
+``reset_start_share`` (default 0), the evaluation start (every arm extended, every gap
+``reset_start_gap``, default 20). ``options={"gaps":
 [d_1, ...], "extended": [[a1, a2], ...]}`` sets either or both explicitly (the paper's
 evaluation start is ``{"gaps": [20.0], "extended": [[True, True], [True, True]]}``). The draws
 come from ChaCha8 in the Rust core, seeded by ``seed``: portable and the same as system 0 of

@@ -104,6 +104,11 @@ class TrainConfig:
     """Random resets draw gaps from [reset_gap_low, reset_gap_high)."""
     reset_gap_high: float = SwimmerConfig.reset_gap_high
     """Upper end of the reset gaps."""
+    reset_start_share: float = SwimmerConfig.reset_start_share
+    """Share of the training resets that are the paper's evaluation start (every arm extended,
+    every gap 20) instead of a draw from the reset range (`SwimmerConfig.reset_start_share`);
+    in [0, 1], 0 off. There a decentralized policy's most likely actions can all wait, which its
+    sampled actions leave within a few steps and its deterministic replay never does."""
     d_soft: float = SwimmerConfig.d_soft
     """The task's soft bound (`SwimmerConfig.d_soft`): below this gap the reward is r_soft
     instead of the displacement. --d-soft 5 (= d_lower) removes it, the paper's ablation."""
@@ -183,7 +188,7 @@ RESUMABLE = {"total_steps", "device", "compile", "threads"}
 ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": SwimmerConfig.d_soft, "sense_chain_ends": False,
                 "swimmer_index": True, "init_actor": "",
                 "train_gap_bound": 0.0, "own_credit": 0.0, "train_lengths": (), "critic_reach": 2,
-                "sense_behind": "all", "critic_warmup_steps": 0}
+                "sense_behind": "all", "critic_warmup_steps": 0, "reset_start_share": 0.0}
 """Fields added after the first runs, with the value that runs saved before them had (None:
 the run's gae_lambda)."""
 
@@ -443,6 +448,11 @@ def validate(cfg: TrainConfig) -> None:
     if cfg.train_gap_bound and not (math.isfinite(cfg.train_gap_bound) and cfg.reset_gap_high < cfg.train_gap_bound < SwimmerConfig.d_upper):
         raise ValueError(f"--train-gap-bound must be 0 (off) or lie in (--reset-gap-high = {cfg.reset_gap_high:g}, "
                          f"d_upper = {SwimmerConfig.d_upper:g}), got {cfg.train_gap_bound!r}")
+    if not (math.isfinite(cfg.reset_start_share) and 0 <= cfg.reset_start_share <= 1):
+        raise ValueError(f"--reset-start-share must be a number in [0, 1], got {cfg.reset_start_share!r}")
+    if cfg.train_gap_bound and cfg.reset_start_share and not cfg.train_gap_bound > SwimmerConfig.reset_start_gap:
+        raise ValueError(f"--train-gap-bound {cfg.train_gap_bound:g} must lie above the evaluation start's gap "
+                         f"{SwimmerConfig.reset_start_gap:g} that --reset-start-share resets to")
     if not (math.isfinite(cfg.own_credit) and 0 <= cfg.own_credit <= 1):
         raise ValueError(f"--own-credit must be a number in [0, 1], got {cfg.own_credit!r}")
     if not (math.isfinite(cfg.reward_scale) and 1e-6 <= cfg.reward_scale <= 1e6):
@@ -483,8 +493,8 @@ def lengths_of(cfg: TrainConfig) -> tuple:
 
 
 def swimmer_config(cfg: TrainConfig, n_swimmers: int | None = None) -> SwimmerConfig:
-    """The environment of a run: the paper's task, with the run's reset range, soft bound and
+    """The environment of a run: the paper's task, with the run's resets, soft bound and
     sensing (at `n_swimmers`, default the run's)."""
     return SwimmerConfig(n_swimmers=cfg.n_swimmers if n_swimmers is None else n_swimmers, reset_gap_low=cfg.reset_gap_low,
-                         reset_gap_high=cfg.reset_gap_high, d_soft=cfg.d_soft, sense_neighbour_arms=cfg.sense_neighbour_arms,
+                         reset_gap_high=cfg.reset_gap_high, reset_start_share=cfg.reset_start_share, d_soft=cfg.d_soft, sense_neighbour_arms=cfg.sense_neighbour_arms,
                          sense_chain_ends=cfg.sense_chain_ends, sense_behind=cfg.sense_behind)

@@ -239,3 +239,30 @@ def test_followers_that_sense_only_their_leader_see_what_a_pairs_rear_swimmer_se
     np.testing.assert_array_equal(chain["swimmer_2"], pair["swimmer_1"])
     with pytest.raises(ValueError, match='sense_behind "ahead": expected "all", "head" or "none"'):
         parallel_env(n_swimmers=3, sense_behind="ahead")
+
+
+def test_a_share_of_the_training_resets_is_the_papers_start():
+    """`reset_start_share`: that share of the random resets (the batch's first and the ones
+    after an episode ends) is the paper's evaluation start, every arm extended and every gap
+    `marl.evaluate.PAPER_GAP`; the others are draws from the reset range; 0 leaves the draws as
+    they were; a share outside [0, 1] is refused naming it."""
+    from marl.evaluate import PAPER_GAP, paper_start
+
+    def resets(share, n=3, batch=256):
+        env = SwimmerEnv(batch_size=batch, seed=4, n_swimmers=n, reset_start_share=share)
+        env.reset()
+        return env.gaps().copy()
+
+    start = paper_start(3)
+    gaps = resets(1.0)
+    assert np.all(gaps == PAPER_GAP) and start["gaps"] == [PAPER_GAP, PAPER_GAP]
+    env = SwimmerEnv(batch_size=4, seed=4, n_swimmers=3, reset_start_share=1.0)
+    td = env.reset()
+    assert torch.all(env.reset_to(**start)["state"] == td["state"])  # every arm extended too
+    gaps = resets(0.5)
+    at_start = np.all(gaps == PAPER_GAP, axis=1)
+    assert 90 < at_start.sum() < 166, at_start.sum()
+    assert np.all((gaps[~at_start] >= 6.0) & (gaps[~at_start] < 30.0))
+    np.testing.assert_array_equal(resets(0.0), SwimmerEnv(batch_size=256, seed=4, n_swimmers=3).gaps())
+    with pytest.raises(ValueError, match="reset_start_share = 1.5"):
+        SwimmerEnv(batch_size=2, reset_start_share=1.5)

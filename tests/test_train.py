@@ -521,6 +521,9 @@ def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
         (["--mode", "ippo", "--share-actor", "true", "--train-lengths", "2,3"], "a network whose input depends on the length"),
         (["--critic-warmup-steps", "6000000"], "--critic-warmup-steps (6000000) must be less than --total-steps (6000000)"),
         (["--critic-warmup-steps", "-1"], "--critic-warmup-steps must be an integer in [0, 1000000000000], got -1"),
+        (["--reset-start-share", "1.5"], "--reset-start-share must be a number in [0, 1], got 1.5"),
+        (["--reset-start-share", "0.2", "--reset-gap-high", "15", "--train-gap-bound", "18"],
+         "--train-gap-bound 18 must lie above the evaluation start's gap 20"),
     ],
 )
 def test_bad_arguments_are_refused_clearly(tmp_path, args, needle, run_main):

@@ -170,6 +170,8 @@ pub static SETTINGS: &[Setting] = &[
     },
     number!(task.reset_gap_low, true),
     number!(task.reset_gap_high, true),
+    number!(task.reset_start_share, true),
+    number!(task.reset_start_gap, true),
     flag!("sense_neighbour_arms", task.sensing.neighbour_arms, true),
     flag!("sense_chain_ends", task.sensing.chain_ends, true),
     named!("sense_behind", task.sensing.behind, SenseBehind, &["all", "head", "none"], true),

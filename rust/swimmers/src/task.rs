@@ -158,6 +158,12 @@ pub struct TaskParams {
     /// Upper end of the reset gap range. Default 30, which covers the paper's evaluation
     /// start d = 20.
     pub reset_gap_high: f64,
+    /// Share of random resets that are the evaluation start instead of a draw: every arm
+    /// extended, every gap `reset_start_gap`. Default 0 (every reset drawn); in [0, 1].
+    pub reset_start_share: f64,
+    /// The gap of the evaluation start that `reset_start_share` resets to. Default 20, the
+    /// paper's; in (d_lower, d_upper).
+    pub reset_start_gap: f64,
     /// What each swimmer senses besides its own arms and gaps. Default: nothing (the paper's
     /// observation).
     pub sensing: Sensing,
@@ -174,6 +180,8 @@ impl Default for TaskParams {
             max_steps: 16_384,
             reset_gap_low: 6.0,
             reset_gap_high: 30.0,
+            reset_start_share: 0.0,
+            reset_start_gap: 20.0,
             sensing: Sensing::default(),
         }
     }
@@ -195,6 +203,8 @@ impl TaskParams {
             ("r_terminate", self.r_terminate),
             ("reset_gap_low", self.reset_gap_low),
             ("reset_gap_high", self.reset_gap_high),
+            ("reset_start_share", self.reset_start_share),
+            ("reset_start_gap", self.reset_start_gap),
         ] {
             if !value.is_finite() {
                 return Err(SwimmerError::NotFinite { name, value });
@@ -221,6 +231,11 @@ impl TaskParams {
         order("d_lower", self.d_lower, "reset_gap_low", self.reset_gap_low, true)?;
         order("reset_gap_low", self.reset_gap_low, "reset_gap_high", self.reset_gap_high, false)?;
         order("reset_gap_high", self.reset_gap_high, "d_upper", self.d_upper, true)?;
+        if !(0.0..=1.0).contains(&self.reset_start_share) {
+            return Err(SwimmerError::OutOfRange { name: "reset_start_share", value: self.reset_start_share, low: 0.0, high: 1.0 });
+        }
+        order("d_lower", self.d_lower, "reset_start_gap", self.reset_start_gap, true)?;
+        order("reset_start_gap", self.reset_start_gap, "d_upper", self.d_upper, true)?;
         if self.max_steps == 0 {
             return Err(SwimmerError::CountOutOfRange { name: "max_steps", value: 0, low: 1, high: u64::MAX, hint: "" });
         }
@@ -235,6 +250,9 @@ impl TaskParams {
         let min = 2.0 * swimmer.radius;
         if self.reset_gap_low < min {
             return Err(SwimmerError::Overlap { what: "reset_gap_low", distance: self.reset_gap_low, min });
+        }
+        if self.reset_start_share > 0.0 && self.reset_start_gap < min {
+            return Err(SwimmerError::Overlap { what: "reset_start_gap", distance: self.reset_start_gap, min });
         }
         let max = MAX_GAP_RADII * swimmer.radius;
         if !(self.d_upper <= max) {
@@ -340,7 +358,10 @@ impl Task {
 
     /// Starts a new episode. `seed` re-seeds the generator (else it continues). Gaps and arm
     /// states not given are drawn: arms extended with probability 1/2 each (swimmer 0 arm 1,
-    /// arm 2, swimmer 1 ...), then gaps uniform in the reset range, in that order.
+    /// arm 2, swimmer 1 ...), then gaps uniform in the reset range, in that order; then, when
+    /// `reset_start_share` > 0, one more draw makes the reset the evaluation start (every arm
+    /// extended, every gap `reset_start_gap`) with that probability (with a share of 0 the
+    /// stream is the same as without the setting).
     pub fn reset(&mut self, seed: Option<u64>, gaps: Option<&[f64]>, extended: Option<&[[bool; 2]]>) -> Result<(), SwimmerError> {
         let n = self.chain.n_swimmers();
         if let Some(g) = gaps {
@@ -361,6 +382,11 @@ impl Task {
         let (lo, hi) = (self.params.reset_gap_low, self.params.reset_gap_high);
         for g in self.gaps.iter_mut() {
             *g = lo + (hi - lo) * self.rng.random::<f64>();
+        }
+        let share = self.params.reset_start_share;
+        if share > 0.0 && self.rng.random_bool(share) {
+            self.arms.iter_mut().for_each(|a| *a = [true, true]);
+            self.gaps.iter_mut().for_each(|g| *g = self.params.reset_start_gap);
         }
         if let Some(e) = extended {
             self.arms.copy_from_slice(e);

@@ -39,7 +39,7 @@ fn unknown_action_codes_are_refused_without_moving() {
 #[test]
 fn inconsistent_task_bounds_are_refused() {
     let d = TaskParams::default();
-    let cases: [(TaskParams, &str); 9] = [
+    let cases: [(TaskParams, &str); 13] = [
         (TaskParams { d_lower: 6.0, ..d }, "d_lower = 6 must be smaller than reset_gap_low = 6"),
         (TaskParams { d_soft: 80.0, ..d }, "d_soft = 80 must be smaller than d_upper = 70"),
         (TaskParams { reset_gap_low: 4.0, ..d }, "d_lower = 5 must be smaller than reset_gap_low = 4"),
@@ -49,6 +49,13 @@ fn inconsistent_task_bounds_are_refused() {
         (TaskParams { max_steps: 0, ..d }, "max_steps = 0 is out of range"),
         (TaskParams { d_upper: 2e6, reset_gap_high: 1e6, ..d }, "d_upper = 2000000 is out of range"),
         (TaskParams { d_lower: 1.0, reset_gap_low: 1.5, ..d }, "reset_gap_low = 1.5 makes spheres overlap"),
+        (TaskParams { reset_start_share: 1.5, ..d }, "reset_start_share = 1.5 is out of range"),
+        (TaskParams { reset_start_share: f64::NAN, ..d }, "reset_start_share must be a finite number, got NaN"),
+        (TaskParams { reset_start_gap: 70.0, ..d }, "reset_start_gap = 70 must be smaller than d_upper = 70"),
+        (
+            TaskParams { d_lower: 1.0, reset_gap_low: 6.0, reset_start_gap: 1.5, reset_start_share: 0.5, ..d },
+            "reset_start_gap = 1.5 makes spheres overlap",
+        ),
     ];
     for (p, message) in cases {
         let e = Task::new(SwimmerParams::default(), p, 2, 0, 0).unwrap_err();
@@ -208,4 +215,35 @@ fn snapshots_a_task_could_not_reach_are_refused_and_change_nothing() {
         assert!(e.to_string().starts_with(message), "{e}");
         assert_eq!(t.snapshot(), good, "a refused restore changed the task");
     }
+}
+
+#[test]
+fn a_share_of_resets_is_the_evaluation_start_and_a_share_of_zero_keeps_the_stream() {
+    let start = |share: f64| TaskParams { reset_start_share: share, reset_start_gap: 20.0, ..Default::default() };
+    let draws = |p: TaskParams, n: usize| {
+        let mut t = Task::new(SwimmerParams::default(), p, n, 7, 3).unwrap();
+        (0..400)
+            .map(|_| {
+                t.reset(None, None, None).unwrap();
+                ((0..n - 1).map(|k| t.chain().gap(k)).collect::<Vec<_>>(), (0..n).map(|k| t.chain().arms(k)).collect::<Vec<_>>())
+            })
+            .collect::<Vec<_>>()
+    };
+    let is_start = |(gaps, arms): &(Vec<f64>, Vec<[bool; 2]>)| {
+        gaps.iter().all(|&g| (g - 20.0).abs() < 1e-9) && arms.iter().all(|a| *a == [true, true])
+    };
+    // A share of 0 draws exactly what the task without the setting draws.
+    assert_eq!(draws(start(0.0), 3), draws(TaskParams::default(), 3));
+    assert!(draws(start(1.0), 3).iter().all(is_start));
+    let half = draws(start(0.5), 3);
+    let starts = half.iter().filter(|d| is_start(d)).count();
+    assert!((150..=250).contains(&starts), "{starts} of 400 resets at the start with a share of 0.5");
+    // The others are draws from the reset range.
+    for (gaps, _) in half.iter().filter(|d| !is_start(d)) {
+        assert!(gaps.iter().all(|g| (6.0..30.0).contains(g)), "{gaps:?}");
+    }
+    // Explicit initial conditions still win.
+    let mut t = Task::new(SwimmerParams::default(), start(1.0), 2, 7, 3).unwrap();
+    t.reset(None, Some(&[9.0]), Some(&[[false, true], [true, false]])).unwrap();
+    assert_eq!((t.chain().gap(0), t.chain().arms(0), t.chain().arms(1)), (9.0, [false, true], [true, false]));
 }
