@@ -64,7 +64,8 @@ class SwimmerConfig:
     """Share of random resets that are the evaluation start instead of a draw (every arm
     extended, every gap reset_start_gap); in [0, 1], 0: every reset drawn."""
     reset_start_gap: float = _CORE["reset_start_gap"]
-    """The gap of the evaluation start those resets take (the paper's 20)."""
+    """The gap of the evaluation start those resets take (the paper's 20; checked and used only
+    with a share above 0)."""
     sense_neighbour_arms: bool = _CORE["sense_neighbour_arms"]
     """Each swimmer also senses the arm states of its neighbours (behind, then ahead; 0, 0
     where there is none): what a swimmer could sense of its neighbours' shape through the

@@ -162,7 +162,7 @@ pub struct TaskParams {
     /// extended, every gap `reset_start_gap`. Default 0 (every reset drawn); in [0, 1].
     pub reset_start_share: f64,
     /// The gap of the evaluation start that `reset_start_share` resets to. Default 20, the
-    /// paper's; in (d_lower, d_upper).
+    /// paper's; in (d_lower, d_upper) when the share is above 0 (unchecked and unused at 0).
     pub reset_start_gap: f64,
     /// What each swimmer senses besides its own arms and gaps. Default: nothing (the paper's
     /// observation).
@@ -234,8 +234,11 @@ impl TaskParams {
         if !(0.0..=1.0).contains(&self.reset_start_share) {
             return Err(SwimmerError::OutOfRange { name: "reset_start_share", value: self.reset_start_share, low: 0.0, high: 1.0 });
         }
-        order("d_lower", self.d_lower, "reset_start_gap", self.reset_start_gap, true)?;
-        order("reset_start_gap", self.reset_start_gap, "d_upper", self.d_upper, true)?;
+        if self.reset_start_share > 0.0 {
+            // Only resets with a share take the start gap: other tasks need not scale it.
+            order("d_lower", self.d_lower, "reset_start_gap", self.reset_start_gap, true)?;
+            order("reset_start_gap", self.reset_start_gap, "d_upper", self.d_upper, true)?;
+        }
         if self.max_steps == 0 {
             return Err(SwimmerError::CountOutOfRange { name: "max_steps", value: 0, low: 1, high: u64::MAX, hint: "" });
         }

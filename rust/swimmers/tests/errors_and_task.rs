@@ -51,7 +51,7 @@ fn inconsistent_task_bounds_are_refused() {
         (TaskParams { d_lower: 1.0, reset_gap_low: 1.5, ..d }, "reset_gap_low = 1.5 makes spheres overlap"),
         (TaskParams { reset_start_share: 1.5, ..d }, "reset_start_share = 1.5 is out of range"),
         (TaskParams { reset_start_share: f64::NAN, ..d }, "reset_start_share must be a finite number, got NaN"),
-        (TaskParams { reset_start_gap: 70.0, ..d }, "reset_start_gap = 70 must be smaller than d_upper = 70"),
+        (TaskParams { reset_start_gap: 70.0, reset_start_share: 0.1, ..d }, "reset_start_gap = 70 must be smaller than d_upper = 70"),
         (
             TaskParams { d_lower: 1.0, reset_gap_low: 6.0, reset_start_gap: 1.5, reset_start_share: 0.5, ..d },
             "reset_start_gap = 1.5 makes spheres overlap",
@@ -61,6 +61,8 @@ fn inconsistent_task_bounds_are_refused() {
         let e = Task::new(SwimmerParams::default(), p, 2, 0, 0).unwrap_err();
         assert!(e.to_string().starts_with(message), "{p:?}: {e}");
     }
+    // Without a share the start gap is unused, so a task at another length scale need not move it.
+    assert!(Task::new(SwimmerParams::default(), TaskParams { reset_start_gap: 70.0, ..d }, 2, 0, 0).is_ok());
 }
 
 fn task() -> Task {
