@@ -388,8 +388,8 @@ impl Task {
         }
         let share = self.params.reset_start_share;
         if share > 0.0 && self.rng.random_bool(share) {
-            self.arms.iter_mut().for_each(|a| *a = [true, true]);
-            self.gaps.iter_mut().for_each(|g| *g = self.params.reset_start_gap);
+            self.arms.fill([true, true]);
+            self.gaps.fill(self.params.reset_start_gap);
         }
         if let Some(e) = extended {
             self.arms.copy_from_slice(e);
