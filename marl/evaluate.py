@@ -221,8 +221,11 @@ def evaluate_replicas(replicas, index: int, sc: SwimmerConfig | None = None) -> 
 def evaluate_lengths(replicas, index: int, lengths: tuple) -> list[dict]:
     """`evaluate_replicas` of a run that trains at each of `lengths`: the run's own length's
     evaluation, and with several lengths also each one's deterministic ratio, return, steps
-    largest gap and last quarter's ratio (``det_ratio_n3``, ...) and their mean ratio (``det_ratio_lengths_mean``,
-    what picks best.pt)."""
+    largest gap and last quarter's ratio (``det_ratio_n3``, ...), their mean ratio
+    (``det_ratio_lengths_mean``) and what picks best.pt, ``det_reach_lengths_mean``: the mean over
+    the lengths of each ratio times the share of the replay's ``eval_steps`` it lasted (a chain
+    that loses a swimmer a quarter of the way in counts a quarter of its ratio, as a single
+    length's return counts only the steps it lasted)."""
     from marl.train_config import swimmer_config
 
     cfg = replicas.algorithm.cfg
@@ -238,6 +241,8 @@ def evaluate_lengths(replicas, index: int, lengths: tuple) -> list[dict]:
                        f"det_steps_n{m}": e["det_steps"], f"det_gap_max_n{m}": e["det_gap_max"],
                        f"det_ratio_last_quarter_n{m}": e["det_ratio_last_quarter"]})
         ev["det_ratio_lengths_mean"] = float(np.mean([per_length[m][r]["det_ratio_to_single"] for m in lengths]))
+        ev["det_reach_lengths_mean"] = float(np.mean([per_length[m][r]["det_ratio_to_single"] * per_length[m][r]["det_steps"] / cfg.eval_steps
+                                                      for m in lengths]))
         out.append(ev)
     return out
 

@@ -324,7 +324,12 @@ def _length_state(ck: dict, key: str, m: int) -> dict:
 
 def _score(ev: dict) -> float:
     """What picks best.pt among a run's evaluations: the deterministic replay's return, or
-    with several training lengths the mean of their ratios (returns grow with the length)."""
+    with several training lengths the mean of their ratios (returns grow with the length),
+    each counted for the share of the replay it lasted (``det_reach_lengths_mean``: a snapshot
+    whose chain loses a swimmer early is not picked for its speed until then). Evaluations
+    written before that key existed are scored by their mean ratio."""
+    if "det_reach_lengths_mean" in ev:
+        return ev["det_reach_lengths_mean"]
     return ev.get("det_ratio_lengths_mean", ev["det_return"])
 
 

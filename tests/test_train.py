@@ -363,9 +363,11 @@ def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main, mo
     for e in evals:
         mean = (float(e["det_ratio_n2"]) + float(e["det_ratio_n3"])) / 2
         assert float(e["det_ratio_lengths_mean"]) == pytest.approx(mean)
+        lasted = [float(e[f"det_ratio_n{m}"]) * int(e[f"det_steps_n{m}"]) / ck["config"]["eval_steps"] for m in (2, 3)]
+        assert float(e["det_reach_lengths_mean"]) == pytest.approx(sum(lasted) / 2)
         assert float(e["det_ratio_n2"]) == pytest.approx(float(e["det_ratio_to_single"]))
     best = torch.load(out / "best.pt", weights_only=False)
-    assert best["eval"]["det_ratio_lengths_mean"] == pytest.approx(max(float(e["det_ratio_lengths_mean"]) for e in evals))
+    assert best["eval"]["det_reach_lengths_mean"] == pytest.approx(max(float(e["det_reach_lengths_mean"]) for e in evals))
     assert "charts/episodic_reward_ma100_n3" in open(out / "metrics.csv").readline()
     assert policy.load(out, n_swimmers=5).n_swimmers == 5
     from marl.train import _closing
@@ -374,6 +376,11 @@ def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main, mo
     evs = [{"frames": 1, "det_return": 5.0, "det_ratio_to_single": 1.1, "det_ratio_lengths_mean": 1.0},
            {"frames": 2, "det_return": 4.0, "det_ratio_to_single": 1.0, "det_ratio_lengths_mean": 1.2}]
     assert _closing([], evs)["best_frames"] == 2
+    # ... each length's ratio counted for the share of the replay it lasted: a faster snapshot
+    # whose chain of three lost a swimmer a quarter of the way in is not the best.
+    lost = {"frames": 3, "det_return": 1.0, "det_ratio_to_single": 1.24, "det_ratio_lengths_mean": 1.19, "det_reach_lengths_mean": (1.24 + 1.14 / 4) / 2}
+    held = {"frames": 4, "det_return": 4.0, "det_ratio_to_single": 1.02, "det_ratio_lengths_mean": 1.08, "det_reach_lengths_mean": 1.08}
+    assert _closing([], [lost, held])["best_frames"] == 4
 
 
 def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
