@@ -20,6 +20,14 @@ the learning curve read) stays the paper's; on a step that pays the displacement
 usual case) swimmer i earns (1 - w) * sum_j d_j + w * N * d_i. A swimmer that falls behind
 then sees its own loss instead of a third of the team's.
 
+`IdleCost` charges the team c for a step on which every swimmer idles, the joint action the
+paper's centralized agent has no index for. Such a step leaves the chain exactly as it was
+(idle swimmers move only in the others' flow) and loses a step, so no optimal policy takes it
+where the task's value is positive; but decentralized swimmers that each wait for the other
+to stroke first can take it at every step, and a deterministic replay of such a policy then
+stands still for good (the mutual wait at the paper's start, docs/RESULTS.md). The cost makes
+that wait cost something in training where the paper's reward makes it nearly free.
+
 Only training uses these: evaluation always scores the paper's task and reward.
 """
 
@@ -109,4 +117,25 @@ class OwnCredit(Transform):
         credit = self.share * (self.n * d - d.sum(-1, keepdim=True))
         group_r = next_tensordict.get((GROUP, "reward"))
         next_tensordict.set((GROUP, "reward"), group_r + credit.unsqueeze(-1).to(group_r.dtype))
+        return next_tensordict
+
+
+class IdleCost(Transform):
+    """Subtracts `cost` from the root and every swimmer's reward on a step whose per-swimmer
+    actions (``("swimmer", "action")``, [B, N]) are all 0 (idle). Decentralized modes only
+    (the centralized agent's joint actions exclude all idle). Place it before any reward
+    scaling."""
+
+    def __init__(self, cost: float):
+        super().__init__(in_keys=[], out_keys=[])
+        if not (cost > 0 and cost < float("inf")):
+            raise ValueError(f"the idle cost must be a positive number, got {cost!r}")
+        self.cost = float(cost)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        idle = (tensordict.get((GROUP, "action")) == 0).all(-1, keepdim=True)  # [B, 1]
+        charge = self.cost * idle.to(next_tensordict.get("reward").dtype)
+        next_tensordict.set("reward", next_tensordict.get("reward") - charge)
+        group_r = next_tensordict.get((GROUP, "reward"))
+        next_tensordict.set((GROUP, "reward"), group_r - charge.unsqueeze(-2).expand_as(group_r))
         return next_tensordict

@@ -340,7 +340,7 @@ def _training_env(configs: list[TrainConfig], m: int, algo):
     another length than the run's own, a stream of its own derived from that seed)."""
     from torchrl.envs import RewardScaling
 
-    from marl.shaping import OwnCredit, PotentialShaping, TrainingBound
+    from marl.shaping import IdleCost, OwnCredit, PotentialShaping, TrainingBound
     from marl.torchrl_env import SwimmerEnv, stack_observations, with_transforms
 
     cfg = configs[0]
@@ -353,6 +353,8 @@ def _training_env(configs: list[TrainConfig], m: int, algo):
         transforms.append(TrainingBound(cfg.train_gap_bound, m, sc.d_lower, sc.d_upper, sc.r_terminate))
     if cfg.own_credit:
         transforms.append(OwnCredit(cfg.own_credit, m))
+    if cfg.idle_cost:
+        transforms.append(IdleCost(cfg.idle_cost))
     if cfg.shaping_coef:
         transforms.append(PotentialShaping(cfg.shaping_coef, cfg.gamma, m))
     if cfg.reward_scale != 1.0:

@@ -101,6 +101,12 @@ class TrainConfig:
     displacement d_i against the chain's mean (`marl.shaping.OwnCredit`): a share w of credit
     of its own, the team's sum unchanged; in [0, 1], 0 off. For ctde with --critic-input
     state+obs and ippo (per-swimmer values). Evaluation always scores the team reward."""
+    idle_cost: float = 0.0
+    """A training step on which every swimmer idles costs the team this much (the paper's
+    reward units; `marl.shaping.IdleCost`): the joint action the centralized agent has no
+    index for, which leaves the chain as it was and loses a step. Against the mutual wait of
+    decentralized swimmers at the paper's start. 0 off; ctde and ippo only. Evaluation always
+    scores the paper's reward."""
     reset_gap_low: float = SwimmerConfig.reset_gap_low
     """Random resets draw gaps from [reset_gap_low, reset_gap_high)."""
     reset_gap_high: float = SwimmerConfig.reset_gap_high
@@ -189,7 +195,8 @@ RESUMABLE = {"total_steps", "device", "compile", "threads"}
 ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": SwimmerConfig.d_soft, "sense_chain_ends": False,
                 "swimmer_index": True, "init_actor": "",
                 "train_gap_bound": 0.0, "own_credit": 0.0, "train_lengths": (), "critic_reach": 2,
-                "sense_behind": "all", "critic_warmup_steps": 0, "reset_start_share": 0.0}
+                "sense_behind": "all", "critic_warmup_steps": 0, "reset_start_share": 0.0,
+                "idle_cost": 0.0}
 """Fields added after the first runs, with the value that runs saved before them had (None:
 the run's gae_lambda)."""
 
@@ -454,6 +461,8 @@ def validate(cfg: TrainConfig) -> None:
     if cfg.train_gap_bound and cfg.reset_start_share and not cfg.train_gap_bound > SwimmerConfig.reset_start_gap:
         raise ValueError(f"--train-gap-bound {cfg.train_gap_bound:g} must lie above the evaluation start's gap "
                          f"{SwimmerConfig.reset_start_gap:g} that --reset-start-share resets to")
+    if not (math.isfinite(cfg.idle_cost) and 0 <= cfg.idle_cost <= 1e3):
+        raise ValueError(f"--idle-cost must be a number in [0, 1000], got {cfg.idle_cost!r}")
     if not (math.isfinite(cfg.own_credit) and 0 <= cfg.own_credit <= 1):
         raise ValueError(f"--own-credit must be a number in [0, 1], got {cfg.own_credit!r}")
     if not (math.isfinite(cfg.reward_scale) and 1e-6 <= cfg.reward_scale <= 1e6):

@@ -2,10 +2,11 @@
 gamma^T Phi(s_T) - Phi(s_0), with Phi = 0 at a terminal state, so it cannot change which
 policy is optimal; and the task's own reward is untouched underneath."""
 
+import pytest
 import torch
 from torchrl.envs import TransformedEnv
 
-from marl.shaping import OwnCredit, PotentialShaping, TrainingBound
+from marl.shaping import IdleCost, OwnCredit, PotentialShaping, TrainingBound
 from marl.torchrl_env import SwimmerEnv
 
 START = dict(gaps=[9.0], extended=[[True, True], [True, True]])
@@ -113,3 +114,36 @@ def test_own_credit_pays_each_swimmer_its_own_displacement_and_keeps_the_teams_s
         earned += own
         tp, tc = op, oc
     assert earned[2] > earned[1] > 0 and earned[2] > earned[0], f"the swimming front swimmer earns most: {earned.tolist()}"
+
+
+def test_idle_cost_charges_a_step_on_which_every_swimmer_idles_and_nothing_else():
+    """A chain of three from the paper's start: on the steps where all three idle nothing
+    moves (the state is the one before, the task pays 0) and the team and every swimmer are
+    charged the cost; on the steps where one swimmer strokes and the others idle, and where
+    all stroke, the rewards are the task's, in each of two systems stepped side by side."""
+    c, n = 0.25, 3
+    plain = SwimmerEnv(batch_size=2, seed=4, n_swimmers=n)
+    costed = TransformedEnv(SwimmerEnv(batch_size=2, seed=4, n_swimmers=n), IdleCost(c))
+    start = dict(gaps=[20.0, 20.0], extended=[[True, True]] * n)
+    tp, tc = plain.reset_to(**start), costed.reset_to(**start)
+    charged = 0
+    for t in range(40):
+        # System 0 idles on even steps and its rear swimmer strokes on odd ones; system 1
+        # idles on every third step and otherwise every swimmer strokes.
+        a0 = [0, 0, 0] if t % 2 == 0 else [1 + (t // 2) % 2, 0, 0]
+        a1 = [0, 0, 0] if t % 3 == 0 else [1 + t % 2] * 3
+        action = torch.tensor([a0, a1])
+        tp[("swimmer", "action")], tc[("swimmer", "action")] = action, action
+        op, oc = plain.step(tp)["next"], costed.step(tc)["next"]
+        idle = (action == 0).all(-1)
+        for b in range(2):
+            want = op["reward"][b, 0].item() - (c if idle[b] else 0.0)
+            assert abs(oc["reward"][b, 0].item() - want) < 1e-6
+            assert torch.allclose(oc[("swimmer", "reward")][b, :, 0], torch.full((n,), want), atol=1e-6)
+            if idle[b]:
+                assert op["reward"][b, 0].item() == 0.0 and torch.equal(op["state"][b], tp["state"][b]), "all idle: nothing moves"
+        charged += int(idle.sum())
+        tp, tc = op, oc
+    assert charged == 20 + 14
+    with pytest.raises(ValueError, match="positive number, got 0"):
+        IdleCost(0)

@@ -49,7 +49,7 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, mode, run_main):
 
 
 def test_shaping_scaling_and_frames_make_one_transformed_env(tmp_path, run_main):
-    """The training bound, own credit, shaping, reward scaling and stacked frames are one TransformedEnv over the kernel's env,
+    """The training bound, own credit, idle cost, shaping, reward scaling and stacked frames are one TransformedEnv over the kernel's env,
     their transforms in turn (TorchRL warns about, and unwraps, a TransformedEnv nested in one)."""
     import warnings
 
@@ -57,7 +57,7 @@ def test_shaping_scaling_and_frames_make_one_transformed_env(tmp_path, run_main)
         warnings.simplefilter("always")
         run_main("marl.train", "--total-steps", "1024", "--out", str(tmp_path / "r"), *TINY,
                  "--mode", "ctde", "--shaping-coef", "10", "--reward-scale", "0.05", "--obs-frames", "2", "--train-gap-bound", "40",
-                 "--critic-input", "state+obs", "--own-credit", "0.5")
+                 "--critic-input", "state+obs", "--own-credit", "0.5", "--idle-cost", "0.1")
     nested = [str(w.message) for w in caught if "Nested TransformedEnvs" in str(w.message)]
     assert not nested, nested
     assert (tmp_path / "r" / "last.pt").is_file()
@@ -517,6 +517,9 @@ def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
         (["--mode", "ctde", "--critic-input", "state+obs", "--own-credit", "1.5"], "--own-credit must be a number in [0, 1], got 1.5"),
         (["--own-credit", "0.5"], "--mode centralized learns the team reward"),
         (["--mode", "ctde", "--own-credit", "0.5"], "add --critic-input state+obs"),
+        (["--mode", "ctde", "--idle-cost", "-0.1"], "--idle-cost must be a number in [0, 1000], got -0.1"),
+        (["--mode", "ippo", "--idle-cost", "inf"], "got inf"),
+        (["--idle-cost", "0.1"], "does not have (its 3^N - 1 joint actions exclude it)"),
         ([*ANY_LENGTH_IPPO, "--train-lengths", "2,x"], "--train-lengths expects integers like 2,3,4, got '2,x'"),
         ([*ANY_LENGTH_IPPO, "--train-lengths", "2,2"], "two or more different chain lengths in [2, 64], got 2,2"),
         ([*ANY_LENGTH_IPPO, "--train-lengths", "2,65"], "got 2,65"),

@@ -18,6 +18,9 @@ class Centralized(Algorithm):
         if cfg.own_credit:
             raise ValueError(f"--own-credit {cfg.own_credit:g} gives each swimmer a reward of its own; --mode centralized "
                              "learns the team reward (use ctde with --critic-input state+obs, or ippo)")
+        if cfg.idle_cost:
+            raise ValueError(f"--idle-cost {cfg.idle_cost:g} charges the joint action 'all idle', which --mode centralized "
+                             "does not have (its 3^N - 1 joint actions exclude it); use ctde or ippo")
         if cfg.critic_input != "state":
             raise ValueError(f"--critic-input {cfg.critic_input} sets ctde's critic; --mode centralized has its own")
         for flag, off in (("--share-actor", not cfg.share_actor), (f"--obs-frames {cfg.obs_frames}", cfg.obs_frames == 1)):
