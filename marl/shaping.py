@@ -1,5 +1,6 @@
 """Training-only changes to the task: potential-based shaping toward small gaps (Ng, Harada
-and Russell 1999) and a tighter upper bound on the gaps.
+and Russell 1999), a tighter upper bound on the gaps, a share of credit of each swimmer's
+own and a cost for the step on which every swimmer idles.
 
 F(s, s') = gamma * Phi(s') - Phi(s), with Phi(s) = coef * sum_k (d_upper - d_k) / (d_upper - d_lower)
 in the paper's reward units and Phi = 0 at a terminal state, so the optimal policy of the
@@ -25,8 +26,9 @@ paper's centralized agent has no index for. Such a step leaves the chain exactly
 (idle swimmers move only in the others' flow) and loses a step, so no optimal policy takes it
 where the task's value is positive; but decentralized swimmers that each wait for the other
 to stroke first can take it at every step, and a deterministic replay of such a policy then
-stands still for good (the mutual wait at the paper's start, docs/RESULTS.md). The cost makes
-that wait cost something in training where the paper's reward makes it nearly free.
+stands still for good (the mutual wait at the paper's start, docs/RESULTS.md). The paper's
+reward charges such a step only the step it loses, and a stochastic policy leaves the state
+within a few steps; the cost makes the wait cost something in training.
 
 Only training uses these: evaluation always scores the paper's task and reward.
 """
