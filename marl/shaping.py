@@ -35,6 +35,8 @@ Only training uses these: evaluation always scores the paper's task and reward.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Unbounded
@@ -42,6 +44,13 @@ from torchrl.envs import Transform
 
 from marl.layout import state_gap_columns
 from marl.torchrl_env import GROUP
+
+
+def _add_to_team(next_tensordict: TensorDictBase, term: torch.Tensor) -> None:
+    """Adds a team term ([B, 1]) to the root reward and to every swimmer's ([B, N, 1])."""
+    next_tensordict.set("reward", next_tensordict.get("reward") + term)
+    group_r = next_tensordict.get((GROUP, "reward"))
+    next_tensordict.set((GROUP, "reward"), group_r + term.unsqueeze(-2).expand_as(group_r))
 
 
 class PotentialShaping(Transform):
@@ -61,9 +70,7 @@ class PotentialShaping(Transform):
         phi_next = self._potential(next_tensordict.get("state"))
         alive = (~next_tensordict.get("terminated")).to(phi.dtype)
         f = self.gamma * alive * phi_next - phi
-        next_tensordict.set("reward", next_tensordict.get("reward") + f)
-        group_r = next_tensordict.get((GROUP, "reward"))
-        next_tensordict.set((GROUP, "reward"), group_r + f.unsqueeze(-2).expand_as(group_r))
+        _add_to_team(next_tensordict, f)
         next_tensordict.set("shaping", f)
         return next_tensordict
 
@@ -130,14 +137,11 @@ class IdleCost(Transform):
 
     def __init__(self, cost: float):
         super().__init__(in_keys=[], out_keys=[])
-        if not (cost > 0 and cost < float("inf")):
+        if not (math.isfinite(cost) and cost > 0):
             raise ValueError(f"the idle cost must be a positive number, got {cost!r}")
         self.cost = float(cost)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         idle = (tensordict.get((GROUP, "action")) == 0).all(-1, keepdim=True)  # [B, 1]
-        charge = self.cost * idle.to(next_tensordict.get("reward").dtype)
-        next_tensordict.set("reward", next_tensordict.get("reward") - charge)
-        group_r = next_tensordict.get((GROUP, "reward"))
-        next_tensordict.set((GROUP, "reward"), group_r - charge.unsqueeze(-2).expand_as(group_r))
+        _add_to_team(next_tensordict, -self.cost * idle.to(next_tensordict.get("reward").dtype))
         return next_tensordict
