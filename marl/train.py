@@ -139,7 +139,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     if remaining <= 0:
         print(f"{', '.join(map(str, run_dirs))}: complete at {frames} steps (--total-steps {cfg.total_steps}); "
               f"resume with a larger --total-steps to continue", file=sys.stderr)
-        return [_closing(m, e) for m, e in zip(metrics, evals)]
+        return [_closing(m, e, best_by=c.best_by) for m, e, c in zip(metrics, evals, configs)]
     for run_dir in run_dirs:
         record_provenance(run_dir, frames)
     end = frames + math.ceil(remaining / update_frames) * update_frames
@@ -247,8 +247,8 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                 if due:
                     ev = {"frames": frames, **new_evals[r]}
                     evals[r].append(ev)
-                    if _score(ev) > best[r]:
-                        best[r] = _score(ev)
+                    if _score(ev, configs[r].best_by) > best[r]:
+                        best[r] = _score(ev, configs[r].best_by)
                         actor_state, _ = replicas.module_states(r)
                         save_checkpoint(run_dirs[r] / "best.pt", {"config": dataclasses.asdict(configs[r]), "actor": actor_state, "frames": frames, "eval": ev})
                     for k, v in ev.items():
@@ -302,14 +302,14 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
             w.close()
         for collector in collectors:
             collector.shutdown()
-    return [_closing(m, e, row) for m, e, row in zip(metrics, evals, last_rows)]
+    return [_closing(m, e, row, c.best_by) for m, e, row, c in zip(metrics, evals, last_rows, configs)]
 
 
-def _closing(metrics: list, evals: list, last_row: dict | None = None) -> dict:
+def _closing(metrics: list, evals: list, last_row: dict | None = None, best_by: str = "mean") -> dict:
     """The closing summary: the last metrics row and the best deterministic evaluation."""
     row = dict(last_row if last_row is not None else (metrics[-1] if metrics else {}))
     if evals:
-        top = max(evals, key=_score)
+        top = max(evals, key=lambda ev: _score(ev, best_by))
         row["best_ratio_to_single"] = top["det_ratio_to_single"]
         row["best_frames"] = top["frames"]
     return row
@@ -322,12 +322,15 @@ def _length_state(ck: dict, key: str, m: int) -> dict:
     return ck[key] if m == own else ck[f"{key}_lengths"][str(m)]
 
 
-def _score(ev: dict) -> float:
-    """What picks best.pt among a run's evaluations: the deterministic replay's return, or
-    with several training lengths the mean of their ratios (returns grow with the length),
+def _score(ev: dict, best_by: str = "mean") -> float:
+    """What picks best.pt among a run's evaluations: the deterministic replay's return (with
+    several training lengths and `best_by` "own", the run's own length's), or with several
+    training lengths the mean of their ratios (returns grow with the length),
     each counted for the share of the replay it lasted (``det_reach_lengths_mean``: a snapshot
     whose chain loses a swimmer early is not picked for its speed until then). Evaluations
     written before that key existed are scored by their mean ratio."""
+    if best_by == "own":
+        return ev["det_return"]
     if "det_reach_lengths_mean" in ev:
         return ev["det_reach_lengths_mean"]
     return ev.get("det_ratio_lengths_mean", ev["det_return"])

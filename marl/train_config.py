@@ -48,6 +48,12 @@ class TrainConfig:
     the replay it lasted (a chain that loses a swimmer early counts that much less). Needs
     an actor and a critic defined at any length (--mode ippo --share-actor true --swimmer-index false) and must
     hold n_swimmers; empty: n_swimmers alone."""
+    best_by: str = "mean"
+    """What picks best.pt in a run of several --train-lengths: mean (the mean over the
+    lengths above, for a policy meant for any length) or own (the run's own length's
+    deterministic return, as a run of that length alone picks it: for a run trained on
+    several lengths for chains of --n-swimmers). A run of one length picks by its return
+    either way."""
     learning_rate: float = 3e-4
     """Adam step size (Table 1: 1e-4); the start value under --lr-schedule linear."""
     lr_schedule: str = "linear"
@@ -196,7 +202,7 @@ ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": S
                 "swimmer_index": True, "init_actor": "",
                 "train_gap_bound": 0.0, "own_credit": 0.0, "train_lengths": (), "critic_reach": 2,
                 "sense_behind": "all", "critic_warmup_steps": 0, "reset_start_share": 0.0,
-                "idle_cost": 0.0}
+                "idle_cost": 0.0, "best_by": "mean"}
 """Fields added after the first runs, with the value that runs saved before them had (None:
 the run's gae_lambda)."""
 
@@ -471,6 +477,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"--hidden must list 1 to 8 layer sizes in [1, {MAX_LAYER}], got {cfg.hidden!r}")
     if cfg.lr_schedule not in ("constant", "linear"):
         raise ValueError(f"--lr-schedule must be 'constant' or 'linear', got {cfg.lr_schedule!r}")
+    if cfg.best_by not in ("mean", "own"):
+        raise ValueError(f"--best-by must be 'mean' or 'own', got {cfg.best_by!r}")
     if cfg.obs_encoding not in ("raw", "rbf"):
         raise ValueError(f"--obs-encoding must be 'raw' or 'rbf', got {cfg.obs_encoding!r}")
     if cfg.preset not in PRESETS:

@@ -342,18 +342,19 @@ def test_pooling_swimmers_leaves_the_loss_as_it_is_and_refuses_the_joint_state(s
         fold_swimmers(batches[2].update({"state": torch.zeros(256, 20)}))
 
 
-@pytest.mark.parametrize("mode", [ANY_LENGTH_IPPO, ANY_LENGTH_CTDE], ids=["ippo", "ctde-neighbours"])
-def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main, mode):
+@pytest.mark.parametrize("mode, best_by", [(ANY_LENGTH_IPPO, "mean"), (ANY_LENGTH_CTDE, "own")], ids=["ippo", "ctde-neighbours-own"])
+def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main, mode, best_by):
     """--train-lengths 2,3: each update collects steps_per_update steps at each length and
     takes as many gradient steps as that many steps take in a single length's run, its
     minibatches pooling the swimmers of both; every evaluation replays both lengths, best.pt
-    holds the best mean ratio over them, and the run's policy acts at another length."""
+    holds the best mean ratio over them (with --best-by own: the best return at the run's own
+    length), and the run's policy acts at another length."""
     import csv
 
     from marl import policy
 
     out = tmp_path / "r"
-    run_main("marl.train", *mode, "--train-lengths", "2,3", "--total-steps", "4096", "--out", str(out), *TINY)
+    run_main("marl.train", *mode, "--train-lengths", "2,3", "--best-by", best_by, "--total-steps", "4096", "--out", str(out), *TINY)
     ck = torch.load(out / "last.pt", weights_only=False)
     assert ck["frames"] == 4096 and ck["updates"] == 2
     assert {float(v["step"]) for v in ck["optim"]["state"].values()} == {2 * 2 * (2 * 1024 // 256)}
@@ -367,7 +368,8 @@ def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main, mo
         assert float(e["det_reach_lengths_mean"]) == pytest.approx(sum(lasted) / 2)
         assert float(e["det_ratio_n2"]) == pytest.approx(float(e["det_ratio_to_single"]))
     best = torch.load(out / "best.pt", weights_only=False)
-    assert best["eval"]["det_reach_lengths_mean"] == pytest.approx(max(float(e["det_reach_lengths_mean"]) for e in evals))
+    key = {"mean": "det_reach_lengths_mean", "own": "det_return_n2"}[best_by]
+    assert best["eval"][key] == pytest.approx(max(float(e[key]) for e in evals))
     assert "charts/episodic_reward_ma100_n3" in open(out / "metrics.csv").readline()
     assert policy.load(out, n_swimmers=5).n_swimmers == 5
     from marl.train import _closing
@@ -381,6 +383,9 @@ def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main, mo
     lost = {"frames": 3, "det_return": 1.0, "det_ratio_to_single": 1.24, "det_ratio_lengths_mean": 1.19, "det_reach_lengths_mean": (1.24 + 1.14 / 4) / 2}
     held = {"frames": 4, "det_return": 4.0, "det_ratio_to_single": 1.02, "det_ratio_lengths_mean": 1.08, "det_reach_lengths_mean": 1.08}
     assert _closing([], [lost, held])["best_frames"] == 4
+    # --best-by own: the run's own length's return alone, whatever the other lengths did.
+    assert _closing([], [lost, held], best_by="own")["best_frames"] == 4
+    assert _closing([], evs, best_by="own")["best_frames"] == 1
 
 
 def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
@@ -519,6 +524,7 @@ def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
         (["--mode", "ctde", "--own-credit", "0.5"], "add --critic-input state+obs"),
         (["--mode", "ctde", "--idle-cost", "-0.1"], "--idle-cost must be a number in [0, 1000], got -0.1"),
         (["--mode", "ippo", "--idle-cost", "inf"], "got inf"),
+        (["--best-by", "last"], "--best-by must be 'mean' or 'own', got 'last'"),
         (["--idle-cost", "0.1"], "does not have (its 3^N - 1 joint actions exclude it)"),
         ([*ANY_LENGTH_IPPO, "--train-lengths", "2,x"], "--train-lengths expects integers like 2,3,4, got '2,x'"),
         ([*ANY_LENGTH_IPPO, "--train-lengths", "2,2"], "two or more different chain lengths in [2, 64], got 2,2"),
