@@ -347,3 +347,36 @@ def test_time_to_learn_reads_marl_sb3_and_benchmarl_folders_alike(tmp_path):
     assert "never within 400 steps" in r.stdout
     bad = run("experiments/time_to_learn.py", "--sb3", str(tmp_path / "nothing"), check=False)
     assert bad.returncode == 2 and "nothing" in bad.stderr
+
+
+STARTS = sorted((ROOT / "experiments" / "starts").glob("anyn-pair-s*"))
+
+
+def test_the_committed_pair_starts_replay_their_evaluation_and_start_a_chain():
+    """experiments/starts holds the pair runs that the chain screens continue (retraining them
+    at another commit gives other actors): each replays its best.pt's deterministic evaluation
+    from the paper's start at M = 2, acts for every swimmer of a chain of three, and is taken by
+    --init-actor for the chain recipe of docs/RESULTS.md."""
+    import torch
+
+    from marl.env import parallel_env
+    from marl.evaluate import rollout, summarize
+    from marl.policy import load, load_policy
+    from marl.run_folder import load_checkpoint
+    from marl.train import initial_actor
+    from marl.train_config import parse_args
+
+    assert len(STARTS) == 5, STARTS
+    for start in STARTS:
+        saved = load_checkpoint(start / "best.pt")["eval"]
+        actor, cfg, sc = load_policy(start / "best.pt", 2)
+        trace = rollout(actor, cfg.mode, sc, cfg.eval_steps, True)
+        assert summarize(trace, sc)["ratio_to_single"] == pytest.approx(saved["det_ratio_to_single"], rel=1e-6)
+        chain = load(start, n_swimmers=3)
+        env = parallel_env(**chain.env_config())
+        obs, _ = env.reset(seed=0)
+        assert set(chain.act(obs)) == set(env.agents) and len(env.agents) == 3
+        flags = ["--mode", "ctde", "--n-swimmers", "3", "--train-lengths", "2,3", "--share-actor", "true", "--swimmer-index", "false",
+                 "--sense-chain-ends", "true", "--critic-input", "neighbours", "--init-actor", str(start)]
+        state = initial_actor(parse_args(flags).configs[0])
+        assert all(torch.equal(state[k], v) for k, v in load_checkpoint(start / "best.pt")["actor"].items())
