@@ -247,8 +247,9 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                 if due:
                     ev = {"frames": frames, **new_evals[r]}
                     evals[r].append(ev)
-                    if _score(ev, configs[r].best_by) > best[r]:
-                        best[r] = _score(ev, configs[r].best_by)
+                    score = _score(ev, configs[r].best_by)
+                    if score > best[r]:
+                        best[r] = score
                         actor_state, _ = replicas.module_states(r)
                         save_checkpoint(run_dirs[r] / "best.pt", {"config": dataclasses.asdict(configs[r]), "actor": actor_state, "frames": frames, "eval": ev})
                     for k, v in ev.items():
