@@ -303,7 +303,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
             w.close()
         for collector in collectors:
             collector.shutdown()
-    return [_closing(m, e, row, c.best_by) for m, e, row, c in zip(metrics, evals, last_rows, configs)]
+    return [_closing(m, e, row, best_by=c.best_by) for m, e, row, c in zip(metrics, evals, last_rows, configs)]
 
 
 def _closing(metrics: list, evals: list, last_row: dict | None = None, best_by: str = "mean") -> dict:

@@ -46,9 +46,9 @@ class TrainConfig:
     their swimmers' samples pooled in the minibatches; evaluations replay every length, and
     best.pt is the policy of the best mean ratio over them, each counted for the share of
     the replay it lasted (a chain that loses a swimmer early counts that much less; or, with
-    --best-by own, the best at n_swimmers alone). Needs
-    an actor and a critic defined at any length (--mode ippo --share-actor true --swimmer-index false) and must
-    hold n_swimmers; empty: n_swimmers alone."""
+    --best-by own, the best at n_swimmers alone). Needs an actor and a critic defined at any
+    length (--mode ippo --share-actor true --swimmer-index false) and must hold n_swimmers;
+    empty: n_swimmers alone."""
     best_by: str = "mean"
     """What picks best.pt in a run of several --train-lengths: mean (the mean over the
     lengths above, for a policy meant for any length) or own (the run's own length's

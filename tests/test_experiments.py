@@ -368,10 +368,10 @@ def test_the_committed_pair_starts_replay_their_evaluation_and_start_a_chain():
 
     assert len(STARTS) == 5, STARTS
     for start in STARTS:
-        saved = load_checkpoint(start / "best.pt")["eval"]
+        saved = load_checkpoint(start / "best.pt")
         actor, cfg, sc = load_policy(start / "best.pt", 2)
         trace = rollout(actor, cfg.mode, sc, cfg.eval_steps, True)
-        assert summarize(trace, sc)["ratio_to_single"] == pytest.approx(saved["det_ratio_to_single"], rel=1e-6)
+        assert summarize(trace, sc)["ratio_to_single"] == pytest.approx(saved["eval"]["det_ratio_to_single"], rel=1e-6)
         chain = load(start, n_swimmers=3)
         env = parallel_env(**chain.env_config())
         obs, _ = env.reset(seed=0)
@@ -379,4 +379,4 @@ def test_the_committed_pair_starts_replay_their_evaluation_and_start_a_chain():
         flags = ["--mode", "ctde", "--n-swimmers", "3", "--train-lengths", "2,3", "--share-actor", "true", "--swimmer-index", "false",
                  "--sense-chain-ends", "true", "--critic-input", "neighbours", "--init-actor", str(start)]
         state = initial_actor(parse_args(flags).configs[0])
-        assert all(torch.equal(state[k], v) for k, v in load_checkpoint(start / "best.pt")["actor"].items())
+        assert all(torch.equal(state[k], v) for k, v in saved["actor"].items())
