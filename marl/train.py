@@ -98,9 +98,8 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     update_frames = cfg.steps_per_update * len(lengths)  # a replica's steps per update
     replicas = Replicas(algos, device)
     if cfg.init_actor and not resume:
-        start = initial_actor(cfg)
-        for r in range(K):
-            replicas.load_module_states(r, start, None)
+        for r, c in enumerate(configs):  # each replica's own start where --init-actor names "{seed}"
+            replicas.load_module_states(r, initial_actor(c), None)
     loss = replicas.base
     estimate = make_estimator(loss, cfg)
     value_norm = value_norm_of(replicas.critic)
@@ -378,7 +377,10 @@ def initial_actor(cfg: TrainConfig) -> dict:
     from marl.train_config import config_from_dict
 
     path = Path(cfg.init_actor)
-    ck = load_checkpoint(path if path.is_file() else find_checkpoint(path))
+    try:
+        ck = load_checkpoint(path if path.is_file() else find_checkpoint(path))
+    except FileNotFoundError as e:  # not a failure to write: name the start that is missing
+        raise ValueError(f"--init-actor {cfg.init_actor}: {e}, expected a run folder or a checkpoint") from None
     src = config_from_dict(ck["config"])
     fields = ("hidden", "obs_encoding", "obs_frames", "share_actor", "swimmer_index", "sense_neighbour_arms", "sense_chain_ends", "sense_behind")
 
@@ -464,7 +466,8 @@ def main(argv: list[str] | None = None) -> int:
             for c, run_dir in zip(configs, run_dirs):
                 _check_resume(run_dir, c, command.accept_config_changes)
         elif cfg.init_actor:
-            initial_actor(cfg)  # refused before anything is written
+            for c in configs:
+                initial_actor(c)  # refused before anything is written
     except RunFolderBusy as e:
         release()
         print(f"error: {e}", file=sys.stderr)

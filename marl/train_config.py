@@ -153,7 +153,8 @@ class TrainConfig:
     length (`marl.policy.load` then runs it at another N; ippo's critic is shared alike)."""
     init_actor: str = ""
     """A run folder (its best.pt) or a checkpoint whose actor starts this run's: a curriculum,
-    such as a pair's policy continued in a chain of three. The actor must have this run's
+    such as a pair's policy continued in a chain of three. "{seed}" in it is the run's seed,
+    so that each of --seeds starts from its own (experiments/starts/anyn-pair-s{seed}). The actor must have this run's
     actor settings and act at any length (--share-actor true --swimmer-index false) or have
     been trained at this N; a ctde actor may start an ippo run and back (one network; the
     critic starts afresh)."""
@@ -347,6 +348,7 @@ def parse_args(argv: list[str] | None, prog: str = "python -m marl.train") -> Co
                 configs = [TrainConfig(**{**base, "seed": s}) for s in seeds]
             else:
                 configs = [TrainConfig(**base)]
+            configs = [dataclasses.replace(c, init_actor=c.init_actor.replace("{seed}", str(c.seed))) for c in configs]
             run_dirs = None
         for cfg in configs:
             validate(cfg)
@@ -364,10 +366,12 @@ def parse_args(argv: list[str] | None, prog: str = "python -m marl.train") -> Co
 
 
 def _check_replicas(configs: list, run_dirs: list) -> None:
-    """Replicas share every setting but the seed (and their folders are distinct)."""
+    """Replicas share every setting but the seed and the start (--init-actor "{seed}"), and their
+    folders are distinct."""
     first = dataclasses.asdict(configs[0])
     for cfg, run_dir in zip(configs[1:], run_dirs[1:]):
-        differ = sorted(k for k, v in dataclasses.asdict(cfg).items() if k != "seed" and v != first[k])
+        # init_actor may name each seed's own start ("{seed}"); it is read only at the start.
+        differ = sorted(k for k, v in dataclasses.asdict(cfg).items() if k not in ("seed", "init_actor") and v != first[k])
         if differ:
             raise ValueError(f"{run_dir} differs from {run_dirs[0]} in {differ}: only runs that differ in their seed resume together")
     seeds = [c.seed for c in configs]

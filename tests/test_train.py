@@ -421,6 +421,32 @@ def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
         assert not (tmp_path / "x" / "config.json").exists()
 
 
+def test_each_replica_starts_from_its_own_seeds_actor(tmp_path, run_main):
+    """--init-actor with "{seed}": each of --seeds starts from the run its seed names (after an
+    update at a negligible step size each replica's actor is still its own start, and the two
+    starts differ), the replicas resume together, and a seed whose start is missing is refused
+    before anything is written, naming the path."""
+    any_length = ["--mode", "ctde", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true"]
+    pairs = tmp_path / "pairs"
+    run_main("marl.train", *any_length, "--seeds", "0,1", "--total-steps", "1024", "--out", str(pairs), *TINY)
+    starts = {s: torch.load(pairs / f"ctde-n2-s{s}" / "best.pt", weights_only=False)["actor"] for s in (0, 1)}
+    assert any(not torch.allclose(starts[0][k], starts[1][k], atol=1e-3) for k in starts[0]), "the two starts differ"
+    chain = [*any_length, "--n-swimmers", "3", "--learning-rate", "1e-9", "--init-actor", str(pairs / "ctde-n2-s{seed}"), *TINY]
+    run_main("marl.train", *chain, "--seeds", "1,0", "--total-steps", "1024", "--out", str(tmp_path / "chain"))
+    for s in (0, 1):
+        run = tmp_path / "chain" / f"ctde-n3-s{s}"
+        assert json.loads((run / "config.json").read_text())["init_actor"] == str(pairs / f"ctde-n2-s{s}")
+        actor = torch.load(run / "last.pt", weights_only=False)["actor"]
+        for k in starts[s]:
+            torch.testing.assert_close(actor[k], starts[s][k], rtol=0, atol=1e-6)
+    runs = [str(tmp_path / "chain" / f"ctde-n3-s{s}") for s in (1, 0)]
+    run_main("marl.train", "--resume", *runs, "--total-steps", "2048")
+    assert all(torch.load(Path(r) / "last.pt", weights_only=False)["frames"] == 2048 for r in runs)
+    r = run_main("marl.train", *chain, "--seeds", "0,5", "--total-steps", "1024", "--out", str(tmp_path / "x"), check=False)
+    assert r.returncode == 2 and "ctde-n2-s5" in r.stderr, r.stderr
+    assert not (tmp_path / "x").exists() or not any((tmp_path / "x").rglob("config.json"))
+
+
 @pytest.mark.parametrize("compiled", ["false", "true"])
 def test_a_critic_warmup_leaves_the_started_actor_exactly_as_it_was(tmp_path, run_main, compiled):
     """--critic-warmup-steps: while it lasts the critic learns and the actor, started from a
