@@ -1,6 +1,6 @@
 """Evaluation of a policy as in the paper: a replay from all arms extended at d = 20.
 
-    python -m marl.evaluate RUN_DIR [--deterministic] [--steps N] [--checkpoint best.pt] [--n-swimmers M]
+    python -m marl.evaluate RUN_DIR [--deterministic] [--steps N] [--checkpoint best.pt] [--n-swimmers M] [--start-gap G]
 
 prints JSON (progress goes to stderr). Keys: ``run``, ``checkpoint`` (best.pt, or last.pt
 when the run has not been evaluated yet and ``--checkpoint`` is not given), ``mode``,
@@ -18,7 +18,9 @@ the back one by k steps when a_front(t) = a_back(t - k) for the N-G stroke 1, 2,
 4; a list, neighbour by neighbour, for N > 2; None unless both swim it). Decentralized
 policies act per swimmer from their own observations. The reward is always the paper's.
 ``--n-swimmers M`` replays a policy that acts at any chain length (`marl.policy`) in a chain of
-M. The replay runs on one thread (``--threads``): a one-system replay is several times slower
+M. ``--start-gap G`` starts it from every gap G instead of 20 (``start_gap`` in the output), a
+diagnostic: a learned gait that settles at the same gaps from every start holds them itself.
+The replay runs on one thread (``--threads``): a one-system replay is several times slower
 on more.
 """
 
@@ -42,13 +44,15 @@ NO_MOTION = 1e-6
 """Mean displacement per step (radii) below which a repeating gait gets nowhere."""
 
 
-def paper_start(n_swimmers: int) -> dict:
-    """The paper's evaluation start: every arm extended, every gap 20."""
-    return {"gaps": [PAPER_GAP] * (n_swimmers - 1), "extended": [[True, True]] * n_swimmers}
+def paper_start(n_swimmers: int, gap: float = PAPER_GAP) -> dict:
+    """The paper's evaluation start: every arm extended, every gap 20 (or `gap`)."""
+    return {"gaps": [gap] * (n_swimmers - 1), "extended": [[True, True]] * n_swimmers}
 
 
-def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: bool, batch: int = 1, seed: int = 0, progress: bool = False) -> dict:
-    """Runs `batch` episodes of at most `steps` steps from the paper's start. Returns arrays
+def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: bool, batch: int = 1, seed: int = 0, progress: bool = False,
+            start_gap: float = PAPER_GAP) -> dict:
+    """Runs `batch` episodes of at most `steps` steps from the paper's start (every gap
+    `start_gap` instead of 20 for a diagnostic: which gap a gait settles at). Returns arrays
     over time: reward (T, B), displacement (T, B, N), gaps (T+1, B, N-1), arms (T+1, B, N, 2),
     alive (T, B) (False after an episode's end), ended (B,): the episode ended (terminated or
     truncated) within the budget, and terminated (B,): it ended at a bound or in contact.
@@ -71,7 +75,7 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
     if isinstance(actor, ProbabilisticActor):
         actor = models.sampler(actor, deterministic=deterministic)
     n = config.n_swimmers
-    start = paper_start(n)
+    start = paper_start(n, start_gap)
     td = restart_history(env, base.reset_to(**start), None)
     rewards, disps, alive = [], [], []
     gaps, arms = [base.gaps().copy()], [_arms(td, n)]
@@ -281,10 +285,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n-swimmers", type=int, default=None, help="replay in a chain of this many swimmers (an actor that acts at any length)")
     ap.add_argument("--sense-behind", choices=["all", "head", "none"], default=None,
                     help="replay with these swimmers sensing their neighbour behind (default: the run's own sensing)")
+    ap.add_argument("--start-gap", type=float, default=PAPER_GAP,
+                    help=f"every gap at the start, all arms extended (default the paper's {PAPER_GAP:g}; another for a diagnostic)")
     ap.add_argument("--threads", type=int, default=1, help="torch and kernel threads (default 1)")
     args = ap.parse_args(argv)
     if not 8 <= args.steps <= 2**24:
         ap.error(f"--steps must be an integer in [8, 16777216], got {args.steps}")
+    lo, hi = SwimmerConfig.d_lower, SwimmerConfig.d_upper
+    if not lo < args.start_gap < hi:  # NaN fails too
+        ap.error(f"--start-gap must lie in ({lo:g}, {hi:g}) (d_lower, d_upper), got {args.start_gap}")
     check_threads(ap, args.threads)
     from marl.run_folder import find_checkpoint
 
@@ -303,9 +312,9 @@ def main(argv: list[str] | None = None) -> int:
         actor, cfg, config = load_policy(path, args.n_swimmers, args.sense_behind)
     except ValueError as e:
         ap.error(str(e))
-    trace = rollout(actor, cfg.mode, config, args.steps, args.deterministic, seed=args.seed, progress=True)
+    trace = rollout(actor, cfg.mode, config, args.steps, args.deterministic, seed=args.seed, progress=True, start_gap=args.start_gap)
     result = {"run": str(args.run_dir), "checkpoint": path.name, "mode": cfg.mode, "deterministic": args.deterministic,
-              "n_swimmers": config.n_swimmers, "sense_behind": config.sense_behind}
+              "n_swimmers": config.n_swimmers, "sense_behind": config.sense_behind, "start_gap": args.start_gap}
     result.update(summarize(trace, config))
     json.dump(result, sys.stdout, indent=2)
     print()

@@ -380,3 +380,35 @@ def test_the_committed_pair_starts_replay_their_evaluation_and_start_a_chain():
                  "--sense-chain-ends", "true", "--critic-input", "neighbours", "--init-actor", str(start)]
         state = initial_actor(parse_args(flags).configs[0])
         assert all(torch.equal(state[k], v) for k, v in saved["actor"].items())
+
+
+def test_a_learned_pair_holds_its_own_gap_from_any_start_at_the_prescribed_gaits_speed_there(capsys):
+    """`marl.evaluate --start-gap`: the committed pair start 4, replayed from every arm extended at
+    gaps 6, 10 and 20, begins at that gap and settles at the same gaps each time (it holds them
+    itself), and over the last quarter it moves at the speed of the prescribed lag-3 N-G pair
+    whose smallest gap is the one it holds (`marl.strokes`): a cross-check of the replay's
+    held ratio and gap range against the prescribed strokes. A start gap outside (d_lower,
+    d_upper) is refused, naming it."""
+    from marl.evaluate import main as evaluate_main
+    from marl.evaluate import rollout, summarize
+    from marl.policy import load_policy
+    from marl.strokes import run_pair, single_swimmer_speed, start_gap_for_min
+
+    actor, cfg, sc = load_policy(STARTS[4] / "best.pt", 2)
+    held = {}
+    for g0 in (6.0, 10.0, 20.0):
+        trace = rollout(actor, cfg.mode, sc, 2048, True, start_gap=g0)
+        assert trace["gaps"][0, 0, 0] == pytest.approx(g0)
+        held[g0] = summarize(trace, sc)
+        assert held[g0]["lag"] == 3 and held[g0]["steps"] == 2048
+    mins = [h["gap_min"] for h in held.values()]
+    assert max(mins) - min(mins) < 0.2, mins  # the same gaps from 6, 10 and 20
+    assert min(mins) > 6.5, mins  # and not the yardstick's 6: from gap 6 it opens up
+    h = held[20.0]
+    travelled, _ = run_pair(3, start_gap_for_min(3, h["gap_min"], 400), 400)
+    assert h["ratio_last_quarter"] == pytest.approx(travelled[-1] / 400 / single_swimmer_speed(), abs=2e-3)
+    for bad in ("5", "70", "nan"):
+        with pytest.raises(SystemExit) as e:
+            evaluate_main([str(STARTS[4]), "--start-gap", bad, "--steps", "64"])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and "--start-gap must lie in (5, 70)" in err and f"got {float(bad)}" in err, err
