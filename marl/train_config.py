@@ -154,10 +154,10 @@ class TrainConfig:
     init_actor: str = ""
     """A run folder (its best.pt) or a checkpoint whose actor starts this run's: a curriculum,
     such as a pair's policy continued in a chain of three. "{seed}" in it is the run's seed,
-    so that each of --seeds starts from its own (experiments/starts/anyn-pair-s{seed}). The actor must have this run's
-    actor settings and act at any length (--share-actor true --swimmer-index false) or have
-    been trained at this N; a ctde actor may start an ippo run and back (one network; the
-    critic starts afresh)."""
+    so that each of --seeds starts from its own (experiments/starts/anyn-pair-s{seed}). The
+    actor must have this run's actor settings and act at any length (--share-actor true
+    --swimmer-index false) or have been trained at this N; a ctde actor may start an ippo run
+    and back (one network; the critic starts afresh)."""
     critic_warmup_steps: int = 0
     """Steps at the run's start in which only the critic learns: the actor acts (its samples
     are the batches) but its loss terms are left out of every gradient step, so it stays
@@ -373,7 +373,7 @@ def _check_replicas(configs: list, run_dirs: list) -> None:
         # init_actor may name each seed's own start ("{seed}"); it is read only at the start.
         differ = sorted(k for k, v in dataclasses.asdict(cfg).items() if k not in ("seed", "init_actor") and v != first[k])
         if differ:
-            raise ValueError(f"{run_dir} differs from {run_dirs[0]} in {differ}: only runs that differ in their seed resume together")
+            raise ValueError(f"{run_dir} differs from {run_dirs[0]} in {differ}: only runs that differ in their seed (and start) resume together")
     seeds = [c.seed for c in configs]
     if len(set(seeds)) != len(seeds) or len({Path(d).resolve() for d in run_dirs}) != len(run_dirs):
         raise ValueError(f"the runs resumed together must be distinct folders of distinct seeds, got seeds {seeds}")
