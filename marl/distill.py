@@ -1,0 +1,251 @@
+"""A swimmer policy for any chain length distilled from a trained teacher (DAgger).
+
+    python -m marl.distill TEACHER_RUN --out DIR [--seed S] [--rounds 8] [--steps 512] [--n-envs 64]
+
+The student is ctde's actor that acts at any chain length (``--share-actor true
+--swimmer-index false --sense-chain-ends true``, each swimmer sensing its neighbours' arms):
+one network reading a swimmer's own observation. The teacher is any trained run at the same
+length; the centralized agent (the paper's, whose pairs swim the closest, docs/RESULTS.md) is
+the usual one: a centralized teacher, decentralized students. For a pair nothing is lost:
+a swimmer's observation (its arms, its neighbour's arms, the gap, which end it is) holds the
+whole joint state, so the student can represent the teacher's deterministic policy exactly.
+
+DAgger (Ross, Gordon and Bagnell 2011): round 0 follows the teacher; in round r each
+system's swimmers follow the teacher with probability 0.5^r at each step and the student's
+own samples otherwise, and every swimmer-step visited is labelled with the teacher's most
+likely action on that state. The student is fitted to all labels so far by cross-entropy
+(Adam), so it learns to act on the states its own mistakes lead to, not only the teacher's.
+Episodes are the training task's: random resets (gaps in [reset_gap_low, reset_gap_high),
+arms at random) and the paper's start, restarted every ``--episode-steps``.
+
+After each round the student replays a whole episode deterministically from the paper's
+start (`marl.evaluate.rollout`, as ``marl.evaluate --deterministic``). DIR is a run folder
+like `marl.train`'s: config.json (the student's `TrainConfig`, mode ctde), best.pt (the round
+whose replay scored best; its ``eval`` the replay's numbers), distill.csv (a row per round:
+agreement with the teacher on the round's states, loss, replay ratio, gaps, lag) and
+provenance.json, each written atomically. It is what ``marl.train --init-actor DIR``,
+`marl.policy.load` and `marl.evaluate` read. A distillation takes minutes and is not resumed:
+an interrupted one is run again (the folder's files are whole at every moment).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from marl.cli import ArgumentParser, check_threads, nonnegative_int, use_threads
+
+
+def student_config(teacher, seed: int):
+    """The student's `TrainConfig`: the teacher's task and networks' sizes, ctde's actor for any
+    chain length (shared, no swimmer index, sensing its neighbours' arms and the chain's ends)."""
+    from marl.train_config import validate
+
+    cfg = dataclasses.replace(teacher, mode="ctde", seed=seed, share_actor=True, swimmer_index=False, sense_chain_ends=True,
+                              sense_neighbour_arms=True, obs_frames=1, init_actor="", critic_warmup_steps=0, critic_input="state",
+                              train_lengths=[], own_credit=0.0, idle_cost=0.0)
+    validate(cfg)
+    return cfg
+
+
+class Teacher:
+    """A trained run's most likely action for each swimmer of a batch, from the joint state
+    (a centralized run) or each swimmer's own observation (a decentralized run that senses as
+    the student does)."""
+
+    def __init__(self, path: Path):
+        import torch
+
+        from marl import algorithms, models
+        from marl.policy import load_policy
+        from marl.run_folder import find_checkpoint
+
+        actor, cfg, sc = load_policy(find_checkpoint(Path(path)))
+        self.cfg, self.sc = cfg, sc
+        self.path, self.joint = path, algorithms.get(cfg.mode).joint_action
+        self.logits = models.sampler(actor).module.logits
+        self._torch = torch
+
+    def check_student(self, student) -> None:
+        """A decentralized teacher acts on the observations the student reads: ValueError
+        naming what it senses otherwise."""
+        if self.joint:
+            return
+        senses = ("sense_neighbour_arms", "sense_chain_ends", "sense_behind", "obs_frames")
+        differ = [f"{k}: {getattr(self.cfg, k)!r}, the student's {getattr(student, k)!r}" for k in senses
+                  if getattr(self.cfg, k) != getattr(student, k)]
+        if differ:
+            raise ValueError(f"teacher {self.path} senses otherwise than the student ({'; '.join(differ)}): "
+                             "a decentralized teacher must read the student's observations (or use a centralized one)")
+
+    @property
+    def n_swimmers(self) -> int:
+        return self.cfg.n_swimmers
+
+    def act(self, td) -> "np.ndarray":
+        """(B, N) int64 codes: the teacher's most likely actions on the batch's states."""
+        from marl import joint
+        from marl.torchrl_env import GROUP
+
+        with self._torch.no_grad():
+            if self.joint:
+                return joint.decode(self.logits(td["state"]).argmax(-1).numpy(), self.n_swimmers)
+            return self.logits(td[(GROUP, "observation")]).argmax(-1).numpy()
+
+
+def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps: int = 512, n_envs: int = 64,
+            episode_steps: int = 1024, start_share: float = 0.125, epochs: int = 4, learning_rate: float = 1e-3,
+            minibatch: int = 512, eval_steps: int = 16384, progress: bool = True) -> list[dict]:
+    """Distills the teacher's policy into a fresh student (see the module's docstring) and
+    writes the run folder `out`. Returns the rows of distill.csv."""
+    import torch
+
+    from marl import algorithms
+    from marl.evaluate import rollout, summarize
+    from marl.io import atomic_write_text, write_csv
+    from marl.run_folder import RunLock, module_state, record_provenance, save_checkpoint
+    from marl.torchrl_env import GROUP, SwimmerEnv
+    from marl.train_config import swimmer_config
+
+    out = Path(out)
+    if (out / "best.pt").exists() or (out / "last.pt").exists():
+        raise ValueError(f"--out {out} already holds a run (best.pt or last.pt): choose another folder")
+    torch.manual_seed(seed)
+    teacher = Teacher(Path(teacher_dir))
+    cfg = student_config(teacher.cfg, seed)
+    teacher.check_student(cfg)
+    sc = swimmer_config(cfg)
+    n = sc.n_swimmers
+    actor, _ = algorithms.get("ctde")(cfg, sc).networks()
+    net = actor.module[0].module  # one MLP over each swimmer's row
+    opt = torch.optim.Adam(net.parameters(), lr=learning_rate)
+    env = SwimmerEnv(batch_size=n_envs, seed=seed, joint_action=False, **dataclasses.asdict(sc))
+    gen = np.random.default_rng(seed)
+    starts = np.arange(n_envs) < round(start_share * n_envs)  # these systems restart at the paper's start
+    xs, ys, rows, best = [], [], [], None
+    with RunLock(out):
+        atomic_write_text(out / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+        atomic_write_text(out / "teacher.json", json.dumps({"teacher": str(teacher_dir), "teacher_mode": teacher.cfg.mode,
+                                                            "teacher_seed": teacher.cfg.seed}, indent=2) + "\n")
+        record_provenance(out, 0)
+        t_step = 0
+        td = _restart(env, starts, n)
+        for r in range(rounds):
+            beta = 0.5**r
+            obs_r, lab_r = [], []
+            for _ in range(steps):
+                obs = td[(GROUP, "observation")]
+                label = teacher.act(td)
+                with torch.no_grad():
+                    own = torch.distributions.Categorical(logits=net(obs)).sample().numpy()
+                follow = gen.random(n_envs) < beta
+                act = np.where(follow[:, None], label, own)
+                obs_r.append(obs.reshape(-1, obs.shape[-1]).clone())
+                lab_r.append(torch.from_numpy(label.reshape(-1)))
+                td["swimmer", "action"] = torch.from_numpy(act)
+                nxt = env.step(td)["next"]
+                t_step += 1
+                done = nxt["done"][:, 0].numpy()
+                if t_step % episode_steps == 0:
+                    td = _restart(env, starts, n)
+                elif done.any():
+                    td = _restart(env, starts, n, np.flatnonzero(done), nxt)
+                else:
+                    td = nxt
+            xs.append(torch.cat(obs_r))
+            ys.append(torch.cat(lab_r))
+            with torch.no_grad():
+                agree = float((net(xs[-1]).argmax(-1) == ys[-1]).float().mean())  # before fitting: the student as it acted
+            loss = _fit(net, opt, torch.cat(xs), torch.cat(ys), epochs, minibatch)
+            trace = rollout(actor, "ctde", sc, eval_steps, True)
+            ev = summarize(trace, sc)
+            row = {"round": r, "beta": beta, "samples": int(sum(len(y) for y in ys)), "agreement_before_fit": agree,
+                   "loss": loss, "det_ratio_to_single": ev["ratio_to_single"], "det_steps": ev["steps"],
+                   "det_gap_min": ev["gap_min"], "det_gap_max": ev["gap_max"], "det_lag": ev.get("lag"),
+                   "det_ratio_last_quarter": ev["ratio_last_quarter"]}
+            rows.append(row)
+            write_csv(out / "distill.csv", rows)
+            if progress:
+                print(json.dumps(row), file=sys.stderr)
+            if best is None or ev["ratio_to_single"] > best:
+                best = ev["ratio_to_single"]
+                save_checkpoint(out / "best.pt", {"config": dataclasses.asdict(cfg), "actor": module_state(actor), "frames": 0, "eval": row})
+    return rows
+
+
+def _restart(env, starts: np.ndarray, n: int, idx=None, td=None):
+    """Restarts systems `idx` (default all): the `starts` ones at the paper's start, the
+    others drawn from the task's reset range. Returns the tensordict of every system."""
+    import torch
+    from tensordict import TensorDict
+
+    from marl.evaluate import paper_start
+
+    B = env.batch_size[0]
+    idx = np.arange(B) if idx is None else np.asarray(idx)
+    mask = np.zeros(B, bool)
+    mask[idx] = True
+    out = env.reset(TensorDict({"_reset": torch.from_numpy(mask[:, None])}, batch_size=[B]))
+    fixed = idx[starts[idx]]
+    if fixed.size:
+        out = env.reset_to(**paper_start(n), indices=fixed)
+    return out
+
+
+def _fit(net, opt, x, y, epochs: int, minibatch: int) -> float:
+    """Cross-entropy of the student's logits against the teacher's actions, `epochs` passes
+    over (x, y) in shuffled minibatches; the mean loss of the last pass."""
+    import torch
+
+    losses = []
+    for _ in range(epochs):
+        losses = []
+        for part in torch.randperm(len(y)).split(minibatch):
+            loss = torch.nn.functional.cross_entropy(net(x[part]), y[part])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+    return float(np.mean(losses))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = ArgumentParser(prog="python -m marl.distill", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("teacher", type=Path, help="the teacher's run folder (its best.pt)")
+    ap.add_argument("--out", type=Path, required=True, help="the student's run folder (new)")
+    ap.add_argument("--seed", type=nonnegative_int, default=0, help="the student's initialization, resets and draws")
+    ap.add_argument("--rounds", type=int, default=8, help="DAgger rounds (default 8)")
+    ap.add_argument("--steps", type=int, default=512, help="steps of every system per round (default 512)")
+    ap.add_argument("--n-envs", type=int, default=64, help="systems stepped side by side (default 64)")
+    ap.add_argument("--episode-steps", type=int, default=1024, help="steps before every system restarts (default 1024)")
+    ap.add_argument("--start-share", type=float, default=0.125, help="share of the systems that restart at the paper's start (default 0.125)")
+    ap.add_argument("--epochs", type=int, default=4, help="passes over all labels after each round (default 4)")
+    ap.add_argument("--learning-rate", type=float, default=1e-3, help="Adam's step size (default 1e-3)")
+    ap.add_argument("--eval-steps", type=int, default=16384, help="steps of each round's replay from the paper's start (default 16384)")
+    ap.add_argument("--threads", type=int, default=1, help="torch and kernel threads (default 1)")
+    args = ap.parse_args(argv)
+    for name, lo in (("rounds", 1), ("steps", 1), ("n_envs", 1), ("episode_steps", 1), ("epochs", 1), ("eval_steps", 8)):
+        if getattr(args, name) < lo:
+            ap.error(f"--{name.replace('_', '-')} must be an integer >= {lo}, got {getattr(args, name)}")
+    if not 0.0 <= args.start_share <= 1.0:  # NaN fails too
+        ap.error(f"--start-share must lie in [0, 1], got {args.start_share}")
+    if not 0.0 < args.learning_rate < 1.0:
+        ap.error(f"--learning-rate must lie in (0, 1), got {args.learning_rate}")
+    check_threads(ap, args.threads)
+    use_threads(args.threads)
+    try:
+        distill(args.teacher, args.out, args.seed, args.rounds, args.steps, args.n_envs, args.episode_steps, args.start_share,
+                args.epochs, args.learning_rate, eval_steps=args.eval_steps)
+    except (ValueError, FileNotFoundError) as e:
+        ap.error(str(e))
+    print(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,91 @@
+"""`marl.distill`: a decentralized any-length student fitted to a trained teacher by DAgger."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+START = ROOT / "experiments" / "starts" / "anyn-pair-s4"  # a learned lag-3 pair (ctde, any-length actor)
+
+
+def test_a_student_swims_its_teachers_gait_and_starts_a_chain(tmp_path, run_main):
+    """Distilled from a committed lag-3 pair, the student swims the same gait from the paper's
+    start (lag 3, the teacher's ratio to 0.02 over 4096 steps), agrees with the teacher on the
+    states it visits itself, and its folder is a run that `marl.policy`, `marl.evaluate` and
+    --init-actor read as they read a trained one (at any chain length)."""
+    from marl.evaluate import rollout, summarize
+    from marl.io import read_csv
+    from marl.policy import load, load_policy
+    from marl.run_folder import load_checkpoint
+    from marl.train import initial_actor
+    from marl.train_config import parse_args
+
+    out = tmp_path / "student"
+    run_main("marl.distill", START, "--out", out, "--rounds", "4", "--steps", "256", "--n-envs", "32", "--eval-steps", "4096")
+    rows = read_csv(out / "distill.csv")
+    assert [int(r["round"]) for r in rows] == [0, 1, 2, 3]
+    assert float(rows[0]["agreement_before_fit"]) < 0.8  # a fresh network: no teacher yet
+    assert float(rows[-1]["agreement_before_fit"]) > 0.95  # on the states the student itself (mostly) chose
+
+    teacher, tcfg, tsc = load_policy(START / "best.pt")
+    t = summarize(rollout(teacher, tcfg.mode, tsc, 4096, True), tsc)
+    actor, cfg, sc = load_policy(out / "best.pt")
+    s = summarize(rollout(actor, cfg.mode, sc, 4096, True), sc)
+    assert (cfg.mode, cfg.share_actor, cfg.swimmer_index, cfg.sense_chain_ends) == ("ctde", True, False, True)
+    assert s["lag"] == 3 == t["lag"] and s["steps"] == 4096
+    assert s["ratio_to_single"] == pytest.approx(t["ratio_to_single"], abs=0.02)
+    assert load_checkpoint(out / "best.pt")["eval"]["det_ratio_to_single"] == pytest.approx(s["ratio_to_single"], rel=1e-6)
+
+    chain = load(out, n_swimmers=3)
+    assert len(chain.act({f"swimmer_{k}": np.zeros(10, np.float32) for k in range(3)})) == 3
+    flags = ["--mode", "ctde", "--n-swimmers", "3", "--train-lengths", "2,3", "--share-actor", "true", "--swimmer-index", "false",
+             "--sense-chain-ends", "true", "--critic-input", "neighbours", "--init-actor", str(out)]
+    state = initial_actor(parse_args(flags).configs[0])
+    saved = load_checkpoint(out / "best.pt")["actor"]
+    assert all(torch.equal(state[k], v) for k, v in saved.items())
+    assert json.loads((out / "teacher.json").read_text())["teacher"] == str(START)
+
+
+def test_a_centralized_teachers_labels_are_its_actions_and_bad_input_is_refused(tmp_path, run_main):
+    """With the paper's agent as the teacher, each swimmer's label is its part of the joint
+    action the run's own policy (`marl.policy`) takes on that state; a folder that already
+    holds a run, a decentralized teacher that senses otherwise and bad numbers are refused."""
+    from marl.distill import Teacher, student_config
+    from marl.policy import load
+    from marl.torchrl_env import SwimmerEnv
+    from marl.train_config import swimmer_config
+
+    run = tmp_path / "central"
+    tiny = ["--steps-per-update", "1024", "--n-envs", "16", "--epochs", "1", "--eval-every", "2048",
+            "--eval-steps", "64", "--eval-episodes", "2", "--compile", "false"]
+    run_main("marl.train", "--mode", "centralized", "--total-steps", "2048", "--out", run, *tiny)
+    teacher = Teacher(run)
+    cfg = student_config(teacher.cfg, seed=3)
+    teacher.check_student(cfg)
+    env = SwimmerEnv(batch_size=48, seed=1, joint_action=False, **dataclasses.asdict(swimmer_config(cfg)))
+    td = env.reset()
+    labels = teacher.act(td)
+    policy = load(run)
+    own = np.array([list(policy.act({f"swimmer_{k}": o for k, o in enumerate(obs)}, state=st).values())
+                    for obs, st in zip(td["swimmer", "observation"].numpy(), td["state"].numpy())])
+    assert labels.shape == (48, 2) and np.array_equal(labels, own)
+    assert not np.any(np.all(labels == 0, axis=1))  # a centralized agent has no joint "all idle"
+
+    out = tmp_path / "student"
+    run_main("marl.distill", run, "--out", out, "--rounds", "1", "--steps", "16", "--n-envs", "8", "--eval-steps", "64")
+    again = run_main("marl.distill", run, "--out", out, "--rounds", "1", check=False)
+    assert again.returncode == 2 and f"--out {out} already holds a run" in again.stderr
+    other = dataclasses.replace(cfg, sense_behind="head")
+    with pytest.raises(ValueError, match="sense_behind: 'all', the student's 'head'"):
+        Teacher(START).check_student(other)
+    for flag, bad, say in (("--rounds", "0", "--rounds must be an integer >= 1, got 0"),
+                           ("--start-share", "nan", "--start-share must lie in [0, 1], got nan"),
+                           ("--learning-rate", "-1", "--learning-rate must lie in (0, 1), got -1.0")):
+        r = run_main("marl.distill", run, "--out", tmp_path / "x", flag, bad, check=False)
+        assert r.returncode == 2 and say in r.stderr, r.stderr
+    missing = run_main("marl.distill", tmp_path / "nothing", "--out", tmp_path / "y", check=False)
+    assert missing.returncode == 2 and "no checkpoint at" in missing.stderr
