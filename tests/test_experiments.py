@@ -350,6 +350,7 @@ def test_time_to_learn_reads_marl_sb3_and_benchmarl_folders_alike(tmp_path):
 
 
 STARTS = sorted((ROOT / "experiments" / "starts").glob("anyn-pair-s*"))
+STUDENTS = sorted((ROOT / "experiments" / "starts").glob("distilled-pair-s*"))  # marl.distill's
 
 
 def test_the_committed_pair_starts_replay_their_evaluation_and_start_a_chain():
@@ -380,6 +381,25 @@ def test_the_committed_pair_starts_replay_their_evaluation_and_start_a_chain():
                  "--sense-chain-ends", "true", "--critic-input", "neighbours", "--init-actor", str(start)]
         state = initial_actor(parse_args(flags).configs[0])
         assert all(torch.equal(state[k], v) for k, v in saved["actor"].items())
+
+
+def test_the_committed_students_swim_their_teachers_lag_3_pair_from_the_paper_start():
+    """experiments/starts/distilled-pair-sS (`marl.distill` of five centralized pairs): each
+    replays its best round's whole-episode evaluation at M = 2 and swims the lag-3 gait there,
+    as its teacher did; they start chain runs as the other starts do (checked above for those:
+    the same actor settings)."""
+    from marl.evaluate import rollout, summarize
+    from marl.policy import load_policy
+    from marl.run_folder import load_checkpoint
+
+    assert len(STUDENTS) == 5, STUDENTS
+    for start in STUDENTS:
+        saved = load_checkpoint(start / "best.pt")
+        actor, cfg, sc = load_policy(start / "best.pt")
+        assert cfg.share_actor and not cfg.swimmer_index and cfg.sense_chain_ends and cfg.sense_neighbour_arms
+        ev = summarize(rollout(actor, cfg.mode, sc, 16384, True), sc)
+        assert ev["ratio_to_single"] == pytest.approx(saved["eval"]["det_ratio_to_single"], rel=1e-6)
+        assert ev["lag"] == 3 and ev["steps"] == 16384 and ev["ratio_to_single"] > 1.18
 
 
 def test_a_learned_pair_holds_its_own_gap_from_any_start_at_the_prescribed_gaits_speed_there(capsys):
