@@ -21,7 +21,7 @@ arms at random) and the paper's start, restarted every ``--episode-steps``.
 After each round the student replays a whole episode deterministically from the paper's
 start (`marl.evaluate.rollout`, as ``marl.evaluate --deterministic``). DIR is a run folder
 like `marl.train`'s: config.json (the student's `TrainConfig`, mode ctde), best.pt (the round
-whose replay scored best; its ``eval`` the replay's numbers), distill.csv (a row per round:
+whose replay's ratio was the highest; its ``eval`` that round's row), distill.csv (a row per round:
 agreement with the teacher on the round's states, loss, replay ratio, gaps, lag) and
 provenance.json, each written atomically. It is what ``marl.train --init-actor DIR``,
 `marl.policy.load` and `marl.evaluate` read. A distillation takes minutes and is not resumed:
@@ -112,6 +112,14 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
     from marl.torchrl_env import GROUP, SwimmerEnv
     from marl.train_config import swimmer_config
 
+    for name, value, lo in (("rounds", rounds, 1), ("steps", steps, 1), ("n_envs", n_envs, 1), ("episode_steps", episode_steps, 1),
+                            ("epochs", epochs, 1), ("minibatch", minibatch, 1), ("eval_steps", eval_steps, 8)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+            raise ValueError(f"--{name.replace('_', '-')} must be an integer >= {lo}, got {value!r}")
+    if not 0.0 <= start_share <= 1.0:  # NaN fails too
+        raise ValueError(f"--start-share must lie in [0, 1], got {start_share}")
+    if not 0.0 < learning_rate < 1.0:
+        raise ValueError(f"--learning-rate must lie in (0, 1), got {learning_rate}")
     out = Path(out)
     if (out / "best.pt").exists() or (out / "last.pt").exists():
         raise ValueError(f"--out {out} already holds a run (best.pt or last.pt): choose another folder")
@@ -154,7 +162,7 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
                 if t_step % episode_steps == 0:
                     td = _restart(env, starts, n)
                 elif done.any():
-                    td = _restart(env, starts, n, np.flatnonzero(done), nxt)
+                    td = _restart(env, starts, n, np.flatnonzero(done))
                 else:
                     td = nxt
             xs.append(torch.cat(obs_r))
@@ -178,7 +186,7 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
     return rows
 
 
-def _restart(env, starts: np.ndarray, n: int, idx=None, td=None):
+def _restart(env, starts: np.ndarray, n: int, idx=None):
     """Restarts systems `idx` (default all): the `starts` ones at the paper's start, the
     others drawn from the task's reset range. Returns the tensordict of every system."""
     import torch
@@ -229,13 +237,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-steps", type=int, default=16384, help="steps of each round's replay from the paper's start (default 16384)")
     ap.add_argument("--threads", type=int, default=1, help="torch and kernel threads (default 1)")
     args = ap.parse_args(argv)
-    for name, lo in (("rounds", 1), ("steps", 1), ("n_envs", 1), ("episode_steps", 1), ("epochs", 1), ("eval_steps", 8)):
-        if getattr(args, name) < lo:
-            ap.error(f"--{name.replace('_', '-')} must be an integer >= {lo}, got {getattr(args, name)}")
-    if not 0.0 <= args.start_share <= 1.0:  # NaN fails too
-        ap.error(f"--start-share must lie in [0, 1], got {args.start_share}")
-    if not 0.0 < args.learning_rate < 1.0:
-        ap.error(f"--learning-rate must lie in (0, 1), got {args.learning_rate}")
     check_threads(ap, args.threads)
     use_threads(args.threads)
     try:

@@ -82,7 +82,7 @@ def test_a_centralized_teachers_labels_are_its_actions_and_bad_input_is_refused(
     other = dataclasses.replace(cfg, sense_behind="head")
     with pytest.raises(ValueError, match="sense_behind: 'all', the student's 'head'"):
         Teacher(START).check_student(other)
-    for flag, bad, say in (("--rounds", "0", "--rounds must be an integer >= 1, got 0"),
+    for flag, bad, say in (("--rounds", "0", "--rounds must be an integer >= 1, got 0"), ("--eval-steps", "4", "--eval-steps must be an integer >= 8, got 4"),
                            ("--start-share", "nan", "--start-share must lie in [0, 1], got nan"),
                            ("--learning-rate", "-1", "--learning-rate must lie in (0, 1), got -1.0")):
         r = run_main("marl.distill", run, "--out", tmp_path / "x", flag, bad, check=False)
