@@ -44,9 +44,10 @@ from marl.cli import ArgumentParser, check_threads, nonnegative_int, use_threads
 def student_config(teacher, seed: int):
     """The student's `TrainConfig`: the teacher's task and networks' sizes, ctde's actor for any
     chain length (shared, no swimmer index, sensing its neighbours' arms and the chain's ends)."""
+    from marl.algorithms.mappo import Mappo  # ctde: per-swimmer actors, a centralized critic
     from marl.train_config import validate
 
-    cfg = dataclasses.replace(teacher, mode="ctde", seed=seed, share_actor=True, swimmer_index=False, sense_chain_ends=True,
+    cfg = dataclasses.replace(teacher, mode=Mappo.name, seed=seed, share_actor=True, swimmer_index=False, sense_chain_ends=True,
                               sense_neighbour_arms=True, obs_frames=1, init_actor="", critic_warmup_steps=0, critic_input="state",
                               train_lengths=[], own_credit=0.0, idle_cost=0.0)
     validate(cfg)
@@ -129,7 +130,7 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
     teacher.check_student(cfg)
     sc = swimmer_config(cfg)
     n = sc.n_swimmers
-    actor, _ = algorithms.get("ctde")(cfg, sc).networks()
+    actor, _ = algorithms.get(cfg.mode)(cfg, sc).networks()
     net = actor.module[0].module  # one MLP over each swimmer's row
     opt = torch.optim.Adam(net.parameters(), lr=learning_rate)
     env = SwimmerEnv(batch_size=n_envs, seed=seed, joint_action=False, **dataclasses.asdict(sc))
@@ -170,7 +171,7 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
             with torch.no_grad():
                 agree = float((net(xs[-1]).argmax(-1) == ys[-1]).float().mean())  # before fitting: the student as it acted
             loss = _fit(net, opt, torch.cat(xs), torch.cat(ys), epochs, minibatch)
-            trace = rollout(actor, "ctde", sc, eval_steps, True)
+            trace = rollout(actor, cfg.mode, sc, eval_steps, True)
             ev = summarize(trace, sc)
             row = {"round": r, "beta": beta, "samples": int(sum(len(y) for y in ys)), "agreement_before_fit": agree,
                    "loss": loss, "det_ratio_to_single": ev["ratio_to_single"], "det_steps": ev["steps"],
