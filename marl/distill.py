@@ -60,17 +60,14 @@ class Teacher:
     the student does)."""
 
     def __init__(self, path: Path):
-        import torch
-
         from marl import algorithms, models
         from marl.policy import load_policy
         from marl.run_folder import find_checkpoint
 
-        actor, cfg, sc = load_policy(find_checkpoint(Path(path)))
-        self.cfg, self.sc = cfg, sc
+        actor, cfg, _ = load_policy(find_checkpoint(Path(path)))
+        self.cfg = cfg
         self.path, self.joint = path, algorithms.get(cfg.mode).joint_action
         self.logits = models.sampler(actor).module.logits
-        self._torch = torch
 
     def check_student(self, student) -> None:
         """A decentralized teacher acts on the observations the student reads: ValueError
@@ -90,10 +87,12 @@ class Teacher:
 
     def act(self, td) -> "np.ndarray":
         """(B, N) int64 codes: the teacher's most likely actions on the batch's states."""
+        import torch
+
         from marl import joint
         from marl.torchrl_env import GROUP
 
-        with self._torch.no_grad():
+        with torch.no_grad():
             if self.joint:
                 return joint.decode(self.logits(td["state"]).argmax(-1).numpy(), self.n_swimmers)
             return self.logits(td[(GROUP, "observation")]).argmax(-1).numpy()
@@ -150,10 +149,12 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
             for _ in range(steps):
                 obs = td[(GROUP, "observation")]
                 label = teacher.act(td)
-                with torch.no_grad():
-                    own = torch.distributions.Categorical(logits=net(obs)).sample().numpy()
                 follow = gen.random(n_envs) < beta
-                act = np.where(follow[:, None], label, own)
+                act = label
+                if not follow.all():  # round 0 follows the teacher alone
+                    with torch.no_grad():
+                        own = torch.distributions.Categorical(logits=net(obs)).sample().numpy()
+                    act = np.where(follow[:, None], label, own)
                 obs_r.append(obs.reshape(-1, obs.shape[-1]).clone())
                 lab_r.append(torch.from_numpy(label.reshape(-1)))
                 td["swimmer", "action"] = torch.from_numpy(act)
