@@ -1,6 +1,6 @@
 """A swimmer policy for any chain length distilled from a trained teacher (DAgger).
 
-    python -m marl.distill TEACHER_RUN --out DIR [--seed S] [--rounds 8] [--steps 512] [--n-envs 64]
+    python -m marl.distill TEACHER_RUN --out DIR [--seed S] [--lengths 2,3,4] [--rounds 8] [--steps 512] [--n-envs 64]
 
 The student is ctde's actor that acts at any chain length (``--share-actor true
 --swimmer-index false --sense-chain-ends true``, each swimmer sensing its neighbours' arms):
@@ -9,6 +9,17 @@ length; the centralized agent (the paper's, whose pairs swim the closest, docs/R
 the usual one: a centralized teacher, decentralized students. For a pair nothing is lost:
 a swimmer's observation (its arms, its neighbour's arms, the gap, which end it is) holds the
 whole joint state, so the student can represent the teacher's deterministic policy exactly.
+
+A centralized *pair* teacher labels chains of any length (``--lengths``) pairwise: every
+swimmer that has a neighbour behind takes the action the teacher gives the front swimmer of
+the pair it forms with that neighbour (the teacher reading the two swimmers' arms and their
+gap as a pair's joint state), and the rear swimmer takes the action the teacher gives the rear
+of the last pair. Each swimmer leads the one behind it as the pair's front does, so a chain is
+a row of the pair's gait; a student reads all of that in its own observation (its arms, the
+arms of the one behind, the gap behind, which end it is), so it can represent this teacher
+exactly too. At two swimmers it is the teacher's own joint action. (The other assignment,
+every swimmer following the one ahead as the pair's rear does, loses the rear swimmer:
+docs/RESULTS.md.) A decentralized teacher labels the lengths its actor acts at.
 
 DAgger (Ross, Gordon and Bagnell 2011): round 0 follows the teacher; in round r each
 system's swimmers follow the teacher with probability 0.5^r at each step and the student's
@@ -20,8 +31,9 @@ arms at random) and the paper's start, restarted every ``--episode-steps``.
 
 After each round the student replays a whole episode deterministically from the paper's
 start (`marl.evaluate.rollout`, as ``marl.evaluate --deterministic``). DIR is a run folder
-like `marl.train`'s: config.json (the student's `TrainConfig`, mode ctde), best.pt (the round
-whose replay's ratio was the highest; its ``eval`` that round's row), distill.csv (a row per round:
+like `marl.train`'s: config.json (the student's `TrainConfig`, mode ctde, at the longest of
+``--lengths``), best.pt (the round whose replays' mean ratio over the lengths was the highest;
+its ``eval`` that round's row at the longest length), distill.csv (a row per round and length:
 agreement with the teacher on the round's states, loss, replay ratio, gaps, lag) and
 provenance.json, each written atomically. It is what ``marl.train --init-actor DIR``,
 `marl.policy.load` and `marl.evaluate` read. A distillation takes minutes and is not resumed:
@@ -41,13 +53,18 @@ import numpy as np
 from marl.cli import ArgumentParser, check_threads, nonnegative_int, use_threads
 
 
-def student_config(teacher, seed: int):
+def student_config(teacher, seed: int, n_swimmers: int | None = None):
     """The student's `TrainConfig`: the teacher's task and networks' sizes, ctde's actor for any
-    chain length (shared, no swimmer index, sensing its neighbours' arms and the chain's ends)."""
+    chain length (shared, no swimmer index, sensing its neighbours' arms and the chain's ends),
+    at `n_swimmers` (default the teacher's)."""
+    from marl import algorithms
     from marl.algorithms.mappo import Mappo  # ctde: per-swimmer actors, a centralized critic
     from marl.train_config import validate
 
-    cfg = dataclasses.replace(teacher, mode=Mappo.name, seed=seed, share_actor=True, swimmer_index=False, sense_chain_ends=True,
+    # A centralized teacher reads the joint state: the student senses every neighbour behind.
+    behind = "all" if algorithms.get(teacher.mode).joint_action else teacher.sense_behind
+    cfg = dataclasses.replace(teacher, mode=Mappo.name, seed=seed, n_swimmers=teacher.n_swimmers if n_swimmers is None else n_swimmers,
+                              sense_behind=behind, share_actor=True, swimmer_index=False, sense_chain_ends=True,
                               sense_neighbour_arms=True, obs_frames=1, init_actor="", critic_warmup_steps=0, critic_input="state",
                               train_lengths=[], own_credit=0.0, idle_cost=0.0)
     validate(cfg)
@@ -85,23 +102,46 @@ class Teacher:
     def n_swimmers(self) -> int:
         return self.cfg.n_swimmers
 
+    def check_length(self, m: int) -> None:
+        """The teacher labels chains of `m` swimmers: ValueError naming `m` where it cannot."""
+        from marl import algorithms
+
+        if m == self.n_swimmers or (self.joint and self.n_swimmers == 2):
+            return
+        if not self.joint and algorithms.get(self.cfg.mode).any_length(self.cfg):
+            return
+        kind = (f"a centralized teacher of {self.n_swimmers} swimmers labels chains of {self.n_swimmers} only (a centralized pair "
+                "labels any length)") if self.joint else f"teacher {self.path}'s actor acts at {self.n_swimmers} swimmers only"
+        raise ValueError(f"--lengths holds {m}: {kind}")
+
     def act(self, td) -> "np.ndarray":
-        """(B, N) int64 codes: the teacher's most likely actions on the batch's states."""
+        """(B, N) int64 codes: the teacher's most likely actions on the batch's states (a
+        centralized pair's pairwise in a longer chain: the module's docstring)."""
         import torch
 
         from marl import joint
+        from marl.layout import state_arm_columns, state_gap_columns
         from marl.torchrl_env import GROUP
 
         with torch.no_grad():
-            if self.joint:
-                return joint.decode(self.logits(td["state"]).argmax(-1).numpy(), self.n_swimmers)
-            return self.logits(td[(GROUP, "observation")]).argmax(-1).numpy()
+            if not self.joint:
+                return self.logits(td[(GROUP, "observation")]).argmax(-1).numpy()
+            state = td["state"]
+            if self.n_swimmers != 2:
+                return joint.decode(self.logits(state).argmax(-1).numpy(), self.n_swimmers)
+            n = (state.shape[-1] + 1) // 3  # the joint state of n swimmers has 3n - 1 entries
+            arms, gaps = state[..., state_arm_columns(n)], state[..., state_gap_columns(n)]
+            # Pair k (swimmers k behind, k + 1 ahead): their four arms, then their gap.
+            pairs = torch.stack([torch.cat([arms[..., 2 * k:2 * k + 4], gaps[..., k:k + 1]], -1) for k in range(n - 1)], -2)
+            codes = joint.decode(self.logits(pairs).argmax(-1).numpy(), 2)  # (B, n - 1, 2): (rear, front)
+            return np.concatenate([codes[..., :1, 0], codes[..., :, 1]], -1)
 
 
 def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps: int = 512, n_envs: int = 64,
             episode_steps: int = 1024, start_share: float = 0.125, epochs: int = 4, learning_rate: float = 1e-3,
-            minibatch: int = 512, eval_steps: int = 16384, progress: bool = True) -> list[dict]:
-    """Distills the teacher's policy into a fresh student (see the module's docstring) and
+            minibatch: int = 512, eval_steps: int = 16384, progress: bool = True, lengths: tuple | None = None) -> list[dict]:
+    """Distills the teacher's policy into a fresh student (see the module's docstring) on
+    chains of each of `lengths` (default the teacher's length; `n_envs` systems each) and
     writes the run folder `out`. Returns the rows of distill.csv."""
     import torch
 
@@ -110,7 +150,7 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
     from marl.io import atomic_write_text, write_csv
     from marl.run_folder import RunLock, module_state, record_provenance, save_checkpoint
     from marl.torchrl_env import GROUP, SwimmerEnv
-    from marl.train_config import swimmer_config
+    from marl.train_config import COUNTS, swimmer_config
 
     for name, value, lo in (("rounds", rounds, 1), ("steps", steps, 1), ("n_envs", n_envs, 1), ("episode_steps", episode_steps, 1),
                             ("epochs", epochs, 1), ("minibatch", minibatch, 1), ("eval_steps", eval_steps, 8)):
@@ -120,71 +160,83 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
         raise ValueError(f"--start-share must lie in [0, 1], got {start_share}")
     if not 0.0 < learning_rate < 1.0:
         raise ValueError(f"--learning-rate must lie in (0, 1), got {learning_rate}")
+    lo, hi = COUNTS["n_swimmers"]
+    if lengths is not None and (not lengths or len(set(lengths)) != len(lengths)
+                                or any(isinstance(m, bool) or not isinstance(m, (int, np.integer)) or not lo <= m <= hi for m in lengths)):
+        raise ValueError(f"--lengths must list different chain lengths, integers in [{lo}, {hi}], got {','.join(map(str, lengths))}")
     out = Path(out)
     if (out / "best.pt").exists() or (out / "last.pt").exists():
         raise ValueError(f"--out {out} already holds a run (best.pt or last.pt): choose another folder")
     torch.manual_seed(seed)
     teacher = Teacher(Path(teacher_dir))
-    cfg = student_config(teacher.cfg, seed)
+    lengths = tuple(int(m) for m in lengths) if lengths is not None else (teacher.n_swimmers,)
+    for m in lengths:
+        teacher.check_length(m)
+    cfg = student_config(teacher.cfg, seed, max(lengths))
     teacher.check_student(cfg)
-    sc = swimmer_config(cfg)
-    n = sc.n_swimmers
-    actor, _ = algorithms.get(cfg.mode)(cfg, sc).networks()
-    net = actor.module[0].module  # one MLP over each swimmer's row
+    actor, _ = algorithms.get(cfg.mode)(cfg, swimmer_config(cfg)).networks()
+    net = actor.module[0].module  # one MLP over each swimmer's row, at any length
     opt = torch.optim.Adam(net.parameters(), lr=learning_rate)
-    env = SwimmerEnv(batch_size=n_envs, seed=seed, joint_action=False, **dataclasses.asdict(sc))
+    scs = {m: swimmer_config(cfg, m) for m in lengths}
+    envs = {m: SwimmerEnv(batch_size=n_envs, seed=seed + k, joint_action=False, **dataclasses.asdict(scs[m])) for k, m in enumerate(lengths)}
     gen = np.random.default_rng(seed)
     starts = np.arange(n_envs) < round(start_share * n_envs)  # these systems restart at the paper's start
     xs, ys, rows, best = [], [], [], None
     with RunLock(out):
         atomic_write_text(out / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
         atomic_write_text(out / "teacher.json", json.dumps({"teacher": str(teacher_dir), "teacher_mode": teacher.cfg.mode,
-                                                            "teacher_seed": teacher.cfg.seed}, indent=2) + "\n")
+                                                            "teacher_seed": teacher.cfg.seed, "lengths": list(lengths)}, indent=2) + "\n")
         record_provenance(out, 0)
         t_step = 0
-        td = _restart(env, starts, n)
+        tds = {m: _restart(envs[m], starts, m) for m in lengths}
         for r in range(rounds):
             beta = 0.5**r
             obs_r, lab_r = [], []
             for _ in range(steps):
-                obs = td[(GROUP, "observation")]
-                label = teacher.act(td)
-                follow = gen.random(n_envs) < beta
-                act = label
-                if not follow.all():  # round 0 follows the teacher alone
-                    with torch.no_grad():
-                        own = torch.distributions.Categorical(logits=net(obs)).sample().numpy()
-                    act = np.where(follow[:, None], label, own)
-                obs_r.append(obs.reshape(-1, obs.shape[-1]).clone())
-                lab_r.append(torch.from_numpy(label.reshape(-1)))
-                td["swimmer", "action"] = torch.from_numpy(act)
-                nxt = env.step(td)["next"]
                 t_step += 1
-                done = nxt["done"][:, 0].numpy()
-                if t_step % episode_steps == 0:
-                    td = _restart(env, starts, n)
-                elif done.any():
-                    td = _restart(env, starts, n, np.flatnonzero(done))
-                else:
-                    td = nxt
+                for m in lengths:
+                    td = tds[m]
+                    obs = td[(GROUP, "observation")]
+                    label = teacher.act(td)
+                    follow = gen.random(n_envs) < beta
+                    act = label
+                    if not follow.all():  # round 0 follows the teacher alone
+                        with torch.no_grad():
+                            own = torch.distributions.Categorical(logits=net(obs)).sample().numpy()
+                        act = np.where(follow[:, None], label, own)
+                    obs_r.append(obs.reshape(-1, obs.shape[-1]).clone())
+                    lab_r.append(torch.from_numpy(label.reshape(-1)))
+                    td["swimmer", "action"] = torch.from_numpy(act)
+                    nxt = envs[m].step(td)["next"]
+                    done = nxt["done"][:, 0].numpy()
+                    if t_step % episode_steps == 0:
+                        tds[m] = _restart(envs[m], starts, m)
+                    elif done.any():
+                        tds[m] = _restart(envs[m], starts, m, np.flatnonzero(done))
+                    else:
+                        tds[m] = nxt
             xs.append(torch.cat(obs_r))
             ys.append(torch.cat(lab_r))
             with torch.no_grad():
                 agree = float((net(xs[-1]).argmax(-1) == ys[-1]).float().mean())  # before fitting: the student as it acted
             loss = _fit(net, opt, torch.cat(xs), torch.cat(ys), epochs, minibatch)
-            trace = rollout(actor, cfg.mode, sc, eval_steps, True)
-            ev = summarize(trace, sc)
-            row = {"round": r, "beta": beta, "samples": int(sum(len(y) for y in ys)), "agreement_before_fit": agree,
-                   "loss": loss, "det_ratio_to_single": ev["ratio_to_single"], "det_steps": ev["steps"],
-                   "det_gap_min": ev["gap_min"], "det_gap_max": ev["gap_max"], "det_lag": ev.get("lag"),
-                   "det_ratio_last_quarter": ev["ratio_last_quarter"]}
-            rows.append(row)
+            round_rows = []
+            for m in lengths:
+                ev = summarize(rollout(actor, cfg.mode, scs[m], eval_steps, True), scs[m])
+                round_rows.append({"round": r, "length": m, "beta": beta, "samples": int(sum(len(y) for y in ys)),
+                                   "agreement_before_fit": agree, "loss": loss, "det_ratio_to_single": ev["ratio_to_single"],
+                                   "det_steps": ev["steps"], "det_gap_min": ev["gap_min"], "det_gap_max": ev["gap_max"],
+                                   "det_lag": ev.get("lag"), "det_ratio_last_quarter": ev["ratio_last_quarter"]})
+                if progress:
+                    print(json.dumps(round_rows[-1]), file=sys.stderr)
+            rows += round_rows
             write_csv(out / "distill.csv", rows)
-            if progress:
-                print(json.dumps(row), file=sys.stderr)
-            if best is None or ev["ratio_to_single"] > best:
-                best = ev["ratio_to_single"]
-                save_checkpoint(out / "best.pt", {"config": dataclasses.asdict(cfg), "actor": module_state(actor), "frames": 0, "eval": row})
+            score = float(np.mean([row["det_ratio_to_single"] for row in round_rows]))
+            if best is None or score > best:
+                best = score
+                eval_row = next(row for row in round_rows if row["length"] == cfg.n_swimmers)
+                save_checkpoint(out / "best.pt", {"config": dataclasses.asdict(cfg), "actor": module_state(actor), "frames": 0,
+                                                  "eval": {**eval_row, "mean_ratio_over_lengths": score}})
     return rows
 
 
@@ -224,11 +276,20 @@ def _fit(net, opt, x, y, epochs: int, minibatch: int) -> float:
     return float(np.mean(losses))
 
 
+def _lengths(text: str) -> tuple:
+    try:
+        return tuple(int(m) for m in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected chain lengths like 2,3,4, got {text!r}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = ArgumentParser(prog="python -m marl.distill", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("teacher", type=Path, help="the teacher's run folder (its best.pt)")
     ap.add_argument("--out", type=Path, required=True, help="the student's run folder (new)")
     ap.add_argument("--seed", type=nonnegative_int, default=0, help="the student's initialization, resets and draws")
+    ap.add_argument("--lengths", type=_lengths, default=None,
+                    help="chain lengths to distil on, like 2,3,4 (default the teacher's; a centralized pair's labels any length)")
     ap.add_argument("--rounds", type=int, default=8, help="DAgger rounds (default 8)")
     ap.add_argument("--steps", type=int, default=512, help="steps of every system per round (default 512)")
     ap.add_argument("--n-envs", type=int, default=64, help="systems stepped side by side (default 64)")
@@ -243,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     use_threads(args.threads)
     try:
         distill(args.teacher, args.out, args.seed, args.rounds, args.steps, args.n_envs, args.episode_steps, args.start_share,
-                args.epochs, args.learning_rate, eval_steps=args.eval_steps)
+                args.epochs, args.learning_rate, eval_steps=args.eval_steps, lengths=args.lengths)
     except (ValueError, FileNotFoundError) as e:
         ap.error(str(e))
     print(args.out)
