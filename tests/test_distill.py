@@ -52,10 +52,15 @@ def test_a_student_swims_its_teachers_gait_and_starts_a_chain(tmp_path, run_main
 
 def test_a_centralized_teachers_labels_are_its_actions_and_bad_input_is_refused(tmp_path, run_main):
     """With the paper's agent as the teacher, each swimmer's label is its part of the joint
-    action the run's own policy (`marl.policy`) takes on that state; a folder that already
-    holds a run, a decentralized teacher that senses otherwise and bad numbers are refused."""
+    action the run's own policy (`marl.policy`) takes on that state, and in a longer chain its
+    part of the pair policy's action on the pair it leads; a student distilled on two lengths
+    has a row per round and length and keeps the round of the best mean. A folder that already
+    holds a run, a decentralized teacher that senses otherwise, a teacher asked for a length it
+    cannot label and bad numbers are refused."""
     from marl.distill import Teacher, student_config
+    from marl.io import read_csv
     from marl.policy import load
+    from marl.run_folder import load_checkpoint
     from marl.torchrl_env import SwimmerEnv
     from marl.train_config import swimmer_config
 
@@ -75,8 +80,25 @@ def test_a_centralized_teachers_labels_are_its_actions_and_bad_input_is_refused(
     assert labels.shape == (48, 2) and np.array_equal(labels, own)
     assert not np.any(np.all(labels == 0, axis=1))  # a centralized agent has no joint "all idle"
 
+    # In a chain of four every swimmer with a neighbour behind takes the pair policy's action for
+    # the front of the pair it forms with that one; the rear swimmer the rear's of the last pair.
+    any_obs = {f"swimmer_{k}": o for k, o in enumerate(td["swimmer", "observation"][0].numpy())}  # a pair's, which the joint policy does not read
+    chain = SwimmerEnv(batch_size=32, seed=2, joint_action=False, **dataclasses.asdict(swimmer_config(cfg, 4)))
+    td = chain.reset()
+    labels = teacher.act(td)
+    st = td["state"].numpy()
+    pair = [np.array([list(policy.act(any_obs, state=np.r_[s[2 * k:2 * k + 4], s[8 + k]]).values()) for s in st]) for k in range(3)]
+    assert labels.shape == (32, 4)
+    assert np.array_equal(labels, np.column_stack([pair[0][:, 0], pair[0][:, 1], pair[1][:, 1], pair[2][:, 1]]))
+
     out = tmp_path / "student"
-    run_main("marl.distill", run, "--out", out, "--rounds", "1", "--steps", "16", "--n-envs", "8", "--eval-steps", "64")
+    run_main("marl.distill", run, "--out", out, "--rounds", "2", "--steps", "16", "--n-envs", "8", "--eval-steps", "64", "--lengths", "2,3")
+    rows = read_csv(out / "distill.csv")
+    assert [(int(r["round"]), int(r["length"])) for r in rows] == [(0, 2), (0, 3), (1, 2), (1, 3)]
+    saved = load_checkpoint(out / "best.pt")
+    assert saved["config"]["n_swimmers"] == 3 and int(saved["eval"]["length"]) == 3
+    ratios = {r: np.mean([float(x["det_ratio_to_single"]) for x in rows if int(x["round"]) == r]) for r in (0, 1)}
+    assert saved["eval"]["mean_ratio_over_lengths"] == pytest.approx(max(ratios.values()))
     again = run_main("marl.distill", run, "--out", out, "--rounds", "1", check=False)
     assert again.returncode == 2 and f"--out {out} already holds a run" in again.stderr
     other = dataclasses.replace(cfg, sense_behind="head")
@@ -87,5 +109,17 @@ def test_a_centralized_teachers_labels_are_its_actions_and_bad_input_is_refused(
                            ("--learning-rate", "-1", "--learning-rate must lie in (0, 1), got -1.0")):
         r = run_main("marl.distill", run, "--out", tmp_path / "x", flag, bad, check=False)
         assert r.returncode == 2 and say in r.stderr, r.stderr
+    for bad, say in (("2,2", "--lengths must list different chain lengths, integers in [2, 64], got 2,2"),
+                     ("1,3", "got 1,3"), ("2,x", "expected chain lengths like 2,3,4, got '2,x'")):
+        r = run_main("marl.distill", run, "--out", tmp_path / "x", "--lengths", bad, check=False)
+        assert r.returncode == 2 and say in r.stderr, r.stderr
+    trio = tmp_path / "central3"
+    run_main("marl.train", "--mode", "centralized", "--n-swimmers", "3", "--total-steps", "1024", "--out", trio, *tiny)
+    r = run_main("marl.distill", trio, "--out", tmp_path / "z", "--lengths", "3,4", check=False)
+    assert r.returncode == 2 and "--lengths holds 4: a centralized teacher of 3 swimmers labels chains of 3 only" in r.stderr, r.stderr
+    per_swimmer = tmp_path / "ctde-pair"
+    run_main("marl.train", "--mode", "ctde", "--total-steps", "1024", "--out", per_swimmer, *tiny)
+    r = run_main("marl.distill", per_swimmer, "--out", tmp_path / "w", "--lengths", "2,3", check=False)
+    assert r.returncode == 2 and "--lengths holds 3: teacher" in r.stderr and "acts at 2 swimmers only" in r.stderr, r.stderr
     missing = run_main("marl.distill", tmp_path / "nothing", "--out", tmp_path / "y", check=False)
     assert missing.returncode == 2 and "no checkpoint at" in missing.stderr
