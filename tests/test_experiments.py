@@ -351,6 +351,7 @@ def test_time_to_learn_reads_marl_sb3_and_benchmarl_folders_alike(tmp_path):
 
 STARTS = sorted((ROOT / "experiments" / "starts").glob("anyn-pair-s*"))
 STUDENTS = sorted((ROOT / "experiments" / "starts").glob("distilled-pair-s*"))  # marl.distill's
+CHAIN_STUDENTS = sorted((ROOT / "experiments" / "starts").glob("pairwise-chain-s*"))  # marl.distill --lengths 2,3,4
 
 
 def test_the_committed_pair_starts_replay_their_evaluation_and_start_a_chain():
@@ -400,6 +401,33 @@ def test_the_committed_students_swim_their_teachers_lag_3_pair_from_the_paper_st
         ev = summarize(rollout(actor, cfg.mode, sc, 16384, True), sc)
         assert ev["ratio_to_single"] == pytest.approx(saved["eval"]["det_ratio_to_single"], rel=1e-6)
         assert ev["lag"] == 3 and ev["steps"] == 16384 and ev["ratio_to_single"] > 1.18
+
+
+def test_the_committed_chain_students_replay_their_chains_of_four():
+    """experiments/starts/pairwise-chain-sS (`marl.distill --lengths 2,3,4` of the same five
+    centralized pairs, labelled pairwise): each was distilled on chains of 2, 3 and 4, its config
+    is the chain of four, and three of them swim it for the whole episode (docs/RESULTS.md). The
+    fastest (0) replays its best round's whole episode there (ratio, smallest gap, no contact:
+    every gap above d_lower), and the two that collide (1, 4) do so at their recorded step (the
+    other two whole episodes cost ~10 s each and are left to that table)."""
+    from marl.config import SwimmerConfig
+    from marl.evaluate import rollout, summarize
+    from marl.policy import load_policy
+    from marl.run_folder import load_checkpoint
+
+    assert [p.name[-1] for p in CHAIN_STUDENTS] == list("01234"), CHAIN_STUDENTS
+    for start in CHAIN_STUDENTS:
+        saved = load_checkpoint(start / "best.pt")["eval"]
+        actor, cfg, sc = load_policy(start / "best.pt")
+        assert sc.n_swimmers == 4 == int(saved["length"]) and cfg.share_actor and not cfg.swimmer_index
+        whole = int(saved["det_steps"]) == 16384
+        assert whole == (start.name[-1] in "023"), (start, saved["det_steps"])
+        if start.name[-1] not in "014":
+            continue
+        ev = summarize(rollout(actor, cfg.mode, sc, 16384, True), sc)
+        assert ev["ratio_to_single"] == pytest.approx(saved["det_ratio_to_single"], rel=1e-6)
+        assert ev["steps"] == int(saved["det_steps"]) and ev["gap_min"] == pytest.approx(saved["det_gap_min"], rel=1e-6)
+        assert (ev["gap_min"] > SwimmerConfig.d_lower) == whole
 
 
 def test_a_learned_pair_holds_its_own_gap_from_any_start_at_the_prescribed_gaits_speed_there(capsys):
