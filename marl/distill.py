@@ -150,7 +150,7 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
     from marl.io import atomic_write_text, write_csv
     from marl.run_folder import RunLock, module_state, record_provenance, save_checkpoint
     from marl.torchrl_env import GROUP, SwimmerEnv
-    from marl.train_config import COUNTS, swimmer_config
+    from marl.train_config import check_lengths, swimmer_config
 
     for name, value, lo in (("rounds", rounds, 1), ("steps", steps, 1), ("n_envs", n_envs, 1), ("episode_steps", episode_steps, 1),
                             ("epochs", epochs, 1), ("minibatch", minibatch, 1), ("eval_steps", eval_steps, 8)):
@@ -160,10 +160,8 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
         raise ValueError(f"--start-share must lie in [0, 1], got {start_share}")
     if not 0.0 < learning_rate < 1.0:
         raise ValueError(f"--learning-rate must lie in (0, 1), got {learning_rate}")
-    lo, hi = COUNTS["n_swimmers"]
-    if lengths is not None and (not lengths or len(set(lengths)) != len(lengths)
-                                or any(isinstance(m, bool) or not isinstance(m, (int, np.integer)) or not lo <= m <= hi for m in lengths)):
-        raise ValueError(f"--lengths must list different chain lengths, integers in [{lo}, {hi}], got {','.join(map(str, lengths))}")
+    if lengths is not None:
+        check_lengths(lengths, "--lengths")
     out = Path(out)
     if (out / "best.pt").exists() or (out / "last.pt").exists():
         raise ValueError(f"--out {out} already holds a run (best.pt or last.pt): choose another folder")
@@ -220,10 +218,10 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
             with torch.no_grad():
                 agree = float((net(xs[-1]).argmax(-1) == ys[-1]).float().mean())  # before fitting: the student as it acted
             loss = _fit(net, opt, torch.cat(xs), torch.cat(ys), epochs, minibatch)
-            round_rows = []
+            round_rows, samples = [], int(sum(len(y) for y in ys))
             for m in lengths:
                 ev = summarize(rollout(actor, cfg.mode, scs[m], eval_steps, True), scs[m])
-                round_rows.append({"round": r, "length": m, "beta": beta, "samples": int(sum(len(y) for y in ys)),
+                round_rows.append({"round": r, "length": m, "beta": beta, "samples": samples,
                                    "agreement_before_fit": agree, "loss": loss, "det_ratio_to_single": ev["ratio_to_single"],
                                    "det_steps": ev["steps"], "det_gap_min": ev["gap_min"], "det_gap_max": ev["gap_max"],
                                    "det_lag": ev.get("lag"), "det_ratio_last_quarter": ev["ratio_last_quarter"]})

@@ -12,6 +12,7 @@ import argparse
 import dataclasses
 import json
 import math
+import numbers
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -492,9 +493,7 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"--device must be cpu or cuda[:N], got {cfg.device!r}")
     if cfg.train_lengths:
         lengths = cfg.train_lengths
-        lo, hi = COUNTS["n_swimmers"]
-        if len(lengths) < 2 or len(set(lengths)) != len(lengths) or any(not lo <= m <= hi for m in lengths):
-            raise ValueError(f"--train-lengths must list two or more different chain lengths in [{lo}, {hi}], got {','.join(map(str, lengths))}")
+        check_lengths(lengths, "--train-lengths", least=2)
         if cfg.n_swimmers not in lengths:
             raise ValueError(f"--train-lengths {','.join(map(str, lengths))} must hold the run's own length --n-swimmers {cfg.n_swimmers}")
         if not algorithms.get(cfg.mode).trains_at_any_length(cfg):
@@ -508,6 +507,16 @@ def validate(cfg: TrainConfig) -> None:
 
     for m in lengths_of(cfg):
         _kernel.check_settings(m, **swimmer_config(cfg, m).kernel_kwargs())
+
+
+def check_lengths(lengths, flag: str, least: int = 1) -> None:
+    """Chain lengths given on a command line (`flag`): `least` or more different integers in
+    COUNTS' range of n_swimmers; ValueError naming them otherwise."""
+    lo, hi = COUNTS["n_swimmers"]
+    if (len(lengths) < least or len(set(lengths)) != len(lengths)
+            or any(isinstance(m, bool) or not isinstance(m, numbers.Integral) or not lo <= m <= hi for m in lengths)):
+        what = "two or more different chain lengths" if least >= 2 else "different chain lengths, integers"
+        raise ValueError(f"{flag} must list {what} in [{lo}, {hi}], got {','.join(map(str, lengths))}")
 
 
 def lengths_of(cfg: TrainConfig) -> tuple:
