@@ -66,7 +66,7 @@ def student_config(teacher, seed: int, n_swimmers: int | None = None):
     cfg = dataclasses.replace(teacher, mode=Mappo.name, seed=seed, n_swimmers=teacher.n_swimmers if n_swimmers is None else n_swimmers,
                               sense_behind=behind, share_actor=True, swimmer_index=False, sense_chain_ends=True,
                               sense_neighbour_arms=True, obs_frames=1, init_actor="", critic_warmup_steps=0, critic_input="state",
-                              train_lengths=[], own_credit=0.0, idle_cost=0.0)
+                              train_lengths=[], own_credit=0.0, idle_cost=0.0, kickstart="", kickstart_coef=1.0, kickstart_decay_steps=0)
     validate(cfg)
     return cfg
 
@@ -81,7 +81,8 @@ class Teacher:
         from marl.policy import load_policy
         from marl.run_folder import find_checkpoint
 
-        actor, cfg, _ = load_policy(find_checkpoint(Path(path)))
+        path = Path(path)  # a run folder (its best.pt) or a checkpoint
+        actor, cfg, _ = load_policy(path if path.is_file() else find_checkpoint(path))
         self.cfg = cfg
         self.path, self.joint = path, algorithms.get(cfg.mode).joint_action
         self.logits = models.sampler(actor).module.logits
@@ -102,8 +103,9 @@ class Teacher:
     def n_swimmers(self) -> int:
         return self.cfg.n_swimmers
 
-    def check_length(self, m: int) -> None:
-        """The teacher labels chains of `m` swimmers: ValueError naming `m` where it cannot."""
+    def check_length(self, m: int, flag: str = "--lengths") -> None:
+        """The teacher labels chains of `m` swimmers: ValueError naming `m` (and the `flag`
+        that asked for it) where it cannot."""
         from marl import algorithms
 
         if m == self.n_swimmers or (self.joint and self.n_swimmers == 2):
@@ -112,7 +114,7 @@ class Teacher:
             return
         kind = (f"a centralized teacher of {self.n_swimmers} swimmers labels chains of {self.n_swimmers} only (a centralized pair "
                 "labels any length)") if self.joint else f"teacher {self.path}'s actor acts at {self.n_swimmers} swimmers only"
-        raise ValueError(f"--lengths holds {m}: {kind}")
+        raise ValueError(f"{flag} holds {m}: {kind}")
 
     def act(self, td) -> "np.ndarray":
         """(B, N) int64 codes: the teacher's most likely actions on the batch's states (a

@@ -26,6 +26,12 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from marl.torchrl_env import GROUP
+
+KICKSTART_KEY = (GROUP, "kickstart_action")
+"""Where a training batch holds the kickstarting teacher's action of each swimmer (--kickstart):
+an entry of the swimmer group (`marl.torchrl_env.GROUP`)."""
+
 # TorchRL's Categorical validates its input with a data-dependent check that vmap cannot
 # batch; the logits come from the networks, finite by construction.
 torch.distributions.Distribution.set_default_validate_args(False)
@@ -71,6 +77,10 @@ class Replicas:
         # learns (--critic-warmup-steps). A tensor, set in place: a compiled step reads it.
         self.actor_weight = torch.ones((), device=device)
         self.actor_leaves = [t for (name, _), t in zip(self.base.named_parameters(), self.trainable) if name.startswith("actor_network.")]
+        # Kickstarting (--kickstart): the weight of the cross-entropy from the teacher's labels
+        # (KICKSTART_KEY in each minibatch) to the actor's distribution; a tensor, as above.
+        self.kickstart = bool(self.algorithm.cfg.kickstart)
+        self.kickstart_weight = torch.zeros((), device=device)
 
     # -- running the base module with each replica's parameters ------------------------------
     def vmap(self, fn, *batched):
@@ -116,14 +126,22 @@ class Replicas:
         sum is each replica's own: the replicas share no parameter."""
         loss = self.base
         w = self.actor_weight
+        logits_module = self.actor.module[0]  # the actor's network: observations to logits
 
         def one(mb):
             out = loss(mb)
             actor = out["loss_objective"].mean()
             if "loss_entropy" in out.keys():
                 actor = actor + out["loss_entropy"].mean()
-            total = w * actor + out["loss_critic"].mean()
             terms = {k: (out[k].mean() if k.startswith("loss_") else out[k].float().mean()) for k in out.keys() if not isinstance(out[k], TensorDictBase)}
+            if self.kickstart:
+                logits = logits_module.module(*(mb.get(k) for k in logits_module.in_keys))
+                label = mb.get(KICKSTART_KEY).unsqueeze(-1)
+                ce = -torch.log_softmax(logits, -1).gather(-1, label).mean()
+                actor = actor + self.kickstart_weight * ce
+                terms["loss_kickstart"] = ce
+                terms["kickstart_agreement"] = (logits.argmax(-1, keepdim=True) == label).float().mean()
+            total = w * actor + out["loss_critic"].mean()
             return total, TensorDict(terms, []).detach()
 
         total, terms = self.vmap(one, minibatches)

@@ -77,7 +77,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     from marl.evaluate import evaluate_lengths
     from marl.models import value_norm_of
     from marl.ppo import EpisodeTracker, make_estimator, make_gradient_step, make_optimizer, make_schedule
-    from marl.replicas import Replicas, replica_policy
+    from marl.replicas import KICKSTART_KEY, Replicas, replica_policy
     from marl.run_folder import load_checkpoint, record_provenance, save_checkpoint, write_csv
     from marl.torchrl_env import fold_swimmers
 
@@ -100,13 +100,14 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     if cfg.init_actor and not resume:
         for r, c in enumerate(configs):  # each replica's own start where --init-actor names "{seed}"
             replicas.load_module_states(r, initial_actor(c), None)
+    teachers = kickstart_teachers(configs) if cfg.kickstart else None
     loss = replicas.base
     estimate = make_estimator(loss, cfg)
     value_norm = value_norm_of(replicas.critic)
     # The loss reads these from a minibatch once advantages are in (no "next" entries).
     ks = loss.tensor_keys
     minibatch_keys = [k for k in loss.in_keys if not (isinstance(k, tuple) and k[0] == "next")]
-    minibatch_keys += [ks.advantage, ks.value_target, ks.value]
+    minibatch_keys += [ks.advantage, ks.value_target, ks.value] + ([KICKSTART_KEY] if teachers else [])
     optim = make_optimizer(replicas.trainable, cfg.learning_rate, cfg.compile)
     gradient_step = make_gradient_step(replicas, optim, cfg.max_grad_norm, cfg.compile)
     trackers = [[EpisodeTracker(E, cfg.reward_scale) for _ in range(K)] for _ in lengths]  # [length][replica]
@@ -182,6 +183,10 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                 for data in batches:
                     replicas.values(data)
                     estimate(data)
+                    if teachers:  # each replica's systems labelled by its teacher
+                        data.set(KICKSTART_KEY, torch.cat([torch.from_numpy(t.act(data[r * E : (r + 1) * E].cpu()))
+                                                           for r, t in enumerate(teachers)]).to(device))
+                replicas.kickstart_weight.fill_(kickstart_weight(cfg, frames))
             # Each replica's batch, flat: (K, E x T); only what the loss reads travels into the
             # minibatches. Several lengths: each swimmer's step one sample, pooled over lengths.
             flats = [data.reshape(K, -1).select(*minibatch_keys, strict=False) for data in batches]
@@ -242,6 +247,8 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                     "losses/approx_kl": mean("kl_approx"),
                     "losses/clip_fraction": mean("clip_fraction"),
                     "losses/explained_variance": mean("explained_variance"),
+                    **({"losses/kickstart": mean("loss_kickstart"), "charts/kickstart_agreement": mean("kickstart_agreement"),
+                        "charts/kickstart_coef": kickstart_weight(cfg, frames - n_steps)} if teachers else {}),
                 }
                 if due:
                     ev = {"frames": frames, **new_evals[r]}
@@ -398,6 +405,37 @@ def initial_actor(cfg: TrainConfig) -> dict:
     return ck["actor"]
 
 
+def kickstart_teachers(configs: list[TrainConfig]) -> list:
+    """Each run's kickstarting teacher (--kickstart; `marl.distill.Teacher`, loaded once per
+    folder), checked to label every chain length the run trains on and, when it is
+    decentralized, to read the run's own observations. ValueError naming what does not fit."""
+    from marl.distill import Teacher
+
+    loaded = {}
+    for c in configs:
+        if c.kickstart in loaded:
+            continue
+        try:
+            teacher = Teacher(Path(c.kickstart))
+        except FileNotFoundError as e:
+            raise ValueError(f"--kickstart {c.kickstart}: {e}, expected a run folder or a checkpoint") from None
+        for m in lengths_of(c):
+            teacher.check_length(m, f"--kickstart {c.kickstart}: the run's --n-swimmers / --train-lengths")
+        teacher.check_student(c)
+        loaded[c.kickstart] = teacher
+    return [loaded[c.kickstart] for c in configs]
+
+
+def kickstart_weight(cfg: TrainConfig, frames: int) -> float:
+    """The kickstarting term's weight in the update after `frames` steps: --kickstart-coef,
+    falling linearly to 0 at --kickstart-decay-steps when that is set; 0 without --kickstart."""
+    if not cfg.kickstart:
+        return 0.0
+    if not cfg.kickstart_decay_steps:
+        return cfg.kickstart_coef
+    return cfg.kickstart_coef * max(0.0, 1.0 - frames / cfg.kickstart_decay_steps)
+
+
 class Stopped(KeyboardInterrupt):
     """A run stopped by a signal other than SIGINT (SIGTERM): handled like Ctrl-C."""
 
@@ -465,9 +503,11 @@ def main(argv: list[str] | None = None) -> int:
         if resume:
             for c, run_dir in zip(configs, run_dirs):
                 _check_resume(run_dir, c, command.accept_config_changes)
-        elif cfg.init_actor:
-            for c in configs:
+        else:
+            for c in configs if cfg.init_actor else []:
                 initial_actor(c)  # refused before anything is written
+            if cfg.kickstart:
+                kickstart_teachers(configs)
     except RunFolderBusy as e:
         release()
         print(f"error: {e}", file=sys.stderr)

@@ -159,6 +159,19 @@ class TrainConfig:
     actor must have this run's actor settings and act at any length (--share-actor true
     --swimmer-index false) or have been trained at this N; a ctde actor may start an ippo run
     and back (one network; the critic starts afresh)."""
+    kickstart: str = ""
+    """A teacher run folder (its best.pt) or checkpoint: kickstarting (Schmitt et al. 2018,
+    arXiv 1803.03835). Every training step is labelled with the teacher's most likely action
+    for each swimmer (`marl.distill.Teacher`: a centralized pair labels a chain of any length
+    pairwise, a decentralized run reads each swimmer's observation), and the actor's loss gets
+    --kickstart-coef times the cross-entropy from those labels to its own distribution: PPO
+    improves on the teacher without drifting far from it. "{seed}" in it is the run's seed.
+    Empty: off. Per-swimmer actors only."""
+    kickstart_coef: float = 1.0
+    """Weight of the kickstarting term (--kickstart) in the actor's loss at the run's start."""
+    kickstart_decay_steps: int = 0
+    """The kickstarting weight falls linearly from --kickstart-coef to 0 at this many steps
+    (Schmitt et al. anneal it so that the student can leave its teacher); 0: held."""
     critic_warmup_steps: int = 0
     """Steps at the run's start in which only the critic learns: the actor acts (its samples
     are the batches) but its loss terms are left out of every gradient step, so it stays
@@ -205,7 +218,7 @@ ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": S
                 "swimmer_index": True, "init_actor": "",
                 "train_gap_bound": 0.0, "own_credit": 0.0, "train_lengths": (), "critic_reach": 2,
                 "sense_behind": "all", "critic_warmup_steps": 0, "reset_start_share": 0.0,
-                "idle_cost": 0.0, "best_by": "mean"}
+                "idle_cost": 0.0, "best_by": "mean", "kickstart": "", "kickstart_coef": 1.0, "kickstart_decay_steps": 0}
 """Fields added after the first runs, with the value that runs saved before them had (None:
 the run's gae_lambda)."""
 
@@ -349,7 +362,8 @@ def parse_args(argv: list[str] | None, prog: str = "python -m marl.train") -> Co
                 configs = [TrainConfig(**{**base, "seed": s}) for s in seeds]
             else:
                 configs = [TrainConfig(**base)]
-            configs = [dataclasses.replace(c, init_actor=c.init_actor.replace("{seed}", str(c.seed))) for c in configs]
+            configs = [dataclasses.replace(c, init_actor=c.init_actor.replace("{seed}", str(c.seed)),
+                                           kickstart=c.kickstart.replace("{seed}", str(c.seed))) for c in configs]
             run_dirs = None
         for cfg in configs:
             validate(cfg)
@@ -371,8 +385,8 @@ def _check_replicas(configs: list, run_dirs: list) -> None:
     folders are distinct."""
     first = dataclasses.asdict(configs[0])
     for cfg, run_dir in zip(configs[1:], run_dirs[1:]):
-        # init_actor may name each seed's own start ("{seed}"); it is read only at the start.
-        differ = sorted(k for k, v in dataclasses.asdict(cfg).items() if k not in ("seed", "init_actor") and v != first[k])
+        # init_actor and kickstart may name each seed's own start and teacher ("{seed}").
+        differ = sorted(k for k, v in dataclasses.asdict(cfg).items() if k not in ("seed", "init_actor", "kickstart") and v != first[k])
         if differ:
             raise ValueError(f"{run_dir} differs from {run_dirs[0]} in {differ}: only runs that differ in their seed (and start) resume together")
     seeds = [c.seed for c in configs]
@@ -427,7 +441,7 @@ COUNTS = {
     "total_steps": (1, 10**12), "steps_per_update": (1, 2**24), "minibatch_size": (1, 2**24), "epochs": (1, 1000),
     "n_envs": (1, 2**16), "n_swimmers": (2, 64), "obs_frames": (1, 64), "eval_every": (1, 10**12),
     "eval_steps": (1, 2**20), "eval_episodes": (1, 1024), "train_episode_steps": (1, 2**40), "threads": (1, 256),
-    "critic_reach": (1, 63), "critic_warmup_steps": (0, 10**12),
+    "critic_reach": (1, 63), "critic_warmup_steps": (0, 10**12), "kickstart_decay_steps": (0, 10**12),
 }
 MAX_LAYER = 4096
 """Largest hidden layer (a 4096 x 4096 layer is 64 MiB of float32 weights)."""
@@ -475,6 +489,12 @@ def validate(cfg: TrainConfig) -> None:
                          f"{SwimmerConfig.reset_start_gap:g} that --reset-start-share resets to")
     if not (math.isfinite(cfg.idle_cost) and 0 <= cfg.idle_cost <= 1e3):
         raise ValueError(f"--idle-cost must be a number in [0, 1000], got {cfg.idle_cost!r}")
+    if not (math.isfinite(cfg.kickstart_coef) and 0 < cfg.kickstart_coef <= 1e3):
+        raise ValueError(f"--kickstart-coef must be a number in (0, 1000], got {cfg.kickstart_coef!r}")
+    if not cfg.kickstart and (cfg.kickstart_coef != TrainConfig.kickstart_coef or cfg.kickstart_decay_steps):
+        raise ValueError("--kickstart-coef and --kickstart-decay-steps weigh the kickstarting term: name its teacher with --kickstart RUN")
+    if cfg.kickstart and algorithms.get(cfg.mode).joint_action:
+        raise ValueError(f"--kickstart teaches per-swimmer actors; --mode {cfg.mode} chooses joint actions")
     if not (math.isfinite(cfg.own_credit) and 0 <= cfg.own_credit <= 1):
         raise ValueError(f"--own-credit must be a number in [0, 1], got {cfg.own_credit!r}")
     if not (math.isfinite(cfg.reward_scale) and 1e-6 <= cfg.reward_scale <= 1e6):
