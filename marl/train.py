@@ -8,6 +8,8 @@
                                                        # one swimmer policy over chains of 2, 3 and 4
     python -m marl.train --mode ctde --share-actor true --swimmer-index false --critic-input neighbours --train-lengths 2,3,4
                                                        # the same with a critic on each swimmer's neighbours
+    python -m marl.train --mode ctde ... --init-actor STUDENT --kickstart TEACHER [--kickstart-coef 1 --kickstart-decay-steps N]
+                                                       # PPO from a student, kept near its teacher's labels
     python -m marl.train --resume RUN_DIR [--total-steps N]
 
 Every `TrainConfig` field is a flag (``--learning-rate 3e-4``, ``--hidden 128,128,64``, ...).

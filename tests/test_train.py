@@ -1,6 +1,7 @@
 """Training and evaluation on tiny budgets: one real CLI run per mode, the rest in-process
 through the same `main` functions (what needs a signal runs in its own process)."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -642,3 +643,74 @@ def test_the_last_quarters_ratio_is_the_held_gait_without_the_approach():
     steps = iter(range(10**6))
     short = summarize(rollout(policy, "ctde", sc, 200, deterministic=True), sc)
     assert short["ratio_last_quarter"] == 0.0 and short["ratio_to_single"] == 0.0
+
+
+def test_kickstarting_pulls_each_replicas_actor_to_its_teacher(tmp_path, run_main):
+    """--kickstart "{seed}": each replica is labelled by its own seed's teacher (two committed
+    chain students that act differently); with a large weight a fresh actor comes to take its
+    teacher's most likely action on random chain states of three (and not the other teacher's
+    more than the teachers agree), while a run without the term stays far from both. The
+    weight falls as --kickstart-decay-steps says, and the agreement logged rises."""
+    from marl.distill import Teacher
+    from marl.io import read_csv
+    from marl.policy import load_policy
+    from marl.models import sampler
+    from marl.torchrl_env import GROUP, SwimmerEnv
+    from marl.train_config import swimmer_config
+
+    starts = ROOT / "experiments" / "starts"
+    chain = ["--mode", "ctde", "--n-swimmers", "3", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true",
+             "--sense-behind", "all", "--learning-rate", "1e-3", "--total-steps", "8192", *TINY,
+             "--minibatch-size", "64", "--epochs", "4", "--max-grad-norm", "100"]  # 512 gradient steps
+    teach = ["--kickstart", str(starts / "pairwise-chain-s{seed}"), "--kickstart-coef", "20", "--kickstart-decay-steps", "32768"]
+    run_main("marl.train", *chain, *teach, "--seeds", "0,1", "--out", str(tmp_path / "k"))
+    run_main("marl.train", *chain, "--seed", "0", "--out", str(tmp_path / "plain"))
+    cfg = json.loads((tmp_path / "k" / "ctde-n3-s0" / "config.json").read_text())
+    assert cfg["kickstart"] == str(starts / "pairwise-chain-s0") and cfg["kickstart_coef"] == 20.0
+
+    teachers = [Teacher(starts / f"pairwise-chain-s{s}") for s in (0, 1)]
+    actor, run_cfg, _ = load_policy(tmp_path / "plain" / "last.pt")
+    env = SwimmerEnv(batch_size=512, seed=7, joint_action=False, **dataclasses.asdict(swimmer_config(run_cfg)))
+    td = env.reset()
+    labels = [t.act(td) for t in teachers]
+
+    def actions(run):
+        actor, _, _ = load_policy(run / "last.pt")
+        with torch.no_grad():
+            return sampler(actor).module.logits(td[GROUP, "observation"]).argmax(-1).numpy()
+
+    between = float((labels[0] == labels[1]).mean())
+    assert between < 0.9, "the two teachers act differently"
+    for s in (0, 1):
+        own = actions(tmp_path / "k" / f"ctde-n3-s{s}")
+        assert (own == labels[s]).mean() > 0.85
+        assert (own == labels[1 - s]).mean() < between + 0.1
+        rows = read_csv(tmp_path / "k" / f"ctde-n3-s{s}" / "metrics.csv")
+        assert [float(r["charts/kickstart_coef"]) for r in rows] == [20 * (1 - f / 32768) for f in range(0, 8192, 1024)]
+        assert float(rows[-1]["charts/kickstart_agreement"]) > float(rows[0]["charts/kickstart_agreement"]) + 0.2
+    plain = actions(tmp_path / "plain")
+    assert max((plain == lab).mean() for lab in labels) < 0.7
+    assert "losses/kickstart" not in read_csv(tmp_path / "plain" / "metrics.csv")[0]
+
+
+def test_kickstarting_refuses_a_teacher_that_cannot_label_the_run(tmp_path, run_main):
+    """--kickstart is refused before anything is written where its teacher is missing, senses
+    otherwise than a decentralized run, or cannot label one of the run's lengths (a centralized
+    trio for chains of two and three), where the run's actor chooses joint actions, and where
+    its weights are set without it or out of range; each error names the bad value."""
+    trio = tmp_path / "trio"
+    run_main("marl.train", "--mode", "centralized", "--n-swimmers", "3", "--total-steps", "1024", "--out", str(trio), *TINY)
+    student = ROOT / "experiments" / "starts" / "pairwise-chain-s0"
+    any_length = ["--mode", "ctde", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true"]
+    for args, needle in (
+        ([*any_length, "--kickstart", str(tmp_path / "none")], f"--kickstart {tmp_path / 'none'}: no checkpoint at"),
+        ([*any_length, "--sense-behind", "none", "--kickstart", str(student)], "sense_behind: 'all', the student's 'none'"),
+        ([*any_length, "--n-swimmers", "3", "--train-lengths", "2,3", "--critic-input", "neighbours", "--kickstart", str(trio)],
+         "--n-swimmers / --train-lengths holds 2: a centralized teacher of 3 swimmers labels chains of 3 only"),
+        (["--mode", "centralized", "--kickstart", str(trio)], "--mode centralized chooses joint actions"),
+        ([*any_length, "--kickstart-coef", "2"], "name its teacher with --kickstart RUN"),
+        ([*any_length, "--kickstart", str(student), "--kickstart-coef", "0"], "--kickstart-coef must be a number in (0, 1000], got 0.0"),
+    ):
+        r = run_main("marl.train", *args, "--total-steps", "1024", "--out", str(tmp_path / "x"), *TINY, check=False)
+        assert r.returncode == 2 and needle in r.stderr, (needle, r.stderr)
+        assert not (tmp_path / "x" / "config.json").exists()
