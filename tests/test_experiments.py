@@ -352,6 +352,27 @@ def test_time_to_learn_reads_marl_sb3_and_benchmarl_folders_alike(tmp_path):
 STARTS = sorted((ROOT / "experiments" / "starts").glob("anyn-pair-s*"))
 STUDENTS = sorted((ROOT / "experiments" / "starts").glob("distilled-pair-s*"))  # marl.distill's
 CHAIN_STUDENTS = sorted((ROOT / "experiments" / "starts").glob("pairwise-chain-s*"))  # marl.distill --lengths 2,3,4
+TEACHERS = sorted((ROOT / "experiments" / "starts").glob("centralized-pair-s*"))  # the students' teachers
+
+
+def test_the_committed_teachers_replay_their_evaluation_and_swim_lag_3():
+    """experiments/starts/centralized-pair-sS (the paper's agent on a pair, the students'
+    teachers): each replays its best.pt's own deterministic evaluation (4,096 steps) from the
+    paper's start and swims the lag-3 gait there, and labels a chain of three pairwise."""
+    from marl.distill import Teacher
+    from marl.evaluate import rollout, summarize
+    from marl.policy import load_policy
+    from marl.run_folder import load_checkpoint
+
+    assert [p.name[-1] for p in TEACHERS] == list("01234"), TEACHERS
+    for start in TEACHERS:
+        saved = load_checkpoint(start / "best.pt")["eval"]
+        actor, cfg, sc = load_policy(start / "best.pt")
+        assert (cfg.mode, cfg.n_swimmers) == ("centralized", 2)
+        ev = summarize(rollout(actor, cfg.mode, sc, saved["det_steps"], True), sc)
+        assert ev["ratio_to_single"] == pytest.approx(saved["det_ratio_to_single"], rel=1e-6)
+        assert ev["lag"] == 3 and ev["ratio_to_single"] > 1.14
+        Teacher(start).check_length(3)
 
 
 def test_the_committed_pair_starts_replay_their_evaluation_and_start_a_chain():
