@@ -1,6 +1,7 @@
 """The experiment scripts, run as a user runs them, on small budgets."""
 
 import csv
+import dataclasses
 import json
 import subprocess
 import sys
@@ -481,3 +482,40 @@ def test_a_learned_pair_holds_its_own_gap_from_any_start_at_the_prescribed_gaits
             evaluate_main([str(STARTS[4]), "--start-gap", bad, "--steps", "64"])
         err = capsys.readouterr().err
         assert e.value.code == 2 and "--start-gap must lie in (5, 70)" in err and f"got {float(bad)}" in err, err
+
+
+def test_mixed_teachers_drive_the_head_from_one_agent_and_the_body_from_another():
+    """experiments/mixed_teachers.py: the chain controller takes every swimmer's action from the
+    body agent's pairwise labels but the head's, which is the head agent's (on random chain
+    states of four); teacher 1 alone collides at its recorded step (539, a gap below d_lower),
+    and with teacher 0's head the same body swims on past it; a run that is not a centralized
+    pair, or a chain too short to have a body, is refused naming the bad value."""
+    import importlib.util
+
+    from marl.distill import Teacher
+    from marl.torchrl_env import GROUP, SwimmerEnv
+    from marl.train_config import swimmer_config
+
+    spec = importlib.util.spec_from_file_location("mixed_teachers", ROOT / "experiments" / "mixed_teachers.py")
+    mixed = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mixed)
+    body, head = Teacher(TEACHERS[1]), Teacher(TEACHERS[0])
+    sc = swimmer_config(dataclasses.replace(body.cfg, n_swimmers=4, mode="ctde"))
+    td = SwimmerEnv(batch_size=256, seed=3, joint_action=False, **dataclasses.asdict(sc)).reset()
+    out = mixed.mixed_controller(body, head, 4)(td.select("state"))
+    actions, own, other = out[GROUP, "action"].numpy(), body.act(td), head.act(td)
+    assert np.array_equal(actions[:, :3], own[:, :3]) and np.array_equal(actions[:, 3], other[:, 3])
+    assert (own[:, 3] != other[:, 3]).mean() > 0.1, "the two heads act differently"
+
+    def replay(b, h):
+        r = run("experiments/mixed_teachers.py", "--body", str(b), "--head", str(h), "--steps", "1000")
+        return json.loads(r.stdout.strip().splitlines()[-1])
+
+    alone = replay(TEACHERS[1], TEACHERS[1])
+    assert alone["terminated"] and alone["steps"] == 539 and alone["gap_min"] < 5.0
+    fixed = replay(TEACHERS[1], TEACHERS[0])
+    assert not fixed["terminated"] and fixed["steps"] == 1000 and fixed["gap_min"] > 5.0
+    for args, needle in ((["--body", str(CHAIN_STUDENTS[0]), "--head", str(TEACHERS[0])], "a centralized pair agent is needed, got --mode ctde"),
+                         (["--body", str(TEACHERS[0]), "--head", str(TEACHERS[0]), "--n-swimmers", "2"], "--n-swimmers must be an integer in [3, 64]")):
+        bad = run("experiments/mixed_teachers.py", *args, check=False)
+        assert bad.returncode == 2 and needle in bad.stderr, bad.stderr

@@ -1,0 +1,97 @@
+"""Which swimmer's rule breaks a chain: centralized pair agents as a chain's controllers, the
+head from one agent and every other swimmer from another.
+
+    python experiments/mixed_teachers.py --body RUN_A --head RUN_B [--n-swimmers 3] [--steps 16384]
+
+A centralized pair agent drives a chain pairwise as `marl.distill.Teacher` labels it: every
+swimmer with a neighbour behind takes the agent's action for the front of the pair it forms
+with that neighbour, the rear swimmer the action for the rear of the last pair. Here the head
+(the swimmer with nobody ahead) takes `--head`'s action for the front of the pair it forms
+with the swimmer behind, and every other swimmer `--body`'s: so the rear pair is the body
+agent's own pair, and the head is a pair agent's front swimmer facing a follower that is not
+its own partner. With --head and --body the same run it is that agent's chain. Swapping two
+agents' heads tells whether a chain that collides fails at its head or in its body.
+
+Deterministic replay from the extension of the paper's start (every arm extended, gaps 20),
+`marl.evaluate.rollout`; prints one JSON line: the ratio over the steps the episode lasted,
+the steps, whether it ended at a bound or in contact, the smallest and largest gap, the ratio
+over its last quarter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def mixed_controller(body, head, n: int):
+    """A TensorDict module reading the joint state of `n` swimmers and writing every swimmer's
+    action: the head's from `head`, the others' from `body` (both `marl.distill.Teacher` of a
+    centralized pair)."""
+    import numpy as np
+    import torch
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+
+    from marl.torchrl_env import GROUP
+
+    class Mixed(torch.nn.Module):
+        def forward(self, state):
+            td = TensorDict({"state": state}, batch_size=state.shape[:-1])
+            actions = body.act(td)
+            actions[..., n - 1] = head.act(td)[..., n - 1]
+            return torch.from_numpy(np.ascontiguousarray(actions))
+
+    return TensorDictModule(Mixed(), in_keys=["state"], out_keys=[(GROUP, "action")])
+
+
+def pair_agent(path: Path):
+    """The `marl.distill.Teacher` of a centralized pair run; ValueError naming the run otherwise."""
+    from marl import algorithms
+    from marl.distill import Teacher
+
+    teacher = Teacher(path)
+    if not (algorithms.get(teacher.cfg.mode).joint_action and teacher.n_swimmers == 2):
+        raise ValueError(f"{path}: a centralized pair agent is needed, got --mode {teacher.cfg.mode} with {teacher.n_swimmers} swimmers")
+    return teacher
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="experiments/mixed_teachers.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--body", type=Path, required=True, help="the centralized pair run that drives every swimmer but the head")
+    ap.add_argument("--head", type=Path, required=True, help="the centralized pair run that drives the head")
+    ap.add_argument("--n-swimmers", type=int, default=3, help="chain length (default 3)")
+    ap.add_argument("--steps", type=int, default=16384, help="steps of the replay (default one episode, 16384)")
+    args = ap.parse_args(argv)
+    if not 3 <= args.n_swimmers <= 64:
+        ap.error(f"--n-swimmers must be an integer in [3, 64] (a chain with a body behind its head's pair), got {args.n_swimmers}")
+    if not 1 <= args.steps <= 2**20:
+        ap.error(f"--steps must be an integer in [1, {2**20}], got {args.steps}")
+    try:
+        body, head = pair_agent(args.body), pair_agent(args.head)
+    except (ValueError, FileNotFoundError) as e:
+        ap.error(str(e))
+    import torch
+
+    from marl.algorithms.mappo import Mappo
+    from marl.evaluate import rollout, summarize
+    from marl.train_config import swimmer_config
+
+    torch.set_num_threads(1)
+    # The chain's task is the body agent's (the pair agents share the paper's task).
+    cfg = dataclasses.replace(body.cfg, n_swimmers=args.n_swimmers, mode=Mappo.name)
+    sc = swimmer_config(cfg)
+    with torch.no_grad():
+        ev = summarize(rollout(mixed_controller(body, head, args.n_swimmers), cfg.mode, sc, args.steps, True), sc)
+    keys = ("ratio_to_single", "steps", "terminated", "gap_min", "gap_max", "ratio_last_quarter")
+    print(json.dumps({"body": str(args.body), "head": str(args.head), "n_swimmers": args.n_swimmers, **{k: ev.get(k) for k in keys}}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
