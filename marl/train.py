@@ -505,9 +505,10 @@ def main(argv: list[str] | None = None) -> int:
         if resume:
             for c, run_dir in zip(configs, run_dirs):
                 _check_resume(run_dir, c, command.accept_config_changes)
-        else:
-            for c in configs if cfg.init_actor else []:
-                initial_actor(c)  # refused before anything is written
+        else:  # a start or a teacher that does not fit is refused before anything is written
+            if cfg.init_actor:
+                for c in configs:
+                    initial_actor(c)
             if cfg.kickstart:
                 kickstart_teachers(configs)
     except RunFolderBusy as e:
