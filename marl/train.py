@@ -188,7 +188,9 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                     if teachers:  # each replica's systems labelled by its teacher
                         data.set(KICKSTART_KEY, torch.cat([torch.from_numpy(t.act(data[r * E : (r + 1) * E].cpu()))
                                                            for r, t in enumerate(teachers)]).to(device))
-                replicas.kickstart_weight.fill_(kickstart_weight(cfg, frames))
+            if teachers:
+                kick = kickstart_weight(cfg, frames)  # this update's, logged below
+                replicas.kickstart_weight.fill_(kick)
             # Each replica's batch, flat: (K, E x T); only what the loss reads travels into the
             # minibatches. Several lengths: each swimmer's step one sample, pooled over lengths.
             flats = [data.reshape(K, -1).select(*minibatch_keys, strict=False) for data in batches]
@@ -250,7 +252,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                     "losses/clip_fraction": mean("clip_fraction"),
                     "losses/explained_variance": mean("explained_variance"),
                     **({"losses/kickstart": mean("loss_kickstart"), "charts/kickstart_agreement": mean("kickstart_agreement"),
-                        "charts/kickstart_coef": kickstart_weight(cfg, frames - n_steps)} if teachers else {}),
+                        "charts/kickstart_coef": kick} if teachers else {}),
                 }
                 if due:
                     ev = {"frames": frames, **new_evals[r]}
@@ -430,9 +432,7 @@ def kickstart_teachers(configs: list[TrainConfig]) -> list:
 
 def kickstart_weight(cfg: TrainConfig, frames: int) -> float:
     """The kickstarting term's weight in the update after `frames` steps: --kickstart-coef,
-    falling linearly to 0 at --kickstart-decay-steps when that is set; 0 without --kickstart."""
-    if not cfg.kickstart:
-        return 0.0
+    falling linearly to 0 at --kickstart-decay-steps when that is set."""
     if not cfg.kickstart_decay_steps:
         return cfg.kickstart_coef
     return cfg.kickstart_coef * max(0.0, 1.0 - frames / cfg.kickstart_decay_steps)
