@@ -31,6 +31,13 @@ from marl.torchrl_env import GROUP
 KICKSTART_KEY = (GROUP, "kickstart_action")
 """Where a training batch holds the kickstarting teacher's action of each swimmer (--kickstart):
 an entry of the swimmer group (`marl.torchrl_env.GROUP`)."""
+JOINT_KICKSTART_KEY = "kickstart_action"
+"""Where it holds the teacher's joint action (`marl.joint`'s index) for a joint-action mode."""
+
+
+def kickstart_key(joint_action: bool):
+    """The batch entry of the kickstarting labels for a mode that chooses joint actions or not."""
+    return JOINT_KICKSTART_KEY if joint_action else KICKSTART_KEY
 
 # TorchRL's Categorical validates its input with a data-dependent check that vmap cannot
 # batch; the logits come from the networks, finite by construction.
@@ -78,8 +85,9 @@ class Replicas:
         self.actor_weight = torch.ones((), device=device)
         self.actor_leaves = [t for (name, _), t in zip(self.base.named_parameters(), self.trainable) if name.startswith("actor_network.")]
         # Kickstarting (--kickstart): the weight of the cross-entropy from the teacher's labels
-        # (KICKSTART_KEY in each minibatch) to the actor's distribution; a tensor, as above.
+        # (`kickstart_key` in each minibatch) to the actor's distribution; a tensor, as above.
         self.kickstart = bool(self.algorithm.cfg.kickstart)
+        self.kickstart_key = kickstart_key(self.algorithm.joint_action)
         self.kickstart_weight = torch.zeros((), device=device)
 
     # -- running the base module with each replica's parameters ------------------------------
@@ -136,7 +144,7 @@ class Replicas:
             terms = {k: (out[k].mean() if k.startswith("loss_") else out[k].float().mean()) for k in out.keys() if not isinstance(out[k], TensorDictBase)}
             if self.kickstart:
                 logits = logits_module.module(*(mb.get(k) for k in logits_module.in_keys))
-                label = mb.get(KICKSTART_KEY).unsqueeze(-1)
+                label = mb.get(self.kickstart_key).unsqueeze(-1)
                 ce = -torch.log_softmax(logits, -1).gather(-1, label).mean()
                 actor = actor + self.kickstart_weight * ce
                 terms["loss_kickstart"] = ce

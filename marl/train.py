@@ -79,7 +79,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     from marl.evaluate import evaluate_lengths
     from marl.models import value_norm_of
     from marl.ppo import EpisodeTracker, make_estimator, make_gradient_step, make_optimizer, make_schedule
-    from marl.replicas import KICKSTART_KEY, Replicas, replica_policy
+    from marl.replicas import Replicas, kickstart_key, replica_policy
     from marl.run_folder import load_checkpoint, record_provenance, save_checkpoint, write_csv
     from marl.torchrl_env import fold_swimmers
 
@@ -109,7 +109,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     # The loss reads these from a minibatch once advantages are in (no "next" entries).
     ks = loss.tensor_keys
     minibatch_keys = [k for k in loss.in_keys if not (isinstance(k, tuple) and k[0] == "next")]
-    minibatch_keys += [ks.advantage, ks.value_target, ks.value] + ([KICKSTART_KEY] if teachers else [])
+    minibatch_keys += [ks.advantage, ks.value_target, ks.value] + ([kickstart_key(algos[0].joint_action)] if teachers else [])
     optim = make_optimizer(replicas.trainable, cfg.learning_rate, cfg.compile)
     gradient_step = make_gradient_step(replicas, optim, cfg.max_grad_norm, cfg.compile)
     trackers = [[EpisodeTracker(E, cfg.reward_scale) for _ in range(K)] for _ in lengths]  # [length][replica]
@@ -186,8 +186,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                     replicas.values(data)
                     estimate(data)
                     if teachers:  # each replica's systems labelled by its teacher
-                        data.set(KICKSTART_KEY, torch.cat([torch.from_numpy(t.act(data[r * E : (r + 1) * E].cpu()))
-                                                           for r, t in enumerate(teachers)]).to(device))
+                        data.set(kickstart_key(algos[0].joint_action), kickstart_labels(teachers, data, E, algos[0].joint_action).to(device))
             if teachers:
                 kick = kickstart_weight(cfg, frames)  # this update's, logged below
                 replicas.kickstart_weight.fill_(kick)
@@ -412,7 +411,9 @@ def initial_actor(cfg: TrainConfig) -> dict:
 def kickstart_teachers(configs: list[TrainConfig]) -> list:
     """Each run's kickstarting teacher (--kickstart; `marl.distill.Teacher`, loaded once per
     folder), checked to label every chain length the run trains on and, when it is
-    decentralized, to read the run's own observations. ValueError naming what does not fit."""
+    decentralized, to read the run's own observations (a run that chooses joint actions learns
+    from a teacher that reads the joint state). ValueError naming what does not fit."""
+    from marl import algorithms
     from marl.distill import Teacher
 
     loaded = {}
@@ -425,9 +426,24 @@ def kickstart_teachers(configs: list[TrainConfig]) -> list:
             raise ValueError(f"--kickstart {c.kickstart}: {e}, expected a run folder or a checkpoint") from None
         for m in lengths_of(c):
             teacher.check_length(m, f"--kickstart {c.kickstart}: the run's --n-swimmers / --train-lengths")
+        if algorithms.get(c.mode).joint_action and not teacher.joint:
+            raise ValueError(f"--kickstart {c.kickstart}: a {teacher.cfg.mode} run, whose actor reads each swimmer's observation; "
+                             f"--mode {c.mode} reads the joint state: expected a teacher that does too (a centralized run)")
         teacher.check_student(c)
         loaded[c.kickstart] = teacher
     return [loaded[c.kickstart] for c in configs]
+
+
+def kickstart_labels(teachers: list, data, E: int, joint_action: bool) -> torch.Tensor:
+    """The teachers' labels of a batch (K*E systems, replica r's systems labelled by teacher
+    r): each swimmer's most likely action (K*E, T, N), or for a mode that chooses joint actions
+    the joint action they make (`marl.joint`'s index, (K*E, T))."""
+    import torch
+
+    from marl import joint
+
+    codes = [t.act(data[r * E : (r + 1) * E].cpu()) for r, t in enumerate(teachers)]
+    return torch.from_numpy(np.concatenate([joint.encode(c) if joint_action else c for c in codes]))
 
 
 def kickstart_weight(cfg: TrainConfig, frames: int) -> float:

@@ -166,7 +166,8 @@ class TrainConfig:
     pairwise, a decentralized run reads each swimmer's observation), and the actor's loss gets
     --kickstart-coef times the cross-entropy from those labels to its own distribution: PPO
     improves on the teacher without drifting far from it. "{seed}" in it is the run's seed.
-    Empty: off. Per-swimmer actors only."""
+    For --mode centralized the label is the joint action the swimmers' labels make, and the
+    teacher must be a centralized run (one that reads the joint state). Empty: off."""
     kickstart_coef: float = 1.0
     """Weight of the kickstarting term (--kickstart) in the actor's loss at the run's start."""
     kickstart_decay_steps: int = 0
@@ -493,8 +494,6 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"--kickstart-coef must be a number in (0, 1000], got {cfg.kickstart_coef!r}")
     if not cfg.kickstart and (cfg.kickstart_coef != TrainConfig.kickstart_coef or cfg.kickstart_decay_steps):
         raise ValueError("--kickstart-coef and --kickstart-decay-steps weigh the kickstarting term: name its teacher with --kickstart RUN")
-    if cfg.kickstart and algorithms.get(cfg.mode).joint_action:
-        raise ValueError(f"--kickstart teaches per-swimmer actors; --mode {cfg.mode} chooses joint actions")
     if not (math.isfinite(cfg.own_credit) and 0 <= cfg.own_credit <= 1):
         raise ValueError(f"--own-credit must be a number in [0, 1], got {cfg.own_credit!r}")
     if not (math.isfinite(cfg.reward_scale) and 1e-6 <= cfg.reward_scale <= 1e6):
