@@ -693,10 +693,49 @@ def test_kickstarting_pulls_each_replicas_actor_to_its_teacher(tmp_path, run_mai
     assert "losses/kickstart" not in read_csv(tmp_path / "plain" / "metrics.csv")[0]
 
 
+def test_kickstarting_the_centralized_agent_teaches_it_the_teachers_joint_action(tmp_path, run_main):
+    """--mode centralized --kickstart: the labels are the joint action (`marl.joint`'s index)
+    that the teacher's per-swimmer actions make (a centralized pair labelling a chain of three
+    pairwise). Each replica's joint actor comes to take its own seed's teacher's joint action on
+    random chain states well above the other teacher's (and above what the two teachers share),
+    and the agreement logged on the training states rises."""
+    from marl import joint
+    from marl.distill import Teacher
+    from marl.io import read_csv
+    from marl.models import sampler
+    from marl.policy import load_policy
+    from marl.torchrl_env import SwimmerEnv
+    from marl.train_config import swimmer_config
+
+    starts = ROOT / "experiments" / "starts"
+    run_main("marl.train", "--mode", "centralized", "--n-swimmers", "3", "--kickstart", str(starts / "centralized-pair-s{seed}"),
+             "--kickstart-coef", "20", "--seeds", "0,1", "--learning-rate", "1e-3", "--total-steps", "8192", *TINY,
+             "--minibatch-size", "64", "--epochs", "4", "--max-grad-norm", "100", "--out", str(tmp_path / "k"))
+    teachers = [Teacher(starts / f"centralized-pair-s{s}") for s in (0, 1)]
+    env = None
+    for s in (0, 1):
+        actor, cfg, _ = load_policy(tmp_path / "k" / f"centralized-n3-s{s}" / "last.pt")
+        if env is None:
+            env = SwimmerEnv(batch_size=512, seed=7, joint_action=True, **dataclasses.asdict(swimmer_config(cfg)))
+            td = env.reset()
+            labels = [joint.encode(t.act(td)) for t in teachers]  # (512,) joint indices in 0 .. 25
+            assert labels[0].min() >= 0 and labels[0].max() < 26
+            between = float((labels[0] == labels[1]).mean())
+            assert between < 0.5, "the two teachers act differently"
+        with torch.no_grad():
+            own = sampler(actor).module.logits(td["state"]).argmax(-1).numpy()
+        assert (own == labels[s]).mean() > between + 0.15
+        assert (own == labels[s]).mean() > (own == labels[1 - s]).mean() + 0.15
+        rows = read_csv(tmp_path / "k" / f"centralized-n3-s{s}" / "metrics.csv")
+        agreement = [float(r["charts/kickstart_agreement"]) for r in rows]
+        assert agreement[0] < 0.4 and agreement[-1] > 0.6, agreement
+
+
 def test_kickstarting_refuses_a_teacher_that_cannot_label_the_run(tmp_path, run_main):
     """--kickstart is refused before anything is written where its teacher is missing, senses
     otherwise than a decentralized run, or cannot label one of the run's lengths (a centralized
-    trio for chains of two and three), where the run's actor chooses joint actions, and where
+    trio for chains of two and three, or for a centralized pair), where a centralized run's
+    teacher reads each swimmer's observation rather than the joint state, and where
     its weights are set without it or out of range; each error names the bad value."""
     trio = tmp_path / "trio"
     run_main("marl.train", "--mode", "centralized", "--n-swimmers", "3", "--total-steps", "1024", "--out", str(trio), *TINY)
@@ -707,7 +746,9 @@ def test_kickstarting_refuses_a_teacher_that_cannot_label_the_run(tmp_path, run_
         ([*any_length, "--sense-behind", "none", "--kickstart", str(student)], "sense_behind: 'all', the student's 'none'"),
         ([*any_length, "--n-swimmers", "3", "--train-lengths", "2,3", "--critic-input", "neighbours", "--kickstart", str(trio)],
          "--n-swimmers / --train-lengths holds 2: a centralized teacher of 3 swimmers labels chains of 3 only"),
-        (["--mode", "centralized", "--kickstart", str(trio)], "--mode centralized chooses joint actions"),
+        (["--mode", "centralized", "--kickstart", str(student)],
+         f"--kickstart {student}: a ctde run, whose actor reads each swimmer's observation; --mode centralized reads the joint state"),
+        (["--mode", "centralized", "--kickstart", str(trio)], "holds 2: a centralized teacher of 3 swimmers labels chains of 3 only"),
         ([*any_length, "--kickstart-coef", "2"], "name its teacher with --kickstart RUN"),
         ([*any_length, "--kickstart", str(student), "--kickstart-coef", "0"], "--kickstart-coef must be a number in (0, 1000], got 0.0"),
     ):
