@@ -354,6 +354,8 @@ STARTS = sorted((ROOT / "experiments" / "starts").glob("anyn-pair-s*"))
 STUDENTS = sorted((ROOT / "experiments" / "starts").glob("distilled-pair-s*"))  # marl.distill's
 CHAIN_STUDENTS = sorted((ROOT / "experiments" / "starts").glob("pairwise-chain-s*"))  # marl.distill --lengths 2,3,4
 TEACHERS = sorted((ROOT / "experiments" / "starts").glob("centralized-pair-s*"))  # the students' teachers
+TRIOS = sorted((ROOT / "experiments" / "starts").glob("centralized-trio-s*"))  # the centralized agent at N = 3, kickstarted
+TRIO_STUDENTS = sorted((ROOT / "experiments" / "starts").glob("trio-chain-s*"))  # marl.distill of the trios
 
 
 def test_the_committed_teachers_replay_their_evaluation_and_swim_lag_3():
@@ -450,6 +452,46 @@ def test_the_committed_chain_students_replay_their_chains_of_four():
         assert ev["ratio_to_single"] == pytest.approx(saved["det_ratio_to_single"], rel=1e-6)
         assert ev["steps"] == int(saved["det_steps"]) and ev["gap_min"] == pytest.approx(saved["det_gap_min"], rel=1e-6)
         assert (ev["gap_min"] > SwimmerConfig.d_lower) == whole
+
+
+def test_the_committed_trios_and_their_students_replay_their_chains_of_three():
+    """experiments/starts/centralized-trio-sS (the centralized agent at N = 3, 26 joint actions,
+    kickstarted from centralized-pair-sS) and trio-chain-sS (`marl.distill` of each: ctde's
+    any-length actor, distilled on chains of three): the trios are centralized runs of three
+    that label a chain of three (and no other length), kickstarted from their own seed's pair;
+    trio 1 replays its best.pt's whole-episode evaluation (16,384 steps, every gap above
+    d_lower: the chain its pair teacher's student collides in, at step 539, swum whole); its
+    student swims the same chain whole within 0.01, and student 4 collides at its recorded step
+    (docs/RESULTS.md; the other whole episodes cost ~10 s each and are left to that table)."""
+    from marl.config import SwimmerConfig
+    from marl.distill import Teacher
+    from marl.evaluate import rollout, summarize
+    from marl.policy import load_policy
+    from marl.run_folder import load_checkpoint
+
+    assert [p.name[-1] for p in TRIOS] == list("01234") == [p.name[-1] for p in TRIO_STUDENTS], (TRIOS, TRIO_STUDENTS)
+    for trio in TRIOS:
+        _, cfg, sc = load_policy(trio / "best.pt")
+        assert (cfg.mode, sc.n_swimmers) == ("centralized", 3)
+        assert cfg.kickstart == f"experiments/starts/centralized-pair-s{trio.name[-1]}"
+        teacher = Teacher(trio)
+        teacher.check_length(3)
+        with pytest.raises(ValueError, match="labels chains of 3 only"):
+            teacher.check_length(2)
+    saved = load_checkpoint(TRIOS[1] / "best.pt")["eval"]
+    actor, cfg, sc = load_policy(TRIOS[1] / "best.pt")
+    ev = summarize(rollout(actor, cfg.mode, sc, 16384, True), sc)
+    assert ev["ratio_to_single"] == pytest.approx(saved["det_ratio_to_single"], rel=1e-6)
+    assert ev["steps"] == 16384 and ev["gap_min"] > SwimmerConfig.d_lower and ev["ratio_to_single"] > 1.2
+    for student, whole in ((TRIO_STUDENTS[1], True), (TRIO_STUDENTS[4], False)):
+        saved = load_checkpoint(student / "best.pt")["eval"]
+        actor, cfg, sc = load_policy(student / "best.pt")
+        assert cfg.mode == "ctde" and sc.n_swimmers == 3 and cfg.share_actor and not cfg.swimmer_index
+        got = summarize(rollout(actor, cfg.mode, sc, 16384, True), sc)
+        assert got["ratio_to_single"] == pytest.approx(saved["det_ratio_to_single"], rel=1e-6)
+        assert got["steps"] == int(saved["det_steps"]) and (got["steps"] == 16384) == whole
+        if whole:
+            assert got["ratio_to_single"] == pytest.approx(ev["ratio_to_single"], abs=0.01)
 
 
 def test_a_learned_pair_holds_its_own_gap_from_any_start_at_the_prescribed_gaits_speed_there(capsys):
