@@ -103,13 +103,14 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
         for r, c in enumerate(configs):  # each replica's own start where --init-actor names "{seed}"
             replicas.load_module_states(r, initial_actor(c), None)
     teachers = kickstart_teachers(configs) if cfg.kickstart else None
+    labels_key = kickstart_key(algos[0].joint_action)  # where a batch holds the teachers' labels
     loss = replicas.base
     estimate = make_estimator(loss, cfg)
     value_norm = value_norm_of(replicas.critic)
     # The loss reads these from a minibatch once advantages are in (no "next" entries).
     ks = loss.tensor_keys
     minibatch_keys = [k for k in loss.in_keys if not (isinstance(k, tuple) and k[0] == "next")]
-    minibatch_keys += [ks.advantage, ks.value_target, ks.value] + ([kickstart_key(algos[0].joint_action)] if teachers else [])
+    minibatch_keys += [ks.advantage, ks.value_target, ks.value] + ([labels_key] if teachers else [])
     optim = make_optimizer(replicas.trainable, cfg.learning_rate, cfg.compile)
     gradient_step = make_gradient_step(replicas, optim, cfg.max_grad_norm, cfg.compile)
     trackers = [[EpisodeTracker(E, cfg.reward_scale) for _ in range(K)] for _ in lengths]  # [length][replica]
@@ -186,7 +187,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                     replicas.values(data)
                     estimate(data)
                     if teachers:  # each replica's systems labelled by its teacher
-                        data.set(kickstart_key(algos[0].joint_action), kickstart_labels(teachers, data, E, algos[0].joint_action).to(device))
+                        data.set(labels_key, kickstart_labels(teachers, data, E, algos[0].joint_action).to(device))
             if teachers:
                 kick = kickstart_weight(cfg, frames)  # this update's, logged below
                 replicas.kickstart_weight.fill_(kick)
