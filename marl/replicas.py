@@ -34,11 +34,6 @@ an entry of the swimmer group (`marl.torchrl_env.GROUP`)."""
 JOINT_KICKSTART_KEY = "kickstart_action"
 """Where it holds the teacher's joint action (`marl.joint`'s index) for a joint-action mode."""
 
-
-def kickstart_key(joint_action: bool):
-    """The batch entry of the kickstarting labels for a mode that chooses joint actions or not."""
-    return JOINT_KICKSTART_KEY if joint_action else KICKSTART_KEY
-
 # TorchRL's Categorical validates its input with a data-dependent check that vmap cannot
 # batch; the logits come from the networks, finite by construction.
 torch.distributions.Distribution.set_default_validate_args(False)
@@ -85,9 +80,10 @@ class Replicas:
         self.actor_weight = torch.ones((), device=device)
         self.actor_leaves = [t for (name, _), t in zip(self.base.named_parameters(), self.trainable) if name.startswith("actor_network.")]
         # Kickstarting (--kickstart): the weight of the cross-entropy from the teacher's labels
-        # (`kickstart_key` in each minibatch) to the actor's distribution; a tensor, as above.
+        # (`kickstart_key` in each minibatch: the joint action's for a joint-action mode) to the
+        # actor's distribution; a tensor, as above.
         self.kickstart = bool(self.algorithm.cfg.kickstart)
-        self.kickstart_key = kickstart_key(self.algorithm.joint_action)
+        self.kickstart_key = JOINT_KICKSTART_KEY if self.algorithm.joint_action else KICKSTART_KEY
         self.kickstart_weight = torch.zeros((), device=device)
 
     # -- running the base module with each replica's parameters ------------------------------

@@ -79,7 +79,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     from marl.evaluate import evaluate_lengths
     from marl.models import value_norm_of
     from marl.ppo import EpisodeTracker, make_estimator, make_gradient_step, make_optimizer, make_schedule
-    from marl.replicas import Replicas, kickstart_key, replica_policy
+    from marl.replicas import Replicas, replica_policy
     from marl.run_folder import load_checkpoint, record_provenance, save_checkpoint, write_csv
     from marl.torchrl_env import fold_swimmers
 
@@ -103,7 +103,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
         for r, c in enumerate(configs):  # each replica's own start where --init-actor names "{seed}"
             replicas.load_module_states(r, initial_actor(c), None)
     teachers = kickstart_teachers(configs) if cfg.kickstart else None
-    labels_key = kickstart_key(algos[0].joint_action)  # where a batch holds the teachers' labels
+    labels_key = replicas.kickstart_key  # where a batch holds the teachers' labels
     loss = replicas.base
     estimate = make_estimator(loss, cfg)
     value_norm = value_norm_of(replicas.critic)

@@ -712,21 +712,20 @@ def test_kickstarting_the_centralized_agent_teaches_it_the_teachers_joint_action
              "--kickstart-coef", "20", "--seeds", "0,1", "--learning-rate", "1e-3", "--total-steps", "8192", *TINY,
              "--minibatch-size", "64", "--epochs", "4", "--max-grad-norm", "100", "--out", str(tmp_path / "k"))
     teachers = [Teacher(starts / f"centralized-pair-s{s}") for s in (0, 1)]
-    env = None
-    for s in (0, 1):
-        actor, cfg, _ = load_policy(tmp_path / "k" / f"centralized-n3-s{s}" / "last.pt")
-        if env is None:
-            env = SwimmerEnv(batch_size=512, seed=7, joint_action=True, **dataclasses.asdict(swimmer_config(cfg)))
-            td = env.reset()
-            labels = [joint.encode(t.act(td)) for t in teachers]  # (512,) joint indices in 0 .. 25
-            assert labels[0].min() >= 0 and labels[0].max() < 26
-            between = float((labels[0] == labels[1]).mean())
-            assert between < 0.5, "the two teachers act differently"
+    runs = [tmp_path / "k" / f"centralized-n3-s{s}" for s in (0, 1)]
+    _, cfg, _ = load_policy(runs[0] / "last.pt")
+    td = SwimmerEnv(batch_size=512, seed=7, joint_action=True, **dataclasses.asdict(swimmer_config(cfg))).reset()
+    labels = [joint.encode(t.act(td)) for t in teachers]  # (512,) joint indices in 0 .. 25
+    assert labels[0].min() >= 0 and labels[0].max() < 26
+    between = float((labels[0] == labels[1]).mean())
+    assert between < 0.5, "the two teachers act differently"
+    for s, run in enumerate(runs):
+        actor, _, _ = load_policy(run / "last.pt")
         with torch.no_grad():
             own = sampler(actor).module.logits(td["state"]).argmax(-1).numpy()
         assert (own == labels[s]).mean() > between + 0.15
         assert (own == labels[s]).mean() > (own == labels[1 - s]).mean() + 0.15
-        rows = read_csv(tmp_path / "k" / f"centralized-n3-s{s}" / "metrics.csv")
+        rows = read_csv(run / "metrics.csv")
         agreement = [float(r["charts/kickstart_agreement"]) for r in rows]
         assert agreement[0] < 0.4 and agreement[-1] > 0.6, agreement
 
