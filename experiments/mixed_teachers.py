@@ -2,6 +2,8 @@
 head from one agent and every other swimmer from another.
 
     python experiments/mixed_teachers.py --body RUN_A --head RUN_B [--n-swimmers 3] [--steps 16384]
+    python experiments/mixed_teachers.py --body DIR/exact_values.npz --head DIR/exact_values.npz
+
 
 A centralized pair agent drives a chain pairwise as `marl.distill.Teacher` labels it: every
 swimmer with a neighbour behind takes the agent's action for the front of the pair it forms
@@ -11,6 +13,12 @@ with the swimmer behind, and every other swimmer `--body`'s: so the rear pair is
 agent's own pair, and the head is a pair agent's front swimmer facing a follower that is not
 its own partner. With --head and --body the same run it is that agent's chain. Swapping two
 agents' heads tells whether a chain that collides fails at its head or in its body.
+
+Either role also takes the exact solution of the pair's task (`experiments/exact_solution.py`'s
+exact_values.npz) in place of a run: its greedy joint action at each pair's arm configuration
+and the grid's nearest gap, labelled pairwise as a pair agent's. Its chain is the chain the best
+pair there is makes pairwise: a bound on what any pair teacher gives this way. A diagnostic; it
+trains nothing.
 
 Deterministic replay from the extension of the paper's start (every arm extended, gaps 20),
 `marl.evaluate.rollout`; prints one JSON line: the ratio over the steps the episode lasted,
@@ -50,11 +58,48 @@ def mixed_controller(body, head, n: int):
     return TensorDictModule(Mixed(), in_keys=["state"], out_keys=[(GROUP, "action")])
 
 
+def exact_pair(npz: Path):
+    """The exact solution's greedy pair policy as a `marl.distill.Teacher` of a centralized
+    pair (its `act` labels chains pairwise), on the task it was solved for (the pair's
+    defaults)."""
+    import numpy as np
+    import torch
+
+    from marl.distill import Teacher
+    from marl.joint import arm_config, n_joint_actions
+    from marl.train_config import TrainConfig, swimmer_config
+
+    class ExactPair(Teacher):
+        def __init__(self, path: Path):
+            ex = np.load(path)
+            grid, policy = ex["grid"], ex["policy"]
+            self.cfg, self.path, self.joint = TrainConfig(), path, True
+            sc = swimmer_config(self.cfg)
+            span, h = sc.d_upper - sc.d_lower, grid[1] - grid[0]
+
+            def logits(pairs):  # (..., 5): a pair's four arms, then its gap scaled to [0, 1]
+                p = pairs.numpy().astype(np.float64)
+                c = arm_config((p[..., :4] > 0.5).reshape(*p.shape[:-1], 2, 2))
+                i = np.clip(np.rint((sc.d_lower + p[..., 4] * span - grid[0]) / h).astype(int), 0, len(grid) - 1)
+                out = np.zeros(p.shape[:-1] + (n_joint_actions(2),), np.float32)
+                np.put_along_axis(out, policy[c, i][..., None], 1.0, -1)
+                return torch.from_numpy(out)
+
+            self.logits = logits
+
+    return ExactPair(npz)
+
+
 def pair_agent(path: Path):
-    """The `marl.distill.Teacher` of a centralized pair run; ValueError naming the run otherwise."""
+    """The `marl.distill.Teacher` of a centralized pair run, or of the exact solution
+    (an .npz); ValueError naming the run otherwise."""
     from marl import algorithms
     from marl.distill import Teacher
 
+    if path.suffix == ".npz":
+        if not path.is_file():
+            raise FileNotFoundError(f"no exact solution at {path}")
+        return exact_pair(path)
     teacher = Teacher(path)
     if not (algorithms.get(teacher.cfg.mode).joint_action and teacher.n_swimmers == 2):
         raise ValueError(f"{path}: a centralized pair agent is needed, got --mode {teacher.cfg.mode} with {teacher.n_swimmers} swimmers")
@@ -63,8 +108,8 @@ def pair_agent(path: Path):
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="experiments/mixed_teachers.py", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--body", type=Path, required=True, help="the centralized pair run that drives every swimmer but the head")
-    ap.add_argument("--head", type=Path, required=True, help="the centralized pair run that drives the head")
+    ap.add_argument("--body", type=Path, required=True, help="the centralized pair run (or exact_values.npz) that drives every swimmer but the head")
+    ap.add_argument("--head", type=Path, required=True, help="the centralized pair run (or exact_values.npz) that drives the head")
     ap.add_argument("--n-swimmers", type=int, default=3, help="chain length (default 3)")
     ap.add_argument("--steps", type=int, default=16384, help="steps of the replay (default one episode, 16384)")
     args = ap.parse_args(argv)

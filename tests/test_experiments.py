@@ -526,6 +526,41 @@ def test_a_learned_pair_holds_its_own_gap_from_any_start_at_the_prescribed_gaits
         assert e.value.code == 2 and "--start-gap must lie in (5, 70)" in err and f"got {float(bad)}" in err, err
 
 
+def test_mixed_teachers_take_the_exact_solution_as_a_pair_agent(tmp_path):
+    """experiments/mixed_teachers.py with exact_values.npz in a role: at M = 2 its controller
+    is the exact solution's greedy policy itself, so its replay from the paper's start is
+    exact_solution.py's own (the same approach, gaps and ratio; a discount short enough to
+    solve in seconds on a coarse grid, long enough that the policy approaches, so its actions
+    depend on the gap the controller decodes); the CLI drives a chain of three with it, and a
+    missing file is refused naming it."""
+    import importlib.util
+
+    import torch
+
+    from marl.evaluate import rollout, summarize
+    from marl.train_config import swimmer_config
+
+    solved = json.loads(run("experiments/exact_solution.py", "--out", str(tmp_path / "exact"), "--spacing", "0.5",
+                            "--gamma", "0.999", "--steps", "1000").stdout)
+    assert solved["switch_step"] is not None and solved["switch_step"] > 50, "the greedy policy approaches first"
+    npz = tmp_path / "exact" / "exact_values.npz"
+    spec = importlib.util.spec_from_file_location("mixed_teachers", ROOT / "experiments" / "mixed_teachers.py")
+    mixed = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mixed)
+    ex = mixed.pair_agent(npz)
+    cfg = dataclasses.replace(ex.cfg, mode="ctde")
+    sc = swimmer_config(cfg)
+    with torch.no_grad():
+        ev = summarize(rollout(mixed.mixed_controller(ex, ex, 2), cfg.mode, sc, 1000, True), sc)
+    assert ev["steps"] == 1000 and ev["switch_step"] == solved["switch_step"]
+    for k in ("ratio_to_single", "gap_min", "gap_max"):
+        assert ev[k] == pytest.approx(solved[k], rel=1e-6), k
+    chain = json.loads(run("experiments/mixed_teachers.py", "--body", str(npz), "--head", str(npz), "--steps", "300").stdout.strip().splitlines()[-1])
+    assert chain["n_swimmers"] == 3 and 0 < chain["steps"] <= 300
+    bad = run("experiments/mixed_teachers.py", "--body", str(tmp_path / "none.npz"), "--head", str(npz), check=False)
+    assert bad.returncode == 2 and f"no exact solution at {tmp_path / 'none.npz'}" in bad.stderr, bad.stderr
+
+
 def test_mixed_teachers_drive_the_head_from_one_agent_and_the_body_from_another():
     """experiments/mixed_teachers.py: the chain controller takes every swimmer's action from the
     body agent's pairwise labels but the head's, which is the head agent's (on random chain
