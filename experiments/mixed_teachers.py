@@ -4,7 +4,6 @@ head from one agent and every other swimmer from another.
     python experiments/mixed_teachers.py --body RUN_A --head RUN_B [--n-swimmers 3] [--steps 16384]
     python experiments/mixed_teachers.py --body DIR/exact_values.npz --head DIR/exact_values.npz
 
-
 A centralized pair agent drives a chain pairwise as `marl.distill.Teacher` labels it: every
 swimmer with a neighbour behind takes the agent's action for the front of the pair it forms
 with that neighbour, the rear swimmer the action for the rear of the last pair. Here the head
@@ -58,36 +57,43 @@ def mixed_controller(body, head, n: int):
     return TensorDictModule(Mixed(), in_keys=["state"], out_keys=[(GROUP, "action")])
 
 
-def exact_pair(npz: Path):
-    """The exact solution's greedy pair policy as a `marl.distill.Teacher` of a centralized
-    pair (its `act` labels chains pairwise), on the task it was solved for (the pair's
-    defaults)."""
-    import numpy as np
-    import torch
+class ExactPair:
+    """The exact solution's greedy pair policy (exact_values.npz) in a centralized pair agent's
+    role: `act` labels a chain pairwise as `marl.distill.Teacher` labels a pair agent's, each
+    pair's action the greedy joint action at its arm configuration and the grid's nearest gap;
+    `cfg` is the task it was solved for (the pair's defaults)."""
 
-    from marl.distill import Teacher
-    from marl.joint import arm_config, n_joint_actions
-    from marl.train_config import TrainConfig, swimmer_config
+    def __init__(self, npz: Path):
+        import numpy as np
 
-    class ExactPair(Teacher):
-        def __init__(self, path: Path):
-            ex = np.load(path)
-            grid, policy = ex["grid"], ex["policy"]
-            self.cfg, self.path, self.joint = TrainConfig(), path, True
-            sc = swimmer_config(self.cfg)
-            span, h = sc.d_upper - sc.d_lower, grid[1] - grid[0]
+        from marl.train_config import TrainConfig, swimmer_config
 
-            def logits(pairs):  # (..., 5): a pair's four arms, then its gap scaled to [0, 1]
-                p = pairs.numpy().astype(np.float64)
-                c = arm_config((p[..., :4] > 0.5).reshape(*p.shape[:-1], 2, 2))
-                i = np.clip(np.rint((sc.d_lower + p[..., 4] * span - grid[0]) / h).astype(int), 0, len(grid) - 1)
-                out = np.zeros(p.shape[:-1] + (n_joint_actions(2),), np.float32)
-                np.put_along_axis(out, policy[c, i][..., None], 1.0, -1)
-                return torch.from_numpy(out)
+        ex = np.load(npz)
+        self.grid, self.policy = ex["grid"], ex["policy"]
+        self.cfg = TrainConfig()
+        self.sc = swimmer_config(self.cfg)
 
-            self.logits = logits
+    def logits(self, pairs):
+        """One-hot logits (..., 8) of the greedy joint action for pair joint states (..., 5):
+        four arms, then the gap scaled to [0, 1] as the joint state holds it."""
+        import numpy as np
+        import torch
 
-    return ExactPair(npz)
+        from marl.joint import arm_config, n_joint_actions
+
+        p, sc, grid = pairs.numpy().astype(np.float64), self.sc, self.grid
+        c = arm_config((p[..., :4] > 0.5).reshape(*p.shape[:-1], 2, 2))
+        d = sc.d_lower + p[..., 4] * (sc.d_upper - sc.d_lower)
+        i = np.clip(np.rint((d - grid[0]) / (grid[1] - grid[0])).astype(int), 0, len(grid) - 1)
+        out = np.zeros(p.shape[:-1] + (n_joint_actions(2),), np.float32)
+        np.put_along_axis(out, self.policy[c, i][..., None], 1.0, -1)
+        return torch.from_numpy(out)
+
+    def act(self, td):
+        """(B, N) int64 codes: the greedy pair policy's actions, pairwise, on the batch's states."""
+        from marl.distill import pairwise_actions
+
+        return pairwise_actions(self.logits, td["state"])
 
 
 def pair_agent(path: Path):
@@ -99,7 +105,7 @@ def pair_agent(path: Path):
     if path.suffix == ".npz":
         if not path.is_file():
             raise FileNotFoundError(f"no exact solution at {path}")
-        return exact_pair(path)
+        return ExactPair(path)
     teacher = Teacher(path)
     if not (algorithms.get(teacher.cfg.mode).joint_action and teacher.n_swimmers == 2):
         raise ValueError(f"{path}: a centralized pair agent is needed, got --mode {teacher.cfg.mode} with {teacher.n_swimmers} swimmers")

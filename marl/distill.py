@@ -122,7 +122,6 @@ class Teacher:
         import torch
 
         from marl import joint
-        from marl.layout import state_arm_columns, state_gap_columns
         from marl.torchrl_env import GROUP
 
         with torch.no_grad():
@@ -131,12 +130,24 @@ class Teacher:
             state = td["state"]
             if self.n_swimmers != 2:
                 return joint.decode(self.logits(state).argmax(-1).numpy(), self.n_swimmers)
-            n = (state.shape[-1] + 1) // 3  # the joint state of n swimmers has 3n - 1 entries
-            arms, gaps = state[..., state_arm_columns(n)], state[..., state_gap_columns(n)]
-            # Pair k (swimmers k behind, k + 1 ahead): their four arms, then their gap.
-            pairs = torch.stack([torch.cat([arms[..., 2 * k:2 * k + 4], gaps[..., k:k + 1]], -1) for k in range(n - 1)], -2)
-            codes = joint.decode(self.logits(pairs).argmax(-1).numpy(), 2)  # (B, n - 1, 2): (rear, front)
-            return np.concatenate([codes[..., :1, 0], codes[..., :, 1]], -1)
+            return pairwise_actions(self.logits, state)
+
+
+def pairwise_actions(pair_logits, state) -> "np.ndarray":
+    """(B, n) int64 codes: a pair policy's most likely actions in a chain of n, pairwise (the
+    module's docstring). `pair_logits` maps pair joint states (..., 5) to the 8 joint actions'
+    logits; `state` holds chains' joint states (B, 3n - 1)."""
+    import torch
+
+    from marl import joint
+    from marl.layout import state_arm_columns, state_gap_columns
+
+    n = (state.shape[-1] + 1) // 3  # the joint state of n swimmers has 3n - 1 entries
+    arms, gaps = state[..., state_arm_columns(n)], state[..., state_gap_columns(n)]
+    # Pair k (swimmers k behind, k + 1 ahead): their four arms, then their gap.
+    pairs = torch.stack([torch.cat([arms[..., 2 * k:2 * k + 4], gaps[..., k:k + 1]], -1) for k in range(n - 1)], -2)
+    codes = joint.decode(pair_logits(pairs).argmax(-1).numpy(), 2)  # (B, n - 1, 2): (rear, front)
+    return np.concatenate([codes[..., :1, 0], codes[..., :, 1]], -1)
 
 
 def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps: int = 512, n_envs: int = 64,
