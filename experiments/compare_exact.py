@@ -147,6 +147,8 @@ def main(argv=None) -> int:
     except ValueError as e:
         ap.error(str(e))
     ex = np.load(args.exact)
+    if "n_swimmers" in ex and int(ex["n_swimmers"]) != 2:
+        ap.error(f"{args.exact} is the exact solution of a chain of {int(ex['n_swimmers'])}: this judges pairs (exact_solution.py --n-swimmers 2)")
     grid, V = ex["grid"], ex["V"]
     gamma = cfg.gamma
     if "gamma" not in ex or not np.isclose(float(ex["gamma"]), gamma, rtol=0, atol=1e-12):

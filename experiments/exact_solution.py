@@ -1,12 +1,26 @@
-"""The task solved exactly, as a diagnostic: value iteration on a step map tabulated from the
-kernel (16 arm configurations x a gap grid, 8 joint actions, deterministic dynamics).
+"""The task solved exactly, as a diagnostic: dynamic programming on a step map tabulated from
+the kernel (the swimmers' arm configurations x a grid of the gaps, every joint action,
+deterministic dynamics), for a pair or a chain of three.
 
     python experiments/exact_solution.py --out DIR [--spacing 0.05] [--steps 16384]
+    python experiments/exact_solution.py --out DIR --n-swimmers 3 [--spacing 0.25] [--coarse-from 30]
 
-Writes DIR/exact_values.npz (gap grid, V, the greedy joint action per configuration and the
-discount) and prints, as JSON, the greedy policy's replay from the paper's start through the real env:
-the ratio to a lone swimmer, the gap range, the stages and the lag. This is what a learned
-agent can at best reach under the paper's reward; it is never used to train one.
+Writes DIR/exact_values.npz (gap grid, V, the greedy joint action per configuration and grid
+point, the discount and the number of swimmers) and prints, as JSON, the greedy policy's replay
+from the paper's start through the real env: the ratio to a lone swimmer, the gap ranges, the
+stages and the lags. This is what a learned agent can at best reach under the paper's reward;
+it is never used to train one.
+
+A pair (16 arm configurations, 8 joint actions) is solved by value iteration on a uniform
+grid up to d_upper. A chain of three (64 configurations, 26 joint actions, two gaps) is solved
+by value iteration in compiled Gauss-Seidel sweeps (numba) until |V - V*| is bounded by 0.05
+in the reward's units, on a grid of both gaps that steps by `--spacing` up to `--coarse-from`
+and by one radius beyond, to d_upper: a swimmer left behind still ends the episode there. For
+the chain the replay also says how far the optimum is from a decentralized policy: for each
+swimmer, the share of replay steps whose local view (its own arms, its neighbours' arms, the
+grid cells of its adjacent gaps) recurs on the replay with a different own action, which no
+policy of that view can reproduce (`local_view_conflicts`, and over the last quarter
+`local_view_conflicts_held`).
 """
 
 from __future__ import annotations
@@ -28,40 +42,78 @@ from marl.evaluate import detect_stages, paper_start  # noqa: E402
 from marl.io import atomic_write_bytes  # noqa: E402
 from marl.strokes import lag_between, single_swimmer_speed  # noqa: E402
 
-CONFIGS = 16  # arm states of a pair: bit 0 swimmer 0 arm 1, bit 1 arm 2, bit 2 swimmer 1 arm 1, bit 3 arm 2
+MAX_SWIMMERS = 3  # a chain of four would be 256 configurations x 80 actions x a 3-d grid
+
+
+def n_configs(n: int) -> int:
+    """Arm configurations of n swimmers (bit 2k + j: arm j + 1 of swimmer k, as marl.joint)."""
+    return 4**n
+
+
+def grid_points(grid: np.ndarray, n: int) -> np.ndarray:
+    """Every combination of the n - 1 gaps on the grid, (G^(n-1), n-1), gap 1 slowest."""
+    return np.stack(np.meshgrid(*[grid] * (n - 1), indexing="ij"), -1).reshape(-1, n - 1)
 
 
 def step_map(sc: SwimmerConfig, grid: np.ndarray):
-    """For every configuration, joint action and start gap: reward, terminated, next config,
-    next gap. Arrays of shape (16, 8, G)."""
-    n_act = joint.n_joint_actions(2)
-    shape = (CONFIGS, n_act, len(grid))
-    reward, term, nxt_c, nxt_d = np.zeros(shape), np.zeros(shape, bool), np.zeros(shape, int), np.zeros(shape)
-    codes = joint.decode(np.arange(n_act), 2)
-    tb = sc.task_batch(len(grid), 0)
-    for c in range(CONFIGS):
+    """For every configuration, joint action and grid point of the gaps: reward, terminated,
+    next configuration (arrays (C, A, P)) and next gaps (C, A, P, N-1), P = G^(N-1)."""
+    n = sc.n_swimmers
+    pts = grid_points(grid, n)
+    n_act, P = joint.n_joint_actions(n), len(pts)
+    shape = (n_configs(n), n_act, P)
+    reward, term, nxt_c = np.zeros(shape), np.zeros(shape, bool), np.zeros(shape, np.int64)
+    nxt_d = np.zeros(shape + (n - 1,))
+    codes = joint.decode(np.arange(n_act), n)
+    tb = sc.task_batch(P, 0)
+    base = tb.get_state()
+    for c in range(n_configs(n)):
+        ext = np.array(config_arms(c, n))
+        lengths = np.where(ext, sc.arm_extended, sc.arm_contracted).sum(axis=1)
+        rear = np.zeros((P, n))
+        rear[:, 1:] = np.cumsum(lengths[:-1] + pts, axis=1)  # rear sphere k+1 = front sphere k + gap k
+        start = dict(base, rear=rear, extended=np.broadcast_to(ext, (P, n, 2)).copy())
         for a in range(n_act):
-            for i, d in enumerate(grid):
-                tb.reset_one(i, gaps=[float(d)], extended=config_arms(c, 2))
-            res = tb.step(np.tile(codes[a], (len(grid), 1)))
+            tb.set_state(start)
+            res = tb.step(np.tile(codes[a], (P, 1)))
             reward[c, a], term[c, a] = res.reward, res.terminated
-            arms = res.state[:, :4] > 0.5
-            nxt_c[c, a] = arm_config(arms.reshape(-1, 2, 2))
-            nxt_d[c, a] = tb.gaps()[:, 0]
+            nxt_c[c, a] = arm_config(res.state[:, : 2 * n].reshape(P, n, 2) > 0.5)
+            nxt_d[c, a] = tb.gaps()
     return reward, term, nxt_c, nxt_d
 
 
+def corners(nxt_d: np.ndarray, grid: np.ndarray):
+    """Multilinear interpolation on the grid (increasing, not necessarily uniform) of the gaps
+    (..., N-1): flat grid-point indices and weights (..., 2^(N-1)), a gap off the grid valued
+    at its edge."""
+    G, m = len(grid), nxt_d.shape[-1]
+    lo = np.clip(np.searchsorted(grid, nxt_d, side="right") - 1, 0, G - 2)
+    w = np.clip((nxt_d - grid[lo]) / (grid[lo + 1] - grid[lo]), 0.0, 1.0)
+    idx = np.zeros(nxt_d.shape[:-1] + (2**m,), np.int64)
+    wt = np.ones(nxt_d.shape[:-1] + (2**m,))
+    for k in range(2**m):
+        for j in range(m):
+            up = (k >> (m - 1 - j)) & 1
+            idx[..., k] = idx[..., k] * G + lo[..., j] + up
+            wt[..., k] *= w[..., j] if up else 1 - w[..., j]
+    return idx, wt
+
+
+def q_values(reward, term, nxt_c, idx, wt, V, gamma):
+    """Q(c, a, p) = r + gamma V(next), V (C, P) interpolated at the next gaps."""
+    vn = np.zeros(reward.shape)
+    for k in range(idx.shape[-1]):
+        vn = vn + wt[..., k] * V[nxt_c, idx[..., k]]
+    return reward + gamma * ~term * vn
+
+
 def value_iteration(reward, term, nxt_c, nxt_d, grid, gamma, tol=1e-9, max_iter=200_000):
-    """V(c, d) on the grid, linear interpolation in d for the next state."""
-    h = grid[1] - grid[0]
-    pos = np.clip((nxt_d - grid[0]) / h, 0, len(grid) - 1 - 1e-9)
-    lo = pos.astype(int)
-    w = pos - lo
-    V = np.zeros((CONFIGS, len(grid)))
-    alive = ~term
+    """V (C, P) by value iteration, linear in the gaps for the next state; the greedy policy
+    (C, P) and the number of sweeps."""
+    idx, wt = corners(nxt_d, grid)
+    V = np.zeros((reward.shape[0], reward.shape[2]))
     for it in range(max_iter):
-        vn = (1 - w) * V[nxt_c, lo] + w * V[nxt_c, lo + 1]
-        Q = reward + gamma * alive * vn
+        Q = q_values(reward, term, nxt_c, idx, wt, V, gamma)
         new = Q.max(axis=1)
         delta = np.abs(new - V).max()
         V = new
@@ -70,57 +122,184 @@ def value_iteration(reward, term, nxt_c, nxt_d, grid, gamma, tol=1e-9, max_iter=
     return V, Q.argmax(axis=1), it + 1
 
 
+def _sweeps(reward, alive, nxt_c, idx, wt, V, gamma, n_sweeps, order):
+    """n_sweeps Gauss-Seidel sweeps of value iteration in place on V (C, P), the grid points in
+    `order`, from the step map laid out grid point first (reward (P, C, A), idx (P, C, A, K)
+    ...); returns V, copies from before the last sweep and the one before it, and the greedy
+    policy (C, P)."""
+    P, C, A = reward.shape
+    K = idx.shape[3]
+    pi = np.zeros((C, P), np.int64)
+    before = V.copy()
+    before2 = V.copy()
+    for _ in range(n_sweeps):
+        before2[:] = before
+        before[:] = V
+        for p in order:
+            for c in range(C):
+                best, arg = -np.inf, 0
+                for a in range(A):
+                    q = reward[p, c, a]
+                    if alive[p, c, a]:
+                        acc = 0.0
+                        for k in range(K):
+                            acc += wt[p, c, a, k] * V[nxt_c[p, c, a], idx[p, c, a, k]]
+                        q += gamma * acc
+                    if q > best:
+                        best, arg = q, a
+                V[c, p] = best
+                pi[c, p] = arg
+    return V, before, before2, pi
+
+
+def chain_value_iteration(reward, term, nxt_c, nxt_d, grid, gamma, tol=0.05, check=200, max_sweeps=100_000, log=None, extrapolate=True):
+    """A chain's V (C, P) by value iteration in compiled Gauss-Seidel sweeps (numba), in chunks
+    of `check` sweeps. After a sweep from V' to V (a gamma-contraction, as the Jacobi sweep),
+    |V - V*| <= gamma / (1 - gamma) max |V - V'| everywhere (any start; V* the fixed point).
+    At the paper's discount the error decays slowly, one e-fold per ~10^3 sweeps, mostly as a
+    shift common to every state that keeps swimming; so after each chunk V moves by that
+    shift's estimated remainder, rho / (1 - rho) times the median of V - V', rho the ratio of
+    the last two sweeps' medians (Aitken's extrapolation; a constant added to V changes no
+    greedy choice among those states and leaves the fixed point where it is). Stops once the
+    bound is below `tol` (in the reward's units); returns V, the greedy policy (C, P), the
+    sweeps, the bound and at how many states the greedy action changed over the last chunk
+    (near-ties: actions whose values differ by less than the bound)."""
+    import numba
+
+    sweeps = numba.njit(cache=False)(_sweeps)
+    idx, wt = corners(nxt_d, grid)
+    first = lambda x: np.ascontiguousarray(np.moveaxis(x, 2, 0))  # noqa: E731  (P, C, A, ...): one grid point's transitions together
+    maps = first(reward), first(~term), first(nxt_c.astype(np.int32)), first(idx.astype(np.int32)), first(wt)
+    V = np.zeros((reward.shape[0], reward.shape[2]))
+    # The chain closes up: a step's successors mostly lie at smaller gaps, so sweeping the grid
+    # from the smallest gaps up carries a value down the approach within one sweep.
+    order = np.argsort(grid_points(grid, nxt_d.shape[-1] + 1).sum(axis=1), kind="stable")
+    pi_prev, done = None, 0
+    while done < max_sweeps:
+        V, before, before2, pi = sweeps(*maps, V, gamma, check, order)
+        done += check
+        diff = V - before
+        bound = gamma / (1 - gamma) * float(np.abs(diff).max())
+        changed = None if pi_prev is None else int((pi != pi_prev).sum())
+        m1, m0 = float(np.median(diff)), float(np.median(before - before2))
+        rho = m1 / m0 if m0 != 0 else 0.0
+        if log:
+            log(f"value iteration, {done} sweeps: |V - V*| <= {bound:.3g}, greedy policy changed at {changed} states, rho {rho:.6f}")
+        if bound < tol and changed is not None:
+            return V, pi, done, bound, changed
+        if extrapolate and 0 < rho < 1:
+            V = V + rho / (1 - rho) * m1
+        pi_prev = pi
+    raise RuntimeError(f"value iteration did not settle in {max_sweeps} sweeps (|V - V*| <= {bound:.3g})")
+
+
+def nearest(grid: np.ndarray, gaps) -> np.ndarray:
+    """Indices of the grid points nearest to the gaps (clipped to the grid)."""
+    d = np.asarray(gaps, dtype=float)
+    lo = np.clip(np.searchsorted(grid, d, side="right") - 1, 0, len(grid) - 2)
+    return np.where(d - grid[lo] > grid[lo + 1] - d, lo + 1, lo)
+
+
+def chain_grid(sc: SwimmerConfig, spacing: float, coarse_from: float) -> np.ndarray:
+    """A chain's gap grid: `spacing` from d_lower up to `coarse_from`, then one radius apart up
+    to d_upper, so that a swimmer left behind still reaches the far bound."""
+    fine = np.arange(sc.d_lower + spacing, coarse_from, spacing)
+    return np.concatenate([fine, np.arange(fine[-1] + 1.0, sc.d_upper, 1.0)])
+
+
+def local_conflicts(arms: np.ndarray, cells: np.ndarray, codes: np.ndarray) -> list[float]:
+    """For each swimmer, the share of steps whose local view (own arms, its neighbours' arms,
+    the grid cells of its adjacent gaps) recurs on the replay with a different own action.
+    arms (T, N, 2), cells (T, N-1) grid indices, codes (T, N) the actions taken."""
+    n = arms.shape[1]
+    out = []
+    for k in range(n):
+        near = [j for j in (k - 1, k, k + 1) if 0 <= j < n]
+        adj = [g for g in (k - 1, k) if 0 <= g < n - 1]
+        views = [(tuple(arms[t, near].ravel()), tuple(cells[t, adj])) for t in range(len(codes))]
+        seen: dict = {}
+        for v, a in zip(views, codes[:, k]):
+            seen.setdefault(v, set()).add(int(a))
+        out.append(float(np.mean([len(seen[v]) > 1 for v in views])))
+    return out
+
+
 def replay(sc: SwimmerConfig, policy, grid, steps: int) -> dict:
     from marl.env import JointActionEnv
 
+    n = sc.n_swimmers
     env = JointActionEnv(**{k: getattr(sc, k) for k in sc.__dataclass_fields__})
-    state, info = env.reset(seed=0, options=paper_start(2))
-    gaps, arms, disp = [info["swimmer_0"]["gaps"][0]], [state[:4].reshape(2, 2) > 0.5], []
+    state, info = env.reset(seed=0, options=paper_start(n))
+    gaps, arms, disp, taken = [info["swimmer_0"]["gaps"]], [state[: 2 * n].reshape(n, 2) > 0.5], [], []
+    G = len(grid)
     for _ in range(steps):
         c = int(arm_config(arms[-1]))
-        i = int(np.clip(round((gaps[-1] - grid[0]) / (grid[1] - grid[0])), 0, len(grid) - 1))
-        state, r, te, tr, info = env.step(int(policy[c, i]))
+        i = int(np.ravel_multi_index(tuple(nearest(grid, gaps[-1])), (G,) * (n - 1)))
+        taken.append(int(policy[c, i]))
+        state, r, te, tr, info = env.step(taken[-1])
         disp.append(np.mean([info[a]["displacement"] for a in info]))
-        gaps.append(info["swimmer_0"]["gaps"][0])
-        arms.append(state[:4].reshape(2, 2) > 0.5)
+        gaps.append(info["swimmer_0"]["gaps"])
+        arms.append(state[: 2 * n].reshape(n, 2) > 0.5)
         if te or tr:
             break
-    gaps, arms = np.array(gaps), np.array(arms)
+    gaps, arms = np.array(gaps, dtype=float).reshape(-1, n - 1), np.array(arms)
     v1 = single_swimmer_speed(**{k: getattr(sc, k) for k in ("radius", "arm_extended", "arm_contracted", "viscosity", "mobility", "integrator", "substeps")})
     q = slice(3 * len(gaps) // 4, len(gaps))
     out = {
         "steps": len(disp),
         "mean_displacement_per_step": float(np.sum(disp) / len(disp)),
         "ratio_to_single": float(np.sum(disp) / len(disp) / v1),
-        "gap_min": float(gaps[q].min()),
-        "gap_max": float(gaps[q].max()),
-        "lag": lag_between(arms[q, 0], arms[q, 1]),
     }
-    out.update(detect_stages(arms, gaps[:, None]))
+    if n == 2:
+        out.update(gap_min=float(gaps[q, 0].min()), gap_max=float(gaps[q, 0].max()), lag=lag_between(arms[q, 0], arms[q, 1]))
+    else:
+        out.update(gap_min=gaps[q].min(axis=0).tolist(), gap_max=gaps[q].max(axis=0).tolist(),
+                   lags=[lag_between(arms[q, k], arms[q, k + 1]) for k in range(n - 1)])
+        codes = joint.decode(np.array(taken), n)
+        out["local_view_conflicts"] = local_conflicts(arms[: len(taken)], nearest(grid, gaps[: len(taken)]), codes)
+        out["local_view_conflicts_held"] = local_conflicts(arms[q][:-1], nearest(grid, gaps[q][:-1]), codes[q.start:])
+    out.update(detect_stages(arms, gaps))
     return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--spacing", type=float, default=0.05, help="gap grid spacing (default 0.05)")
+    ap.add_argument("--n-swimmers", type=int, default=2, help=f"2 (the pair) or a chain of up to {MAX_SWIMMERS}")
+    ap.add_argument("--spacing", type=float, default=None, help="gap grid spacing (default 0.05 for a pair, 0.25 for a chain)")
+    ap.add_argument("--coarse-from", type=float, default=30.0, help="a chain's grid steps by one radius beyond this gap (default 30)")
     ap.add_argument("--gamma", type=float, default=0.9997, help="discount (default the paper's 0.9997)")
     ap.add_argument("--steps", type=int, default=16384, help="steps of the greedy replay")
     args = ap.parse_args(argv)
-    if not 0 < args.spacing <= 1:
-        ap.error(f"--spacing must lie in (0, 1], got {args.spacing}")
+    n = args.n_swimmers
+    if not 2 <= n <= MAX_SWIMMERS:
+        ap.error(f"--n-swimmers must be 2 or 3, got {n}: a chain of four has 256 x 80 x G^3 transitions")
+    spacing = args.spacing if args.spacing is not None else (0.05 if n == 2 else 0.25)
+    if not 0 < spacing <= 1:
+        ap.error(f"--spacing must lie in (0, 1], got {spacing}")
     if not 0 < args.gamma < 1:
         ap.error(f"--gamma must lie in (0, 1), got {args.gamma}")
-    sc = SwimmerConfig()
-    grid = np.arange(sc.d_lower + args.spacing, sc.d_upper, args.spacing)
+    sc = SwimmerConfig(n_swimmers=n)
+    if n == 2:
+        grid = np.arange(sc.d_lower + spacing, sc.d_upper, spacing)
+    else:
+        if not 20.0 < args.coarse_from < sc.d_upper:
+            ap.error(f"--coarse-from must lie between the paper's start gap 20 and d_upper {sc.d_upper}, got {args.coarse_from}")
+        grid = chain_grid(sc, spacing, args.coarse_from)
     maps = step_map(sc, grid)
-    V, policy, iters = value_iteration(*maps, grid, args.gamma)
+    if n == 2:
+        V, policy, iters = value_iteration(*maps, grid, args.gamma)
+    else:
+        V, policy, iters, bound, changed = chain_value_iteration(*maps, grid, args.gamma, log=lambda m: print(m, file=sys.stderr, flush=True))
+    shape = (n_configs(n),) + (len(grid),) * (n - 1)
     buf = io.BytesIO()
-    np.savez(buf, grid=grid, V=V, policy=policy, gamma=args.gamma)
+    np.savez(buf, grid=grid, V=V.reshape(shape), policy=policy.reshape(shape), gamma=args.gamma, n_swimmers=n)
     atomic_write_bytes(args.out / "exact_values.npz", buf.getvalue())
-    result = {"grid_points": len(grid), "spacing": args.spacing, "iterations": iters}
-    i20 = int(np.argmin(np.abs(grid - 20.0)))
-    result["V_paper_start"] = float(V[15, i20])
+    result = {"n_swimmers": n, "grid_points": len(grid), "spacing": spacing, "iterations": iters}
+    if n > 2:
+        result.update(V_error_bound=bound, greedy_changes_last_chunk=changed)
+    i20 = int(nearest(grid, 20.0))
+    result["V_paper_start"] = float(V.reshape(shape)[(n_configs(n) - 1,) + (i20,) * (n - 1)])
     result.update(replay(sc, policy, grid, args.steps))
     print(json.dumps(result, indent=2))
     return 0

@@ -69,6 +69,9 @@ class ExactPair:
         from marl.train_config import TrainConfig, swimmer_config
 
         ex = np.load(npz)
+        n = int(ex["n_swimmers"]) if "n_swimmers" in ex else 2
+        if n != 2:
+            raise ValueError(f"{npz} is the exact solution of a chain of {n}: a pair agent's role takes the pair's (exact_solution.py --n-swimmers 2)")
         self.grid, self.policy = ex["grid"], ex["policy"]
         self.cfg = TrainConfig()
         self.sc = swimmer_config(self.cfg)

@@ -596,3 +596,95 @@ def test_mixed_teachers_drive_the_head_from_one_agent_and_the_body_from_another(
                          (["--body", str(TEACHERS[0]), "--head", str(TEACHERS[0]), "--n-swimmers", "2"], "--n-swimmers must be an integer in [3, 64]")):
         bad = run("experiments/mixed_teachers.py", *args, check=False)
         assert bad.returncode == 2 and needle in bad.stderr, bad.stderr
+
+
+def _exact_solution_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("exact_solution", ROOT / "experiments" / "exact_solution.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_exact_solution_of_a_chain_of_three_on_a_small_grid():
+    """experiments/exact_solution.py for a chain of three, on a small non-uniform grid of both
+    gaps: the step map (states set directly) is the env's own step from reset_one with the same
+    gaps and arms; the bilinear interpolation is exact on an affine function of the gaps;
+    at a short discount the compiled sweeps' V is the Bellman fixed point (max_a Q = V, its
+    greedy policy attaining it) and the numpy sweeps' (the pair's solver); the greedy replay runs, and the middle swimmer, whose local view is the
+    whole state, never meets a view that asks for two actions."""
+    from marl import joint
+    from marl.config import SwimmerConfig
+    from marl.joint import arm_config, config_arms
+
+    ex = _exact_solution_module()
+    sc = SwimmerConfig(n_swimmers=3)
+    grid = np.array([6.0, 7.5, 9.0, 12.0, 16.0, 21.0])
+    reward, term, nxt_c, nxt_d = maps = ex.step_map(sc, grid)
+    C, A, P = reward.shape
+    assert (C, A, P) == (64, 26, 36) and nxt_d.shape == (C, A, P, 2)
+    pts = ex.grid_points(grid, 3)
+    rng = np.random.default_rng(0)
+    picks = [(int(rng.integers(C)), int(rng.integers(A)), int(rng.integers(P))) for _ in range(40)]
+    tb = sc.task_batch(len(picks), 0)
+    for j, (c, a, p) in enumerate(picks):
+        tb.reset_one(j, gaps=[float(g) for g in pts[p]], extended=config_arms(c, 3))
+    res = tb.step(joint.decode(np.array([a for _, a, _ in picks]), 3))
+    sel = tuple(np.array(picks).T)
+    np.testing.assert_allclose(reward[sel], res.reward, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(term[sel], res.terminated)
+    np.testing.assert_array_equal(nxt_c[sel], arm_config(res.state[:, :6].reshape(-1, 3, 2) > 0.5))
+    np.testing.assert_allclose(nxt_d[sel], tb.gaps(), rtol=0, atol=1e-12)
+    assert term.any() and not term.all(), "contact at the smallest gaps ends some steps, not all"
+
+    idx, wt = ex.corners(nxt_d, grid)
+    f = lambda g: 2.0 * g[..., 0] - 3.0 * g[..., 1] + 1.0  # noqa: E731
+    np.testing.assert_allclose((wt * f(pts)[idx]).sum(-1), f(np.clip(nxt_d, grid[0], grid[-1])), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(wt.sum(-1), 1.0, rtol=0, atol=1e-12)
+
+    gamma = 0.95
+    V, pi, sweeps, bound, changed = ex.chain_value_iteration(*maps, grid, gamma, tol=1e-9, check=50)
+    assert sweeps >= 100 and bound < 1e-9 and changed == 0
+    Q = ex.q_values(reward, term, nxt_c, idx, wt, V, gamma)
+    np.testing.assert_allclose(Q.max(axis=1), V, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(np.take_along_axis(Q, pi[:, None], 1)[:, 0], V, rtol=0, atol=1e-8)
+    V_np, pi_np, _ = ex.value_iteration(*maps, grid, gamma)  # the pair's numpy sweeps, run to their own tolerance
+    np.testing.assert_allclose(V, V_np, rtol=0, atol=1e-8)
+
+    out = ex.replay(sc, pi, grid, 200)
+    assert 0 < out["steps"] <= 200 and len(out["gap_min"]) == 2 and len(out["lags"]) == 2
+    front, middle, rear = out["local_view_conflicts"][::-1]
+    assert middle == 0.0 and 0.0 <= front <= 1.0 and 0.0 <= rear <= 1.0
+
+
+def test_local_view_conflicts_count_views_that_ask_for_two_actions():
+    """The decentralization check of the chain's exact solution: swimmer 0 (the rear) sees its
+    own and swimmer 1's arms and gap 1 only, so two steps that differ in gap 2 alone are one
+    view to it; where it acts differently on them, both steps conflict (and the front's
+    likewise with gap 2)."""
+    ex = _exact_solution_module()
+    arms = np.zeros((4, 3, 2), bool)
+    cells = np.array([[1, 2], [1, 5], [3, 2], [3, 5]])  # gap cells; steps 0, 1 differ in gap 2 only
+    codes = np.array([[1, 0, 0], [2, 0, 0], [1, 0, 1], [1, 0, 2]])
+    rear, middle, front = ex.local_conflicts(arms, cells, codes)
+    assert rear == 0.5  # steps 0 and 1: one view, actions 1 and 2
+    assert middle == 0.0  # it sees both gaps: four views
+    assert front == 1.0  # it sees gap 2 only: steps 0, 2 (cell 2) and 1, 3 (cell 5) each act twice
+
+
+def test_exact_solution_refuses_what_it_cannot_solve_and_a_chains_solution_is_no_pair_agent(tmp_path):
+    """exact_solution.py refuses a chain of four and a coarse grid that starts below the
+    paper's gap, naming the value; a chain's exact_values.npz is refused by mixed_teachers.py
+    and compare_exact.py, which take the pair's."""
+    four = run("experiments/exact_solution.py", "--out", str(tmp_path), "--n-swimmers", "4", check=False)
+    assert four.returncode == 2 and "--n-swimmers must be 2 or 3, got 4" in four.stderr, four.stderr
+    low = run("experiments/exact_solution.py", "--out", str(tmp_path), "--n-swimmers", "3", "--coarse-from", "15", check=False)
+    assert low.returncode == 2 and "--coarse-from must lie between" in low.stderr and "got 15.0" in low.stderr, low.stderr
+    npz = tmp_path / "chain.npz"
+    grid = np.arange(5.5, 8.0, 0.5)
+    np.savez(npz, grid=grid, V=np.zeros((64, 5, 5)), policy=np.zeros((64, 5, 5), int), gamma=0.9997, n_swimmers=3)
+    mixed = run("experiments/mixed_teachers.py", "--body", str(npz), "--head", str(npz), "--steps", "10", check=False)
+    assert mixed.returncode == 2 and f"{npz} is the exact solution of a chain of 3" in mixed.stderr, mixed.stderr
+    judged = run("experiments/compare_exact.py", str(ROOT / "experiments" / "starts" / "centralized-pair-s0"), "--checkpoint", "best.pt", "--exact", str(npz), check=False)
+    assert judged.returncode == 2 and f"{npz} is the exact solution of a chain of 3" in judged.stderr, judged.stderr
