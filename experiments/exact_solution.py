@@ -3,7 +3,7 @@ the kernel (the swimmers' arm configurations x a grid of the gaps, every joint a
 deterministic dynamics), for a pair or a chain of three.
 
     python experiments/exact_solution.py --out DIR [--spacing 0.05] [--steps 16384]
-    python experiments/exact_solution.py --out DIR --n-swimmers 3 [--spacing 0.25] [--coarse-from 30]
+    python experiments/exact_solution.py --out DIR --n-swimmers 3 [--spacing 0.5] [--coarse-from 30]
 
 Writes DIR/exact_values.npz (gap grid, V, the greedy joint action per configuration and grid
 point, the discount and the number of swimmers) and prints, as JSON, the greedy policy's replay
@@ -55,6 +55,17 @@ def grid_points(grid: np.ndarray, n: int) -> np.ndarray:
     return np.stack(np.meshgrid(*[grid] * (n - 1), indexing="ij"), -1).reshape(-1, n - 1)
 
 
+def start_state(sc: SwimmerConfig, base: dict, config: int, gaps: np.ndarray) -> dict:
+    """A TaskBatch state (`base` from its get_state) with every system at arm configuration
+    `config` and the gaps (B, N-1), nothing stepped yet."""
+    n, B = sc.n_swimmers, len(gaps)
+    ext = np.array(config_arms(config, n))
+    lengths = np.where(ext, sc.arm_extended, sc.arm_contracted).sum(axis=1)
+    rear = np.zeros((B, n))
+    rear[:, 1:] = np.cumsum(lengths[:-1] + gaps, axis=1)  # rear sphere k+1 = front sphere k + gap k
+    return dict(base, rear=rear, extended=np.broadcast_to(ext, (B, n, 2)).copy())
+
+
 def step_map(sc: SwimmerConfig, grid: np.ndarray):
     """For every configuration, joint action and grid point of the gaps: reward, terminated,
     next configuration (arrays (C, A, P)) and next gaps (C, A, P, N-1), P = G^(N-1)."""
@@ -68,11 +79,7 @@ def step_map(sc: SwimmerConfig, grid: np.ndarray):
     tb = sc.task_batch(P, 0)
     base = tb.get_state()
     for c in range(n_configs(n)):
-        ext = np.array(config_arms(c, n))
-        lengths = np.where(ext, sc.arm_extended, sc.arm_contracted).sum(axis=1)
-        rear = np.zeros((P, n))
-        rear[:, 1:] = np.cumsum(lengths[:-1] + pts, axis=1)  # rear sphere k+1 = front sphere k + gap k
-        start = dict(base, rear=rear, extended=np.broadcast_to(ext, (P, n, 2)).copy())
+        start = start_state(sc, base, c, pts)
         for a in range(n_act):
             tb.set_state(start)
             res = tb.step(np.tile(codes[a], (P, 1)))
@@ -207,6 +214,36 @@ def chain_grid(sc: SwimmerConfig, spacing: float, coarse_from: float) -> np.ndar
     return np.concatenate([fine, np.arange(fine[-1] + 1.0, sc.d_upper, 1.0)])
 
 
+def nearest_point_policy(policy: np.ndarray, grid: np.ndarray):
+    """The greedy joint action of the grid point nearest to the gaps: choose(config, gaps)."""
+    G = len(grid)
+
+    def choose(c: int, gaps) -> int:
+        return int(policy[c, int(np.ravel_multi_index(tuple(np.atleast_1d(nearest(grid, gaps))), (G,) * len(np.atleast_1d(gaps))))])
+
+    return choose
+
+
+def lookahead_policy(sc: SwimmerConfig, V: np.ndarray, grid: np.ndarray, gamma: float):
+    """Greedy by one step of lookahead from the state itself: the kernel steps every joint
+    action from the configuration and the actual gaps, and V (C, P) is interpolated at where
+    each lands. choose(config, gaps)."""
+    n = sc.n_swimmers
+    codes = joint.decode(np.arange(joint.n_joint_actions(n)), n)
+    tb = sc.task_batch(len(codes), 0)
+    base = tb.get_state()
+
+    def choose(c: int, gaps) -> int:
+        tb.set_state(start_state(sc, base, c, np.tile(np.asarray(gaps, dtype=float), (len(codes), 1))))
+        res = tb.step(codes)
+        nxt_c = arm_config(res.state[:, : 2 * n].reshape(-1, n, 2) > 0.5)
+        idx, wt = corners(tb.gaps(), grid)
+        q = res.reward + gamma * ~res.terminated * (wt * V[nxt_c[:, None], idx]).sum(-1)
+        return int(np.argmax(q))
+
+    return choose
+
+
 def local_conflicts(arms: np.ndarray, cells: np.ndarray, codes: np.ndarray) -> list[float]:
     """For each swimmer, the share of steps whose local view (own arms, its neighbours' arms,
     the grid cells of its adjacent gaps) recurs on the replay with a different own action.
@@ -224,18 +261,17 @@ def local_conflicts(arms: np.ndarray, cells: np.ndarray, codes: np.ndarray) -> l
     return out
 
 
-def replay(sc: SwimmerConfig, policy, grid, steps: int) -> dict:
+def replay(sc: SwimmerConfig, choose, grid, steps: int) -> dict:
+    """The policy choose(config, gaps) -> joint action from the paper's start through the env,
+    for `steps` steps or to the episode's end."""
     from marl.env import JointActionEnv
 
     n = sc.n_swimmers
     env = JointActionEnv(**{k: getattr(sc, k) for k in sc.__dataclass_fields__})
     state, info = env.reset(seed=0, options=paper_start(n))
     gaps, arms, disp, taken = [info["swimmer_0"]["gaps"]], [state[: 2 * n].reshape(n, 2) > 0.5], [], []
-    G = len(grid)
     for _ in range(steps):
-        c = int(arm_config(arms[-1]))
-        i = int(np.ravel_multi_index(tuple(nearest(grid, gaps[-1])), (G,) * (n - 1)))
-        taken.append(int(policy[c, i]))
+        taken.append(choose(int(arm_config(arms[-1])), gaps[-1]))
         state, r, te, tr, info = env.step(taken[-1])
         disp.append(np.mean([info[a]["displacement"] for a in info]))
         gaps.append(info["swimmer_0"]["gaps"])
@@ -266,7 +302,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--n-swimmers", type=int, default=2, help=f"2 (the pair) or a chain of up to {MAX_SWIMMERS}")
-    ap.add_argument("--spacing", type=float, default=None, help="gap grid spacing (default 0.05 for a pair, 0.25 for a chain)")
+    ap.add_argument("--spacing", type=float, default=None, help="gap grid spacing (default 0.05 for a pair, 0.5 for a chain)")
     ap.add_argument("--coarse-from", type=float, default=30.0, help="a chain's grid steps by one radius beyond this gap (default 30)")
     ap.add_argument("--gamma", type=float, default=0.9997, help="discount (default the paper's 0.9997)")
     ap.add_argument("--steps", type=int, default=16384, help="steps of the greedy replay")
@@ -274,7 +310,7 @@ def main(argv=None) -> int:
     n = args.n_swimmers
     if not 2 <= n <= MAX_SWIMMERS:
         ap.error(f"--n-swimmers must be 2 or 3, got {n}: a chain of four has 256 x 80 x G^3 transitions")
-    spacing = args.spacing if args.spacing is not None else (0.05 if n == 2 else 0.25)
+    spacing = args.spacing if args.spacing is not None else (0.05 if n == 2 else 0.5)
     if not 0 < spacing <= 1:
         ap.error(f"--spacing must lie in (0, 1], got {spacing}")
     if not 0 < args.gamma < 1:
@@ -300,7 +336,9 @@ def main(argv=None) -> int:
         result.update(V_error_bound=bound, greedy_changes_last_chunk=changed)
     i20 = int(nearest(grid, 20.0))
     result["V_paper_start"] = float(V.reshape(shape)[(n_configs(n) - 1,) + (i20,) * (n - 1)])
-    result.update(replay(sc, policy, grid, args.steps))
+    # A pair acts as the grid point nearest to it; a chain, whose grid is coarser, by lookahead.
+    choose = nearest_point_policy(policy, grid) if n == 2 else lookahead_policy(sc, V, grid, args.gamma)
+    result.update(replay(sc, choose, grid, args.steps))
     print(json.dumps(result, indent=2))
     return 0
 

@@ -612,8 +612,9 @@ def test_exact_solution_of_a_chain_of_three_on_a_small_grid():
     gaps: the step map (states set directly) is the env's own step from reset_one with the same
     gaps and arms; the bilinear interpolation is exact on an affine function of the gaps;
     at a short discount the compiled sweeps' V is the Bellman fixed point (max_a Q = V, its
-    greedy policy attaining it) and the numpy sweeps' (the pair's solver); the greedy replay runs, and the middle swimmer, whose local view is the
-    whole state, never meets a view that asks for two actions."""
+    greedy policy attaining it) and the numpy sweeps' (the pair's solver); lookahead from a grid
+    point chooses the tabulated greedy action there; both replays run, and the middle swimmer,
+    whose local view is the whole state, never meets a view that asks for two actions."""
     from marl import joint
     from marl.config import SwimmerConfig
     from marl.joint import arm_config, config_arms
@@ -652,10 +653,17 @@ def test_exact_solution_of_a_chain_of_three_on_a_small_grid():
     V_np, pi_np, _ = ex.value_iteration(*maps, grid, gamma)  # the pair's numpy sweeps, run to their own tolerance
     np.testing.assert_allclose(V, V_np, rtol=0, atol=1e-8)
 
-    out = ex.replay(sc, pi, grid, 200)
-    assert 0 < out["steps"] <= 200 and len(out["gap_min"]) == 2 and len(out["lags"]) == 2
-    front, middle, rear = out["local_view_conflicts"][::-1]
-    assert middle == 0.0 and 0.0 <= front <= 1.0 and 0.0 <= rear <= 1.0
+    # Lookahead from a grid point is the tabulated greedy choice there (up to near-ties).
+    choose = ex.lookahead_policy(sc, V, grid, gamma)
+    top2 = np.sort(Q, axis=1)[:, -2:]
+    for c, _, p in picks:
+        if top2[c, 1, p] - top2[c, 0, p] > 1e-9:
+            assert choose(c, pts[p]) == pi[c, p], (c, p)
+    for act in (choose, ex.nearest_point_policy(pi, grid)):
+        out = ex.replay(sc, act, grid, 200)
+        assert 0 < out["steps"] <= 200 and len(out["gap_min"]) == 2 and len(out["lags"]) == 2
+        front, middle, rear = out["local_view_conflicts"][::-1]
+        assert middle == 0.0 and 0.0 <= front <= 1.0 and 0.0 <= rear <= 1.0
 
 
 def test_local_view_conflicts_count_views_that_ask_for_two_actions():
