@@ -261,18 +261,21 @@ def local_conflicts(arms: np.ndarray, cells: np.ndarray, codes: np.ndarray) -> l
     return out
 
 
-def replay(sc: SwimmerConfig, choose, grid, steps: int) -> dict:
+def replay(sc: SwimmerConfig, choose, grid, steps: int, gamma: float) -> dict:
     """The policy choose(config, gaps) -> joint action from the paper's start through the env,
-    for `steps` steps or to the episode's end."""
+    for `steps` steps or to the episode's end. Its discounted return is what the tabulated V
+    at the start promises if the grid resolves the dynamics: the two apart say it does not."""
     from marl.env import JointActionEnv
 
     n = sc.n_swimmers
     env = JointActionEnv(**{k: getattr(sc, k) for k in sc.__dataclass_fields__})
     state, info = env.reset(seed=0, options=paper_start(n))
     gaps, arms, disp, taken = [info["swimmer_0"]["gaps"]], [state[: 2 * n].reshape(n, 2) > 0.5], [], []
-    for _ in range(steps):
+    ret = 0.0
+    for t in range(steps):
         taken.append(choose(int(arm_config(arms[-1])), gaps[-1]))
         state, r, te, tr, info = env.step(taken[-1])
+        ret += gamma**t * float(r)
         disp.append(np.mean([info[a]["displacement"] for a in info]))
         gaps.append(info["swimmer_0"]["gaps"])
         arms.append(state[: 2 * n].reshape(n, 2) > 0.5)
@@ -283,6 +286,7 @@ def replay(sc: SwimmerConfig, choose, grid, steps: int) -> dict:
     q = slice(3 * len(gaps) // 4, len(gaps))
     out = {
         "steps": len(disp),
+        "discounted_return": ret,
         "mean_displacement_per_step": float(np.sum(disp) / len(disp)),
         "ratio_to_single": float(np.sum(disp) / len(disp) / v1),
     }
@@ -338,7 +342,7 @@ def main(argv=None) -> int:
     result["V_paper_start"] = float(V.reshape(shape)[(n_configs(n) - 1,) + (i20,) * (n - 1)])
     # A pair acts as the grid point nearest to it; a chain, whose grid is coarser, by lookahead.
     choose = nearest_point_policy(policy, grid) if n == 2 else lookahead_policy(sc, V, grid, args.gamma)
-    result.update(replay(sc, choose, grid, args.steps))
+    result.update(replay(sc, choose, grid, args.steps, args.gamma))
     print(json.dumps(result, indent=2))
     return 0
 

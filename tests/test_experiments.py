@@ -660,10 +660,20 @@ def test_exact_solution_of_a_chain_of_three_on_a_small_grid():
         if top2[c, 1, p] - top2[c, 0, p] > 1e-9:
             assert choose(c, pts[p]) == pi[c, p], (c, p)
     for act in (choose, ex.nearest_point_policy(pi, grid)):
-        out = ex.replay(sc, act, grid, 200)
+        out = ex.replay(sc, act, grid, 200, gamma)
         assert 0 < out["steps"] <= 200 and len(out["gap_min"]) == 2 and len(out["lags"]) == 2
         front, middle, rear = out["local_view_conflicts"][::-1]
         assert middle == 0.0 and 0.0 <= front <= 1.0 and 0.0 <= rear <= 1.0
+
+
+def test_exact_solution_of_the_pair_keeps_its_promise(tmp_path):
+    """The pair's greedy policy, replayed through the env from the paper's start, earns the
+    discounted return that V promises there (grid 0.5, discount 0.999: 8,192 steps leave
+    0.999^8192 < 3e-4 of it out), approaching first."""
+    fine = json.loads(run("experiments/exact_solution.py", "--out", str(tmp_path), "--spacing", "0.5",
+                          "--gamma", "0.999", "--steps", "8192").stdout)
+    assert fine["discounted_return"] == pytest.approx(fine["V_paper_start"], rel=5e-3)
+    assert fine["switch_step"] is not None and fine["ratio_to_single"] > 1.2
 
 
 def test_local_view_conflicts_count_views_that_ask_for_two_actions():
