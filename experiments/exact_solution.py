@@ -20,7 +20,11 @@ the chain the replay also says how far the optimum is from a decentralized polic
 swimmer, the share of replay steps whose local view (its own arms, its neighbours' arms, the
 grid cells of its adjacent gaps) recurs on the replay with a different own action, which no
 policy of that view can reproduce (`local_view_conflicts`, and over the last quarter
-`local_view_conflicts_held`).
+`local_view_conflicts_held`). The replay's discounted return beside V at the start says
+whether the grid keeps its promise. At the chain's default grid it does not (docs/RESULTS.md:
+the replays earn 8 % less than V, and V prefers a swimmer far away to the closed chain): the
+tool is right on its model, the model is too coarse; 0.5 to d_upper (`--coarse-from 69.9`) is
+the next grid to try, some 2.5 h on one core.
 """
 
 from __future__ import annotations
