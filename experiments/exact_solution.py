@@ -163,7 +163,7 @@ def _sweeps(reward, alive, nxt_c, idx, wt, V, gamma, n_sweeps, order):
     return V, before, before2, pi
 
 
-def chain_value_iteration(reward, term, nxt_c, nxt_d, grid, gamma, tol=0.05, check=200, max_sweeps=100_000, log=None, extrapolate=True):
+def chain_value_iteration(reward, term, nxt_c, nxt_d, grid, gamma, tol=0.05, check=200, max_sweeps=100_000, log=None):
     """A chain's V (C, P) by value iteration in compiled Gauss-Seidel sweeps (numba), in chunks
     of `check` sweeps. After a sweep from V' to V (a gamma-contraction, as the Jacobi sweep),
     |V - V*| <= gamma / (1 - gamma) max |V - V'| everywhere (any start; V* the fixed point).
@@ -198,7 +198,7 @@ def chain_value_iteration(reward, term, nxt_c, nxt_d, grid, gamma, tol=0.05, che
             log(f"value iteration, {done} sweeps: |V - V*| <= {bound:.3g}, greedy policy changed at {changed} states, rho {rho:.6f}")
         if bound < tol and changed is not None:
             return V, pi, done, bound, changed
-        if extrapolate and 0 < rho < 1:
+        if 0 < rho < 1:
             V = V + rho / (1 - rho) * m1
         pi_prev = pi
     raise RuntimeError(f"value iteration did not settle in {max_sweeps} sweeps (|V - V*| <= {bound:.3g})")
@@ -223,7 +223,7 @@ def nearest_point_policy(policy: np.ndarray, grid: np.ndarray):
     G = len(grid)
 
     def choose(c: int, gaps) -> int:
-        return int(policy[c, int(np.ravel_multi_index(tuple(np.atleast_1d(nearest(grid, gaps))), (G,) * len(np.atleast_1d(gaps))))])
+        return int(policy[c, np.ravel_multi_index(tuple(nearest(grid, gaps)), (G,) * len(gaps))])
 
     return choose
 
@@ -242,8 +242,7 @@ def lookahead_policy(sc: SwimmerConfig, V: np.ndarray, grid: np.ndarray, gamma: 
         res = tb.step(codes)
         nxt_c = arm_config(res.state[:, : 2 * n].reshape(-1, n, 2) > 0.5)
         idx, wt = corners(tb.gaps(), grid)
-        q = res.reward + gamma * ~res.terminated * (wt * V[nxt_c[:, None], idx]).sum(-1)
-        return int(np.argmax(q))
+        return int(np.argmax(q_values(res.reward, res.terminated, nxt_c, idx, wt, V, gamma)))
 
     return choose
 
