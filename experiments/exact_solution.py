@@ -33,6 +33,7 @@ import argparse
 import io
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -133,74 +134,110 @@ def value_iteration(reward, term, nxt_c, nxt_d, grid, gamma, tol=1e-9, max_iter=
     return V, Q.argmax(axis=1), it + 1
 
 
-def _sweeps(reward, alive, nxt_c, idx, wt, V, gamma, n_sweeps, order):
-    """n_sweeps Gauss-Seidel sweeps of value iteration in place on V (C, P), the grid points in
+def _bellman_sweep(reward, alive, nxt_c, idx, wt, V, gamma, order, pi, p_reward, p_alive, p_nxt_c, p_idx, p_wt):
+    """One Gauss-Seidel sweep of value iteration in place on V (C, P), the grid points in
     `order`, from the step map laid out grid point first (reward (P, C, A), idx (P, C, A, K)
-    ...); returns V, copies from before the last sweep and the one before it, and the greedy
-    policy (C, P)."""
+    ...); writes the greedy action into pi (C, P) and its transition into the policy's own
+    step map (p_reward (P, C), p_idx (P, C, K) ...), contiguous for the evaluation sweeps."""
     P, C, A = reward.shape
     K = idx.shape[3]
-    pi = np.zeros((C, P), np.int64)
-    before = V.copy()
-    before2 = V.copy()
+    for p in order:
+        for c in range(C):
+            best, arg = -np.inf, 0
+            for a in range(A):
+                q = reward[p, c, a]
+                if alive[p, c, a]:
+                    acc = 0.0
+                    for k in range(K):
+                        acc += wt[p, c, a, k] * V[nxt_c[p, c, a], idx[p, c, a, k]]
+                    q += gamma * acc
+                if q > best:
+                    best, arg = q, a
+            V[c, p] = best
+            pi[c, p] = arg
+            p_reward[p, c], p_alive[p, c], p_nxt_c[p, c] = reward[p, c, arg], alive[p, c, arg], nxt_c[p, c, arg]
+            for k in range(K):
+                p_idx[p, c, k], p_wt[p, c, k] = idx[p, c, arg, k], wt[p, c, arg, k]
+
+
+def _evaluation_sweeps(p_reward, p_alive, p_nxt_c, p_idx, p_wt, V, gamma, n_sweeps, order, before, before2):
+    """n_sweeps Gauss-Seidel sweeps of one policy's evaluation in place on V (C, P), from its
+    own step map (one action per state: 1/A of a Bellman sweep's reads); leaves in before and
+    before2 the copies of V from before the last sweep and the one before it."""
+    P, C = p_reward.shape
+    K = p_idx.shape[2]
     for _ in range(n_sweeps):
         before2[:] = before
         before[:] = V
         for p in order:
             for c in range(C):
-                best, arg = -np.inf, 0
-                for a in range(A):
-                    q = reward[p, c, a]
-                    if alive[p, c, a]:
-                        acc = 0.0
-                        for k in range(K):
-                            acc += wt[p, c, a, k] * V[nxt_c[p, c, a], idx[p, c, a, k]]
-                        q += gamma * acc
-                    if q > best:
-                        best, arg = q, a
-                V[c, p] = best
-                pi[c, p] = arg
-    return V, before, before2, pi
+                q = p_reward[p, c]
+                if p_alive[p, c]:
+                    acc = 0.0
+                    for k in range(K):
+                        acc += p_wt[p, c, k] * V[p_nxt_c[p, c], p_idx[p, c, k]]
+                    q += gamma * acc
+                V[c, p] = q
 
 
-def chain_value_iteration(reward, term, nxt_c, nxt_d, grid, gamma, tol=0.05, check=200, max_sweeps=100_000, log=None):
-    """A chain's V (C, P) by value iteration in compiled Gauss-Seidel sweeps (numba), in chunks
-    of `check` sweeps. After a sweep from V' to V (a gamma-contraction, as the Jacobi sweep),
-    |V - V*| <= gamma / (1 - gamma) max |V - V'| everywhere (any start; V* the fixed point).
-    At the paper's discount the error decays slowly, one e-fold per ~10^3 sweeps, mostly as a
-    shift common to every state that keeps swimming; so after each chunk V moves by that
-    shift's estimated remainder, rho / (1 - rho) times the median of V - V', rho the ratio of
-    the last two sweeps' medians (Aitken's extrapolation; a constant added to V changes no
-    greedy choice among those states and leaves the fixed point where it is). Stops once the
-    bound is below `tol` (in the reward's units); returns V, the greedy policy (C, P), the
-    sweeps, the bound and at how many states the greedy action changed over the last chunk
-    (near-ties: actions whose values differ by less than the bound)."""
+def chain_value_iteration(reward, term, nxt_c, nxt_d, grid, gamma, tol=0.05, check=200, modified=True,
+                          max_sweeps=100_000, log=None):
+    """A chain's V (C, P) and greedy policy by modified policy iteration in compiled
+    Gauss-Seidel sweeps (numba), in chunks of `check` sweeps: a Bellman sweep (every action,
+    the greedy policy and its step map), then `check - 1` sweeps of that policy's evaluation
+    alone (one action per state, ~20 times cheaper), or with `modified=False` plain value
+    iteration, every sweep a Bellman sweep. The Bellman sweep from V' to V is a
+    gamma-contraction, so |V - V*| <= gamma / (1 - gamma) max |V - V'| everywhere (V* the
+    fixed point), whatever came before. At the paper's discount the error decays slowly, one
+    e-fold per ~10^3 sweeps, mostly as a shift common to every state that keeps swimming; so
+    after each chunk V moves by that shift's estimated remainder, rho / (1 - rho) times the
+    median of V - V' over the last sweep, rho the ratio of the last two sweeps' medians
+    (Aitken's extrapolation; a constant added to V changes no greedy choice among those states
+    and leaves the fixed point where it is). Stops at a chunk's Bellman sweep once the bound is
+    below `tol` (in the reward's units); returns V, the greedy policy (C, P), the sweeps, the
+    bound and at how many states the greedy action changed since the chunk before (near-ties:
+    actions whose values differ by less than the bound)."""
     import numba
 
-    sweeps = numba.njit(cache=False)(_sweeps)
+    bellman = numba.njit(cache=False)(_bellman_sweep)
+    evaluate = numba.njit(cache=False)(_evaluation_sweeps)
+    if check < 2:
+        raise ValueError(f"check must be at least 2 sweeps, got {check}")
+    eval_sweeps = check - 1 if modified else 0
     idx, wt = corners(nxt_d, grid)
     first = lambda x: np.ascontiguousarray(np.moveaxis(x, 2, 0))  # noqa: E731  (P, C, A, ...): one grid point's transitions together
     maps = first(reward), first(~term), first(nxt_c.astype(np.int32)), first(idx.astype(np.int32)), first(wt)
-    V = np.zeros((reward.shape[0], reward.shape[2]))
+    C, A, P = reward.shape
+    K = idx.shape[-1]
+    own = (np.zeros((P, C)), np.zeros((P, C), bool), np.zeros((P, C), np.int32), np.zeros((P, C, K), np.int32), np.zeros((P, C, K)))
+    V = np.zeros((C, P))
+    pi = np.zeros((C, P), np.int64)
+    before, before2 = V.copy(), V.copy()
     # The chain closes up: a step's successors mostly lie at smaller gaps, so sweeping the grid
     # from the smallest gaps up carries a value down the approach within one sweep.
     order = np.argsort(grid_points(grid, nxt_d.shape[-1] + 1).sum(axis=1), kind="stable")
     pi_prev, done = None, 0
     while done < max_sweeps:
-        V, before, before2, pi = sweeps(*maps, V, gamma, check, order)
-        done += check
-        diff = V - before
-        bound = gamma / (1 - gamma) * float(np.abs(diff).max())
+        for j in range(check - eval_sweeps):
+            before2[:] = before
+            before[:] = V
+            bellman(*maps, V, gamma, order, pi, *own)
+        bound = gamma / (1 - gamma) * float(np.abs(V - before).max())
         changed = None if pi_prev is None else int((pi != pi_prev).sum())
-        m1, m0 = float(np.median(diff)), float(np.median(before - before2))
-        rho = m1 / m0 if m0 != 0 else 0.0
+        done += check - eval_sweeps
         if log:
-            log(f"value iteration, {done} sweeps: |V - V*| <= {bound:.3g}, greedy policy changed at {changed} states, rho {rho:.6f}")
+            log(f"{'modified policy' if modified else 'value'} iteration, {done} sweeps: |V - V*| <= {bound:.3g}, greedy policy changed at {changed} states")
         if bound < tol and changed is not None:
             return V, pi, done, bound, changed
+        pi_prev = pi.copy()
+        if eval_sweeps:
+            evaluate(*own, V, gamma, eval_sweeps, order, before, before2)
+            done += eval_sweeps
+        diff = V - before
+        m1, m0 = float(np.median(diff)), float(np.median(before - before2))
+        rho = m1 / m0 if m0 != 0 else 0.0
         if 0 < rho < 1:
-            V = V + rho / (1 - rho) * m1
-        pi_prev = pi
+            V += rho / (1 - rho) * m1
     raise RuntimeError(f"value iteration did not settle in {max_sweeps} sweeps (|V - V*| <= {bound:.3g})")
 
 
@@ -313,6 +350,8 @@ def main(argv=None) -> int:
     ap.add_argument("--coarse-from", type=float, default=30.0, help="a chain's grid steps by one radius beyond this gap (default 30)")
     ap.add_argument("--gamma", type=float, default=0.9997, help="discount (default the paper's 0.9997)")
     ap.add_argument("--steps", type=int, default=16384, help="steps of the greedy replay")
+    ap.add_argument("--solver", choices=("modified", "value"), default="modified",
+                    help="a chain's solver: modified policy iteration (default) or plain value iteration, to time one against the other")
     args = ap.parse_args(argv)
     n = args.n_swimmers
     if not 2 <= n <= MAX_SWIMMERS:
@@ -330,17 +369,20 @@ def main(argv=None) -> int:
             ap.error(f"--coarse-from must lie between the paper's start gap 20 and d_upper {sc.d_upper}, got {args.coarse_from}")
         grid = chain_grid(sc, spacing, args.coarse_from)
     maps = step_map(sc, grid)
+    started = time.perf_counter()
     if n == 2:
         V, policy, iters = value_iteration(*maps, grid, args.gamma)
     else:
-        V, policy, iters, bound, changed = chain_value_iteration(*maps, grid, args.gamma, log=lambda m: print(m, file=sys.stderr, flush=True))
+        V, policy, iters, bound, changed = chain_value_iteration(*maps, grid, args.gamma, modified=args.solver == "modified",
+                                                                 log=lambda m: print(m, file=sys.stderr, flush=True))
+    solve_seconds = time.perf_counter() - started
     shape = (n_configs(n),) + (len(grid),) * (n - 1)
     buf = io.BytesIO()
     np.savez(buf, grid=grid, V=V.reshape(shape), policy=policy.reshape(shape), gamma=args.gamma, n_swimmers=n)
     atomic_write_bytes(args.out / "exact_values.npz", buf.getvalue())
-    result = {"n_swimmers": n, "grid_points": len(grid), "spacing": spacing, "iterations": iters}
+    result = {"n_swimmers": n, "grid_points": len(grid), "spacing": spacing, "iterations": iters, "solve_seconds": solve_seconds}
     if n > 2:
-        result.update(V_error_bound=bound, greedy_changes_last_chunk=changed)
+        result.update(solver=args.solver, V_error_bound=bound, greedy_changes_last_chunk=changed)
     i20 = int(nearest(grid, 20.0))
     result["V_paper_start"] = float(V.reshape(shape)[(n_configs(n) - 1,) + (i20,) * (n - 1)])
     # A pair acts as the grid point nearest to it; a chain, whose grid is coarser, by lookahead.

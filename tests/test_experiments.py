@@ -611,8 +611,9 @@ def test_exact_solution_of_a_chain_of_three_on_a_small_grid():
     """experiments/exact_solution.py for a chain of three, on a small non-uniform grid of both
     gaps: the step map (states set directly) is the env's own step from reset_one with the same
     gaps and arms; the bilinear interpolation is exact on an affine function of the gaps;
-    at a short discount the compiled sweeps' V is the Bellman fixed point (max_a Q = V, its
-    greedy policy attaining it) and the numpy sweeps' (the pair's solver); lookahead from a grid
+    at a short discount the compiled sweeps' V (modified policy iteration) is the Bellman fixed
+    point (max_a Q = V, its greedy policy attaining it), the numpy sweeps' (the pair's solver)
+    and plain value iteration's; lookahead from a grid
     point chooses the tabulated greedy action there; both replays run, and the middle swimmer,
     whose local view is the whole state, never meets a view that asks for two actions."""
     from marl import joint
@@ -652,6 +653,10 @@ def test_exact_solution_of_a_chain_of_three_on_a_small_grid():
     np.testing.assert_allclose(np.take_along_axis(Q, pi[:, None], 1)[:, 0], V, rtol=0, atol=1e-8)
     V_np, pi_np, _ = ex.value_iteration(*maps, grid, gamma)  # the pair's numpy sweeps, run to their own tolerance
     np.testing.assert_allclose(V, V_np, rtol=0, atol=1e-8)
+    V_vi, pi_vi, sweeps_vi, _, _ = ex.chain_value_iteration(*maps, grid, gamma, tol=1e-9, check=50, modified=False)
+    np.testing.assert_allclose(V_vi, V, rtol=0, atol=1e-8)  # plain value iteration, every sweep a Bellman sweep
+    with pytest.raises(ValueError, match="check must be at least 2 sweeps, got 1"):
+        ex.chain_value_iteration(*maps, grid, gamma, check=1)
 
     # Lookahead from a grid point is the tabulated greedy choice there (up to near-ties).
     choose = ex.lookahead_policy(sc, V, grid, gamma)
