@@ -36,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from marl import algorithms, joint  # noqa: E402
 from marl.joint import arm_config, config_arms  # noqa: E402
+from marl.config import SwimmerConfig  # noqa: E402
 from marl.evaluate import detect_stages, paper_start  # noqa: E402
 from marl.torchrl_env import GROUP, SwimmerEnv, restart_history, stack_observations  # noqa: E402
 from marl.run_folder import load_checkpoint, load_module_state  # noqa: E402
@@ -149,6 +150,8 @@ def main(argv=None) -> int:
     ex = np.load(args.exact)
     if "n_swimmers" in ex and int(ex["n_swimmers"]) != 2:
         ap.error(f"{args.exact} is the exact solution of a chain of {int(ex['n_swimmers'])}: this judges pairs (exact_solution.py --n-swimmers 2)")
+    if "d_soft" in ex and float(ex["d_soft"]) != SwimmerConfig().d_soft:
+        ap.error(f"{args.exact} solves a task with d_soft {float(ex['d_soft']):g}: runs are judged on the paper's reward (d_soft {SwimmerConfig().d_soft:g})")
     grid, V = ex["grid"], ex["V"]
     gamma = cfg.gamma
     if "gamma" not in ex or not np.isclose(float(ex["gamma"]), gamma, rtol=0, atol=1e-12):

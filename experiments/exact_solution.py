@@ -30,6 +30,7 @@ the next grid to try, some 2.5 h on one core.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import io
 import json
 import sys
@@ -349,6 +350,8 @@ def main(argv=None) -> int:
     ap.add_argument("--spacing", type=float, default=None, help="gap grid spacing (default 0.05 for a pair, 0.5 for a chain)")
     ap.add_argument("--coarse-from", type=float, default=30.0, help="a chain's grid steps by one radius beyond this gap (default 30)")
     ap.add_argument("--gamma", type=float, default=0.9997, help="discount (default the paper's 0.9997)")
+    ap.add_argument("--d-soft", type=float, default=None,
+                    help="the task's soft bound (default the paper's 6); 5 (= d_lower) removes the band, as marl.train --d-soft 5")
     ap.add_argument("--steps", type=int, default=16384, help="steps of the greedy replay")
     ap.add_argument("--solver", choices=("modified", "value"), default="modified",
                     help="a chain's solver: modified policy iteration (default) or plain value iteration, to time one against the other")
@@ -361,7 +364,11 @@ def main(argv=None) -> int:
         ap.error(f"--spacing must lie in (0, 1], got {spacing}")
     if not 0 < args.gamma < 1:
         ap.error(f"--gamma must lie in (0, 1), got {args.gamma}")
-    sc = SwimmerConfig(n_swimmers=n)
+    paper = SwimmerConfig(n_swimmers=n)
+    d_soft = paper.d_soft if args.d_soft is None else args.d_soft
+    if not paper.d_lower <= d_soft < 20.0:
+        ap.error(f"--d-soft must lie in [d_lower {paper.d_lower:g}, the paper's start gap 20), got {d_soft}")
+    sc = dataclasses.replace(paper, d_soft=d_soft)
     if n == 2:
         grid = np.arange(sc.d_lower + spacing, sc.d_upper, spacing)
     else:
@@ -378,9 +385,9 @@ def main(argv=None) -> int:
     solve_seconds = time.perf_counter() - started
     shape = (n_configs(n),) + (len(grid),) * (n - 1)
     buf = io.BytesIO()
-    np.savez(buf, grid=grid, V=V.reshape(shape), policy=policy.reshape(shape), gamma=args.gamma, n_swimmers=n)
+    np.savez(buf, grid=grid, V=V.reshape(shape), policy=policy.reshape(shape), gamma=args.gamma, n_swimmers=n, d_soft=d_soft)
     atomic_write_bytes(args.out / "exact_values.npz", buf.getvalue())
-    result = {"n_swimmers": n, "grid_points": len(grid), "spacing": spacing, "iterations": iters, "solve_seconds": solve_seconds}
+    result = {"n_swimmers": n, "d_soft": d_soft, "grid_points": len(grid), "spacing": spacing, "iterations": iters, "solve_seconds": solve_seconds}
     if n > 2:
         result.update(solver=args.solver, V_error_bound=bound, greedy_changes_last_chunk=changed)
     i20 = int(nearest(grid, 20.0))

@@ -697,13 +697,16 @@ def test_local_view_conflicts_count_views_that_ask_for_two_actions():
 
 
 def test_exact_solution_refuses_what_it_cannot_solve_and_a_chains_solution_is_no_pair_agent(tmp_path):
-    """exact_solution.py refuses a chain of four and a coarse grid that starts below the
-    paper's gap, naming the value; a chain's exact_values.npz is refused by mixed_teachers.py
-    and compare_exact.py, which take the pair's."""
+    """exact_solution.py refuses a chain of four, a coarse grid that starts below the paper's
+    gap and a soft bound below d_lower, naming the value; a chain's exact_values.npz is refused
+    by mixed_teachers.py and compare_exact.py, which take the pair's, and one solved without
+    the paper's soft band by compare_exact.py, which judges runs on the paper's reward."""
     four = run("experiments/exact_solution.py", "--out", str(tmp_path), "--n-swimmers", "4", check=False)
     assert four.returncode == 2 and "--n-swimmers must be 2 or 3, got 4" in four.stderr, four.stderr
     low = run("experiments/exact_solution.py", "--out", str(tmp_path), "--n-swimmers", "3", "--coarse-from", "15", check=False)
     assert low.returncode == 2 and "--coarse-from must lie between" in low.stderr and "got 15.0" in low.stderr, low.stderr
+    soft = run("experiments/exact_solution.py", "--out", str(tmp_path), "--d-soft", "4", check=False)
+    assert soft.returncode == 2 and "--d-soft must lie in [d_lower 5" in soft.stderr and "got 4.0" in soft.stderr, soft.stderr
     npz = tmp_path / "chain.npz"
     grid = np.arange(5.5, 8.0, 0.5)
     np.savez(npz, grid=grid, V=np.zeros((64, 5, 5)), policy=np.zeros((64, 5, 5), int), gamma=0.9997, n_swimmers=3)
@@ -711,3 +714,7 @@ def test_exact_solution_refuses_what_it_cannot_solve_and_a_chains_solution_is_no
     assert mixed.returncode == 2 and f"{npz} is the exact solution of a chain of 3" in mixed.stderr, mixed.stderr
     judged = run("experiments/compare_exact.py", str(ROOT / "experiments" / "starts" / "centralized-pair-s0"), "--checkpoint", "best.pt", "--exact", str(npz), check=False)
     assert judged.returncode == 2 and f"{npz} is the exact solution of a chain of 3" in judged.stderr, judged.stderr
+    banded = tmp_path / "no-band.npz"
+    np.savez(banded, grid=grid, V=np.zeros((16, 5)), policy=np.zeros((16, 5), int), gamma=0.9997, n_swimmers=2, d_soft=5.0)
+    judged = run("experiments/compare_exact.py", str(ROOT / "experiments" / "starts" / "centralized-pair-s0"), "--checkpoint", "best.pt", "--exact", str(banded), check=False)
+    assert judged.returncode == 2 and "solves a task with d_soft 5: runs are judged on the paper's reward (d_soft 6)" in judged.stderr, judged.stderr

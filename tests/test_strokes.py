@@ -69,3 +69,34 @@ def test_best_prescribed_refuses_other_lengths(n):
 
     with pytest.raises(ValueError, match=f"got {n!r}"):
         best_prescribed(n)
+
+
+def test_the_papers_reward_pays_a_reciprocal_stroke_that_dips_into_the_soft_band():
+    """Eq. 4 pays r_soft in the band d_lower < d < d_soft *instead of* the displacement. So a
+    reciprocal 2-cycle (every swimmer toggles one arm, then back) that closes a gap into the
+    band on one half and opens it on the other earns: by the scallop theorem it comes back to
+    where it started (no net displacement, the same gaps and arms: it repeats forever), yet
+    the team is paid -0.3 for the half that goes backwards and the whole displacement of the
+    half that goes forwards. In a chain of three from gap 1 = 6.005 (only the rear swimmer's
+    rear arm extended; the swimmers toggle arms 1, 2, 2) that is more per step than the best
+    prescribed chain swims for (3 x 1.244 lone swimmers); without the band (d_soft = d_lower,
+    `marl.train --d-soft 5`) it earns nothing."""
+    from marl.config import SwimmerConfig
+    from marl.joint import config_arms
+    from marl.strokes import best_prescribed
+
+    v1 = single_swimmer_speed()
+    _, chain = best_prescribed(3)
+    earned = {}
+    for d_soft in (6.0, 5.0):
+        tb = SwimmerConfig(n_swimmers=3, d_soft=d_soft).task_batch(1, 0)
+        tb.reset_one(0, gaps=[6.005, 20.0], extended=config_arms(1, 3))
+        arms0 = tb.get_state()["extended"].copy()
+        out = [tb.step(np.array([[1, 2, 2]])) for _ in range(2)]
+        assert not any(o.terminated[0] for o in out)
+        np.testing.assert_allclose(tb.gaps()[0], [6.005, 20.0], rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(tb.get_state()["extended"], arms0)
+        assert abs(sum(o.displacement[0].sum() for o in out)) < 1e-9  # the scallop theorem
+        earned[d_soft] = sum(float(o.reward[0]) for o in out) / 2
+    assert earned[6.0] > 3 * chain * v1 > 0.15, (earned, chain)  # 0.182 per step against 0.161
+    assert abs(earned[5.0]) < 1e-9
