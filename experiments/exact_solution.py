@@ -3,28 +3,35 @@ the kernel (the swimmers' arm configurations x a grid of the gaps, every joint a
 deterministic dynamics), for a pair or a chain of three.
 
     python experiments/exact_solution.py --out DIR [--spacing 0.05] [--steps 16384]
-    python experiments/exact_solution.py --out DIR --n-swimmers 3 [--spacing 0.5] [--coarse-from 30]
+    python experiments/exact_solution.py --out DIR --n-swimmers 3 [--spacing 0.25] [--coarse-from G]
+        [--d-soft 5] [--solver modified|value]
 
 Writes DIR/exact_values.npz (gap grid, V, the greedy joint action per configuration and grid
-point, the discount and the number of swimmers) and prints, as JSON, the greedy policy's replay
-from the paper's start through the real env: the ratio to a lone swimmer, the gap ranges, the
-stages and the lags. This is what a learned agent can at best reach under the paper's reward;
-it is never used to train one.
+point, the discount, the number of swimmers and d_soft) and prints, as JSON, the greedy
+policy's replay from the paper's start through the real env: the ratio to a lone swimmer, the
+gap ranges, the stages and the lags. This is what a learned agent can at best reach under the
+task's reward; it is never used to train one.
 
 A pair (16 arm configurations, 8 joint actions) is solved by value iteration on a uniform
 grid up to d_upper. A chain of three (64 configurations, 26 joint actions, two gaps) is solved
-by value iteration in compiled Gauss-Seidel sweeps (numba) until |V - V*| is bounded by 0.05
-in the reward's units, on a grid of both gaps that steps by `--spacing` up to `--coarse-from`
-and by one radius beyond, to d_upper: a swimmer left behind still ends the episode there. For
-the chain the replay also says how far the optimum is from a decentralized policy: for each
-swimmer, the share of replay steps whose local view (its own arms, its neighbours' arms, the
-grid cells of its adjacent gaps) recurs on the replay with a different own action, which no
-policy of that view can reproduce (`local_view_conflicts`, and over the last quarter
+by modified policy iteration in compiled Gauss-Seidel sweeps (numba; `--solver value` for
+plain value iteration, 13x slower) until |V - V*| is bounded by 0.05 in the reward's units,
+on a grid of both gaps that steps by `--spacing` (default 0.25) to d_upper, or up to
+`--coarse-from` and by one radius beyond (cheaper, not resolved: docs/RESULTS.md); a swimmer
+left behind still ends the episode at d_upper. The default grid takes 40 min and 18 GB on one
+core (0.5: 7 min, 5 GB). For the chain the
+replay also says how far the optimum is from a decentralized policy: for each swimmer, the
+share of replay steps whose local view (its own arms, its neighbours' arms, the grid cells of
+its adjacent gaps) recurs on the replay with a different own action, which no policy of that
+view can reproduce (`local_view_conflicts`, and over the last quarter
 `local_view_conflicts_held`). The replay's discounted return beside V at the start says
-whether the grid keeps its promise. At the chain's default grid it does not (docs/RESULTS.md:
-the replays earn 8 % less than V, and V prefers a swimmer far away to the closed chain): the
-tool is right on its model, the model is too coarse; 0.5 to d_upper (`--coarse-from 69.9`) is
-the next grid to try, some 2.5 h on one core.
+whether the grid keeps its promise.
+
+Under the paper's reward (Eq. 4, the soft band paying r_soft instead of the displacement) a
+chain of three earns more by a reciprocal stroke in the band than by swimming
+(docs/RESULTS.md, "The soft band pays a stroke that goes nowhere"); `--d-soft 5` solves the
+task without the band, the chains' training task, whose return is the displacement. No chain
+grid tried here resolves the greedy replay (docs/RESULTS.md, "A chain of three").
 """
 
 from __future__ import annotations
@@ -347,8 +354,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--n-swimmers", type=int, default=2, help=f"2 (the pair) or a chain of up to {MAX_SWIMMERS}")
-    ap.add_argument("--spacing", type=float, default=None, help="gap grid spacing (default 0.05 for a pair, 0.5 for a chain)")
-    ap.add_argument("--coarse-from", type=float, default=30.0, help="a chain's grid steps by one radius beyond this gap (default 30)")
+    ap.add_argument("--spacing", type=float, default=None, help="gap grid spacing (default 0.05 for a pair, 0.25 for a chain)")
+    ap.add_argument("--coarse-from", type=float, default=None, help="a chain's grid steps by one radius beyond this gap (default: --spacing all the way to d_upper)")
     ap.add_argument("--gamma", type=float, default=0.9997, help="discount (default the paper's 0.9997)")
     ap.add_argument("--d-soft", type=float, default=None,
                     help="the task's soft bound (default the paper's 6); 5 (= d_lower) removes the band, as marl.train --d-soft 5")
@@ -359,7 +366,7 @@ def main(argv=None) -> int:
     n = args.n_swimmers
     if not 2 <= n <= MAX_SWIMMERS:
         ap.error(f"--n-swimmers must be 2 or 3, got {n}: a chain of four has 256 x 80 x G^3 transitions")
-    spacing = args.spacing if args.spacing is not None else (0.05 if n == 2 else 0.5)
+    spacing = args.spacing if args.spacing is not None else (0.05 if n == 2 else 0.25)
     if not 0 < spacing <= 1:
         ap.error(f"--spacing must lie in (0, 1], got {spacing}")
     if not 0 < args.gamma < 1:
@@ -372,9 +379,10 @@ def main(argv=None) -> int:
     if n == 2:
         grid = np.arange(sc.d_lower + spacing, sc.d_upper, spacing)
     else:
-        if not 20.0 < args.coarse_from < sc.d_upper:
-            ap.error(f"--coarse-from must lie between the paper's start gap 20 and d_upper {sc.d_upper}, got {args.coarse_from}")
-        grid = chain_grid(sc, spacing, args.coarse_from)
+        coarse_from = sc.d_upper if args.coarse_from is None else args.coarse_from
+        if not 20.0 < coarse_from <= sc.d_upper:
+            ap.error(f"--coarse-from must lie between the paper's start gap 20 and d_upper {sc.d_upper}, got {coarse_from}")
+        grid = chain_grid(sc, spacing, coarse_from)
     maps = step_map(sc, grid)
     started = time.perf_counter()
     if n == 2:
