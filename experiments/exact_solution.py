@@ -30,8 +30,9 @@ whether the grid keeps its promise.
 Under the paper's reward (Eq. 4, the soft band paying r_soft instead of the displacement) a
 chain of three earns more by a reciprocal stroke in the band than by swimming
 (docs/RESULTS.md, "The soft band pays a stroke that goes nowhere"); `--d-soft 5` solves the
-task without the band, the chains' training task, whose return is the displacement. No chain
-grid tried here resolves the greedy replay (docs/RESULTS.md, "A chain of three").
+task without the band, the chains' training task, whose return is the displacement. There, at
+the default grid, the greedy replay earns its V and swims the whole episode at 1.265; at 0.5
+it does not (docs/RESULTS.md, "A chain of three").
 """
 
 from __future__ import annotations
@@ -193,7 +194,7 @@ def chain_value_iteration(reward, term, nxt_c, nxt_d, grid, gamma, tol=0.05, che
     """A chain's V (C, P) and greedy policy by modified policy iteration in compiled
     Gauss-Seidel sweeps (numba), in chunks of `check` sweeps: a Bellman sweep (every action,
     the greedy policy and its step map), then `check - 1` sweeps of that policy's evaluation
-    alone (one action per state, ~20 times cheaper), or with `modified=False` plain value
+    alone (one action per state, from a compact copy), or with `modified=False` plain value
     iteration, every sweep a Bellman sweep. The Bellman sweep from V' to V is a
     gamma-contraction, so |V - V*| <= gamma / (1 - gamma) max |V - V'| everywhere (V* the
     fixed point), whatever came before. At the paper's discount the error decays slowly, one

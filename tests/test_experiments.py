@@ -653,7 +653,7 @@ def test_exact_solution_of_a_chain_of_three_on_a_small_grid():
     np.testing.assert_allclose(np.take_along_axis(Q, pi[:, None], 1)[:, 0], V, rtol=0, atol=1e-8)
     V_np, pi_np, _ = ex.value_iteration(*maps, grid, gamma)  # the pair's numpy sweeps, run to their own tolerance
     np.testing.assert_allclose(V, V_np, rtol=0, atol=1e-8)
-    V_vi, pi_vi, sweeps_vi, _, _ = ex.chain_value_iteration(*maps, grid, gamma, tol=1e-9, check=50, modified=False)
+    V_vi, *_ = ex.chain_value_iteration(*maps, grid, gamma, tol=1e-9, check=50, modified=False)
     np.testing.assert_allclose(V_vi, V, rtol=0, atol=1e-8)  # plain value iteration, every sweep a Bellman sweep
     with pytest.raises(ValueError, match="check must be at least 2 sweeps, got 1"):
         ex.chain_value_iteration(*maps, grid, gamma, check=1)
