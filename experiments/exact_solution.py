@@ -10,7 +10,8 @@ Writes DIR/exact_values.npz (gap grid, V, the greedy joint action per configurat
 point, the discount, the number of swimmers and d_soft) and prints, as JSON, the greedy
 policy's replay from the paper's start through the real env: the ratio to a lone swimmer, the
 gap ranges, the stages and the lags. This is what a learned agent can at best reach under the
-task's reward; it is never used to train one.
+task's reward; no training recipe uses it (experiments/exact_students.py distils it into the
+any-length actor as a diagnostic: what a decentralized swimmer that copies it holds).
 
 A pair (16 arm configurations, 8 joint actions) is solved by value iteration on a uniform
 grid up to d_upper. A chain of three (64 configurations, 26 joint actions, two gaps) is solved

@@ -150,12 +150,15 @@ def pairwise_actions(pair_logits, state) -> "np.ndarray":
     return np.concatenate([codes[..., :1, 0], codes[..., :, 1]], -1)
 
 
-def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps: int = 512, n_envs: int = 64,
+def distill(teacher_dir, out: Path, seed: int = 0, rounds: int = 8, steps: int = 512, n_envs: int = 64,
             episode_steps: int = 1024, start_share: float = 0.125, epochs: int = 4, learning_rate: float = 1e-3,
             minibatch: int = 512, eval_steps: int = 16384, progress: bool = True, lengths: tuple | None = None) -> list[dict]:
     """Distills the teacher's policy into a fresh student (see the module's docstring) on
     chains of each of `lengths` (default the teacher's length; `n_envs` systems each) and
-    writes the run folder `out`. Returns the rows of distill.csv."""
+    writes the run folder `out`. `teacher_dir` is a run folder or checkpoint, or a teacher
+    already built (what `Teacher` offers: ``cfg``, ``path``, ``n_swimmers``, ``check_length``,
+    ``check_student``, ``act``; experiments/exact_students.py's exact solution). Returns the
+    rows of distill.csv."""
     import torch
 
     from marl import algorithms
@@ -179,7 +182,7 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
     if (out / "best.pt").exists() or (out / "last.pt").exists():
         raise ValueError(f"--out {out} already holds a run (best.pt or last.pt): choose another folder")
     torch.manual_seed(seed)
-    teacher = Teacher(Path(teacher_dir))
+    teacher = teacher_dir if hasattr(teacher_dir, "act") else Teacher(Path(teacher_dir))
     lengths = tuple(int(m) for m in lengths) if lengths is not None else (teacher.n_swimmers,)
     for m in lengths:
         teacher.check_length(m)
@@ -195,7 +198,7 @@ def distill(teacher_dir: Path, out: Path, seed: int = 0, rounds: int = 8, steps:
     xs, ys, rows, best = [], [], [], None
     with RunLock(out):
         atomic_write_text(out / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
-        atomic_write_text(out / "teacher.json", json.dumps({"teacher": str(teacher_dir), "teacher_mode": teacher.cfg.mode,
+        atomic_write_text(out / "teacher.json", json.dumps({"teacher": str(teacher.path), "teacher_mode": teacher.cfg.mode,
                                                             "teacher_seed": teacher.cfg.seed, "lengths": list(lengths)}, indent=2) + "\n")
         record_provenance(out, 0)
         t_step = 0

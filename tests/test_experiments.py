@@ -526,7 +526,18 @@ def test_a_learned_pair_holds_its_own_gap_from_any_start_at_the_prescribed_gaits
         assert e.value.code == 2 and "--start-gap must lie in (5, 70)" in err and f"got {float(bad)}" in err, err
 
 
-def test_mixed_teachers_take_the_exact_solution_as_a_pair_agent(tmp_path):
+@pytest.fixture(scope="module")
+def exact_pair(tmp_path_factory):
+    """The pair's exact solution on a coarse grid at a discount short enough to solve in
+    seconds and long enough that its greedy policy approaches first (so its actions depend on
+    the gap a reader decodes): exact_solution.py's JSON (a 1,000-step replay) and its npz."""
+    out = tmp_path_factory.mktemp("exact")
+    solved = json.loads(run("experiments/exact_solution.py", "--out", str(out), "--spacing", "0.5", "--gamma", "0.999", "--steps", "1000").stdout)
+    assert solved["switch_step"] is not None and solved["switch_step"] > 50, "the greedy policy approaches first"
+    return solved, out / "exact_values.npz"
+
+
+def test_mixed_teachers_take_the_exact_solution_as_a_pair_agent(tmp_path, exact_pair):
     """experiments/mixed_teachers.py with exact_values.npz in a role: at M = 2 its controller
     is the exact solution's greedy policy itself, so its replay from the paper's start is
     exact_solution.py's own (the same approach, gaps and ratio; a discount short enough to
@@ -540,10 +551,7 @@ def test_mixed_teachers_take_the_exact_solution_as_a_pair_agent(tmp_path):
     from marl.evaluate import rollout, summarize
     from marl.train_config import swimmer_config
 
-    solved = json.loads(run("experiments/exact_solution.py", "--out", str(tmp_path / "exact"), "--spacing", "0.5",
-                            "--gamma", "0.999", "--steps", "1000").stdout)
-    assert solved["switch_step"] is not None and solved["switch_step"] > 50, "the greedy policy approaches first"
-    npz = tmp_path / "exact" / "exact_values.npz"
+    solved, npz = exact_pair
     spec = importlib.util.spec_from_file_location("mixed_teachers", ROOT / "experiments" / "mixed_teachers.py")
     mixed = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mixed)
@@ -718,3 +726,106 @@ def test_exact_solution_refuses_what_it_cannot_solve_and_a_chains_solution_is_no
     np.savez(banded, grid=grid, V=np.zeros((16, 5)), policy=np.zeros((16, 5), int), gamma=0.9997, n_swimmers=2, d_soft=5.0)
     judged = run("experiments/compare_exact.py", str(ROOT / "experiments" / "starts" / "centralized-pair-s0"), "--checkpoint", "best.pt", "--exact", str(banded), check=False)
     assert judged.returncode == 2 and "solves a task with d_soft 5: runs are judged on the paper's reward (d_soft 6)" in judged.stderr, judged.stderr
+
+
+def _exact_students_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("exact_students", ROOT / "experiments" / "exact_students.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_exact_students_label_each_swimmer_from_the_solutions_table_at_the_env_state():
+    """experiments/exact_students.py's teacher reads the chain's arm configuration and each
+    gap's nearest grid point off the env's own joint state: chains of three set to known arms
+    and gaps (on a non-uniform grid, a third of the way from one point to the next or past the
+    last) get, swimmer by swimmer, the codes `marl.joint` gives the table's entry there (a table
+    of random joint actions, so any misread index or swapped gap shows); it labels its own
+    length only, and a task of another discount is refused naming both."""
+    import torch  # noqa: F401 (the env's tensordicts)
+
+    from marl import joint
+    from marl.joint import config_arms
+    from marl.torchrl_env import SwimmerEnv
+    from marl.train_config import TrainConfig, swimmer_config
+
+    mod = _exact_students_module()
+    grid = np.array([6.0, 8.0, 10.0, 14.0, 20.0, 30.0, 50.0])
+    gen = np.random.default_rng(4)
+    policy = gen.integers(0, joint.n_joint_actions(3), size=(64, len(grid), len(grid)))
+    import io as _io
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        npz = Path(d) / "exact_values.npz"
+        buf = _io.BytesIO()
+        np.savez(buf, grid=grid, V=np.zeros(policy.shape), policy=policy, gamma=0.9997, n_swimmers=3, d_soft=6.0)
+        npz.write_bytes(buf.getvalue())
+        teacher = mod.ExactTeacher(npz)
+        with pytest.raises(ValueError, match="the task's gamma is 0.999 but .* solves gamma 0.9997"):
+            mod.ExactTeacher(npz, TrainConfig(gamma=0.999))
+    assert teacher.n_swimmers == 3 and teacher.cfg.n_swimmers == 3
+    with pytest.raises(ValueError, match="--lengths holds 4: the exact solution at .* is of 3 swimmers"):
+        teacher.check_length(4)
+    sc = swimmer_config(teacher.cfg)
+    env = SwimmerEnv(batch_size=1, seed=0, joint_action=False, **dataclasses.asdict(sc))
+    steps = np.diff(np.append(grid, 80.0))
+    for _ in range(40):
+        c = int(gen.integers(64))
+        i, j = gen.integers(len(grid), size=2)
+        gaps = [grid[i] + steps[i] / 3 if i < len(grid) - 1 else 60.0, grid[j] + steps[j] / 3 if j < len(grid) - 1 else 60.0]
+        td = env.reset_to(gaps=gaps, extended=[list(a) for a in config_arms(c, 3)])
+        assert np.array_equal(teacher.act(td), joint.decode(policy[c, i, j], 3)[None]), (c, i, j)
+
+
+def test_exact_students_replay_the_solution_and_distil_it_into_an_any_length_actor(tmp_path, exact_pair):
+    """The exact solution of a pair as experiments/exact_students.py's teacher: driving the
+    pair itself it replays exact_solution.py's greedy policy from the paper's start (the same
+    approach, gaps and ratio), and the CLI distils it into ctde's any-length actor (a run
+    folder that names its teacher, senses every neighbour behind and acts in a chain of
+    three); a missing solution and a task of another discount are refused naming them."""
+    import torch
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+
+    from marl.evaluate import rollout, summarize
+    from marl.policy import load
+    from marl.torchrl_env import GROUP
+
+    solved, npz = exact_pair
+    teacher = _exact_students_module().ExactTeacher(npz)
+    assert teacher.cfg.gamma == 0.999 and teacher.n_swimmers == 2
+
+    class Exact(torch.nn.Module):
+        def forward(self, state):
+            return torch.from_numpy(teacher.act(TensorDict({"state": state}, batch_size=state.shape[:-1])))
+
+    from marl.train_config import swimmer_config
+
+    sc = swimmer_config(teacher.cfg)
+    with torch.no_grad():
+        ev = summarize(rollout(TensorDictModule(Exact(), in_keys=["state"], out_keys=[(GROUP, "action")]), "ctde", sc, 1000, True), sc)
+    assert ev["steps"] == 1000 and ev["switch_step"] == solved["switch_step"]
+    for k in ("ratio_to_single", "gap_min", "gap_max"):
+        assert ev[k] == pytest.approx(solved[k], rel=1e-6), k
+
+    out = tmp_path / "student"
+    run("experiments/exact_students.py", str(npz), "--out", str(out), "--rounds", "2", "--steps", "32", "--n-envs", "8", "--eval-steps", "200")
+    assert json.loads((out / "teacher.json").read_text())["teacher"] == str(npz)
+    cfg = json.loads((out / "config.json").read_text())
+    assert (cfg["mode"], cfg["sense_behind"], cfg["share_actor"], cfg["swimmer_index"], cfg["gamma"]) == ("ctde", "all", True, False, 0.999)
+    with open(out / "distill.csv") as f:
+        assert [int(r["round"]) for r in csv.DictReader(f)] == [0, 1]
+    from marl.env import parallel_env
+
+    chain = load(out, n_swimmers=3)
+    env = parallel_env(**chain.env_config())
+    obs, _ = env.reset(seed=0)
+    assert env.num_agents == 3 and set(chain.act(obs)) == set(env.agents)
+    for args, needle in (([str(tmp_path / "none.npz")], f"no exact solution at {tmp_path / 'none.npz'}"),
+                         ([str(npz), "--task", str(ROOT / "experiments" / "starts" / "trio-chain-s0")],
+                          "the task's gamma is 0.9997 but")):
+        bad = run("experiments/exact_students.py", *args, "--out", str(tmp_path / "x"), check=False)
+        assert bad.returncode == 2 and needle in bad.stderr, bad.stderr
