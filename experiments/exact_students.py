@@ -13,7 +13,8 @@ grid 0.25, swims a whole episode at 1.264: docs/RESULTS.md). The student is ctde
 any chain length (shared, no swimmer index, sensing its neighbours' arms, every neighbour
 behind and the chain's ends), fitted by DAgger on chains of the solution's length; its run
 folder is `marl.distill`'s, which `marl.evaluate`, `experiments/chain_transfer.py` and
-`marl.train --init-actor` read.
+`marl.train --init-actor` read. Prints one JSON line: the teacher's own deterministic replay
+from the paper's start (``--eval-steps``) and the student's best round (distill.csv's row).
 
 A swimmer sees its own arms, its neighbours' arms and its adjacent gaps, not the whole chain:
 where the optimum's action depends on more than that, no student reproduces it, and the
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -104,6 +106,35 @@ class ExactTeacher:
         return joint.decode(self.joint_actions(td["state"].numpy()), self.n)
 
 
+def controller(teacher):
+    """A TensorDict module reading joint states and writing every swimmer's action, the
+    teacher's (`marl.evaluate.rollout` replays it as it replays a run's actor)."""
+    import torch
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+
+    from marl.torchrl_env import GROUP
+
+    class Exact(torch.nn.Module):
+        def forward(self, state):
+            return torch.from_numpy(teacher.act(TensorDict({"state": state}, batch_size=state.shape[:-1])))
+
+    return TensorDictModule(Exact(), in_keys=["state"], out_keys=[(GROUP, "action")])
+
+
+def replay(teacher, steps: int) -> dict:
+    """The teacher's deterministic replay from the paper's start (`marl.evaluate.summarize`)."""
+    import torch
+
+    from marl.algorithms.mappo import Mappo  # a decentralized mode: every swimmer's own action
+    from marl.evaluate import rollout, summarize
+    from marl.train_config import swimmer_config
+
+    sc = swimmer_config(teacher.cfg)
+    with torch.no_grad():
+        return summarize(rollout(controller(teacher), Mappo.name, sc, steps, True), sc)
+
+
 def main(argv: list[str] | None = None) -> int:
     from marl.cli import ArgumentParser, check_threads, nonnegative_int, use_threads
 
@@ -126,10 +157,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         task = read_config(args.task) if args.task is not None else None
         teacher = ExactTeacher(args.exact, task)
-        distill(teacher, args.out, args.seed, args.rounds, args.steps, args.n_envs, eval_steps=args.eval_steps)
+        rows = distill(teacher, args.out, args.seed, args.rounds, args.steps, args.n_envs, eval_steps=args.eval_steps)
     except (ValueError, FileNotFoundError) as e:
         ap.error(str(e))
-    print(args.out)
+    keys = ("ratio_to_single", "steps", "terminated", "gap_min", "gap_max", "ratio_last_quarter")
+    own = replay(teacher, args.eval_steps)
+    best = max(rows, key=lambda r: r["det_ratio_to_single"])
+    print(json.dumps({"out": str(args.out), "teacher": {k: own.get(k) for k in keys},
+                      "student_best_round": {k: best[k] for k in ("round", "agreement_before_fit", "det_ratio_to_single", "det_steps",
+                                                                   "det_ratio_last_quarter")}}))
     return 0
 
 

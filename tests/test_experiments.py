@@ -786,33 +786,21 @@ def test_exact_students_replay_the_solution_and_distil_it_into_an_any_length_act
     approach, gaps and ratio), and the CLI distils it into ctde's any-length actor (a run
     folder that names its teacher, senses every neighbour behind and acts in a chain of
     three); a missing solution and a task of another discount are refused naming them."""
-    import torch
-    from tensordict import TensorDict
-    from tensordict.nn import TensorDictModule
-
-    from marl.evaluate import rollout, summarize
     from marl.policy import load
-    from marl.torchrl_env import GROUP
 
     solved, npz = exact_pair
-    teacher = _exact_students_module().ExactTeacher(npz)
+    mod = _exact_students_module()
+    teacher = mod.ExactTeacher(npz)
     assert teacher.cfg.gamma == 0.999 and teacher.n_swimmers == 2
-
-    class Exact(torch.nn.Module):
-        def forward(self, state):
-            return torch.from_numpy(teacher.act(TensorDict({"state": state}, batch_size=state.shape[:-1])))
-
-    from marl.train_config import swimmer_config
-
-    sc = swimmer_config(teacher.cfg)
-    with torch.no_grad():
-        ev = summarize(rollout(TensorDictModule(Exact(), in_keys=["state"], out_keys=[(GROUP, "action")]), "ctde", sc, 1000, True), sc)
+    ev = mod.replay(teacher, 1000)
     assert ev["steps"] == 1000 and ev["switch_step"] == solved["switch_step"]
     for k in ("ratio_to_single", "gap_min", "gap_max"):
         assert ev[k] == pytest.approx(solved[k], rel=1e-6), k
 
     out = tmp_path / "student"
-    run("experiments/exact_students.py", str(npz), "--out", str(out), "--rounds", "2", "--steps", "32", "--n-envs", "8", "--eval-steps", "200")
+    printed = json.loads(run("experiments/exact_students.py", str(npz), "--out", str(out), "--rounds", "2", "--steps", "32", "--n-envs", "8",
+                             "--eval-steps", "200").stdout.strip().splitlines()[-1])
+    assert printed["teacher"]["steps"] == 200 and printed["student_best_round"]["round"] in (0, 1)
     assert json.loads((out / "teacher.json").read_text())["teacher"] == str(npz)
     cfg = json.loads((out / "config.json").read_text())
     assert (cfg["mode"], cfg["sense_behind"], cfg["share_actor"], cfg["swimmer_index"], cfg["gamma"]) == ("ctde", "all", True, False, 0.999)
