@@ -2,7 +2,7 @@
 actor's teacher.
 
     python experiments/exact_students.py DIR/exact_values.npz --out STUDENT [--task RUN] [--seed S]
-        [--rounds 8] [--steps 512] [--n-envs 64] [--threads 1]
+        [--rounds 8] [--steps 512] [--n-envs 64] [--episode-steps 1024] [--start-share 0.125] [--threads 1]
 
 `experiments/exact_solution.py` solves the task of a pair or a chain of three exactly; its
 greedy joint action at every arm configuration and grid point of the gaps (exact_values.npz)
@@ -14,7 +14,9 @@ any chain length (shared, no swimmer index, sensing its neighbours' arms, every 
 behind and the chain's ends), fitted by DAgger on chains of the solution's length; its run
 folder is `marl.distill`'s, which `marl.evaluate`, `experiments/chain_transfer.py` and
 `marl.train --init-actor` read. Prints one JSON line: the teacher's own deterministic replay
-from the paper's start (``--eval-steps``) and the student's best round (distill.csv's row).
+from the paper's start (``--eval-steps``) and the student's best round (distill.csv's row);
+writes the teacher's replay as the paper's Fig. 2 (`marl.figures.fig2`) to STUDENT/teacher_gait.png
+(``python -m marl.figures STUDENT --out DIR`` draws the student's).
 
 A swimmer sees its own arms, its neighbours' arms and its adjacent gaps, not the whole chain:
 where the optimum's action depends on more than that, no student reproduces it, and the
@@ -122,8 +124,9 @@ def controller(teacher):
     return TensorDictModule(Exact(), in_keys=["state"], out_keys=[(GROUP, "action")])
 
 
-def replay(teacher, steps: int) -> dict:
-    """The teacher's deterministic replay from the paper's start (`marl.evaluate.summarize`)."""
+def replay(teacher, steps: int, figure: Path | None = None) -> dict:
+    """The teacher's deterministic replay from the paper's start (`marl.evaluate.summarize`),
+    and its Fig. 2 (`marl.figures.fig2`: gaps, displacements, arm states) at `figure`."""
     import torch
 
     from marl.algorithms.mappo import Mappo  # a decentralized mode: every swimmer's own action
@@ -132,7 +135,13 @@ def replay(teacher, steps: int) -> dict:
 
     sc = swimmer_config(teacher.cfg)
     with torch.no_grad():
-        return summarize(rollout(controller(teacher), Mappo.name, sc, steps, True), sc)
+        trace = rollout(controller(teacher), Mappo.name, sc, steps, True)
+    summary = summarize(trace, sc)
+    if figure is not None:
+        from marl.figures import fig2
+
+        fig2(trace, summary, figure.parent, figure.name)
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -146,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=8, help="DAgger rounds (default 8)")
     ap.add_argument("--steps", type=int, default=512, help="steps of every system per round (default 512)")
     ap.add_argument("--n-envs", type=int, default=64, help="systems stepped side by side (default 64)")
+    ap.add_argument("--episode-steps", type=int, default=1024, help="steps before every system restarts (default 1024)")
+    ap.add_argument("--start-share", type=float, default=0.125, help="share of the systems that restart at the paper's start (default 0.125)")
     ap.add_argument("--eval-steps", type=int, default=16384, help="steps of each round's replay from the paper's start (default 16384)")
     ap.add_argument("--threads", type=int, default=1, help="torch and kernel threads (default 1)")
     args = ap.parse_args(argv)
@@ -157,11 +168,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         task = read_config(args.task) if args.task is not None else None
         teacher = ExactTeacher(args.exact, task)
-        rows = distill(teacher, args.out, args.seed, args.rounds, args.steps, args.n_envs, eval_steps=args.eval_steps)
+        rows = distill(teacher, args.out, args.seed, args.rounds, args.steps, args.n_envs, args.episode_steps, args.start_share,
+                       eval_steps=args.eval_steps)
     except (ValueError, FileNotFoundError) as e:
         ap.error(str(e))
     keys = ("ratio_to_single", "steps", "terminated", "gap_min", "gap_max", "ratio_last_quarter")
-    own = replay(teacher, args.eval_steps)
+    own = replay(teacher, args.eval_steps, args.out / "teacher_gait.png")
     best = max(rows, key=lambda r: r["det_ratio_to_single"])
     print(json.dumps({"out": str(args.out), "teacher": {k: own.get(k) for k in keys},
                       "student_best_round": {k: best[k] for k in ("round", "agreement_before_fit", "det_ratio_to_single", "det_steps",

@@ -64,7 +64,10 @@ def _swimmer_name(k: int, n: int) -> str:
     return f"swimmer {k} (back)" if k == 0 else f"swimmer {k} (front)" if k == n - 1 else f"swimmer {k}"
 
 
-def fig2(trace: dict, summary: dict, out: Path) -> Path:
+def fig2(trace: dict, summary: dict, out: Path, name: str = "fig2_gait.png") -> Path:
+    """The paper's Fig. 2 for one replay (`marl.evaluate.rollout`'s trace and its summary):
+    the gaps and each swimmer's displacement over time, the stages shaded, and the arm states
+    in each stage; written to out/name."""
     import matplotlib.pyplot as plt
 
     steps = int(trace["alive"][:, 0].sum())
@@ -109,7 +112,7 @@ def fig2(trace: dict, summary: dict, out: Path) -> Path:
         a.set_xlabel("step")
         a.set_title(f"{st['name']}: arm states (black = extended; S0 = back)", fontsize=9)
     fig.tight_layout()
-    return _save(fig, out / "fig2_gait.png")
+    return _save(fig, out / name)
 
 
 def fig3(det: dict, sto: dict, v_single: float, out: Path) -> Path:

@@ -801,6 +801,7 @@ def test_exact_students_replay_the_solution_and_distil_it_into_an_any_length_act
     printed = json.loads(run("experiments/exact_students.py", str(npz), "--out", str(out), "--rounds", "2", "--steps", "32", "--n-envs", "8",
                              "--eval-steps", "200").stdout.strip().splitlines()[-1])
     assert printed["teacher"]["steps"] == 200 and printed["student_best_round"]["round"] in (0, 1)
+    assert (out / "teacher_gait.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((out / "teacher.json").read_text())["teacher"] == str(npz)
     cfg = json.loads((out / "config.json").read_text())
     assert (cfg["mode"], cfg["sense_behind"], cfg["share_actor"], cfg["swimmer_index"], cfg["gamma"]) == ("ctde", "all", True, False, 0.999)
