@@ -785,8 +785,10 @@ def test_exact_students_replay_the_solution_and_distil_it_into_an_any_length_act
     pair itself it replays exact_solution.py's greedy policy from the paper's start (the same
     approach, gaps and ratio), and the CLI distils it into ctde's any-length actor (a run
     folder that names its teacher, senses every neighbour behind and acts in a chain of
-    three); a missing solution and a task of another discount are refused naming them."""
+    three); a decentralized run's task is taken; a missing solution and a task of another
+    discount are refused naming them."""
     from marl.policy import load
+    from marl.run_folder import read_config
 
     solved, npz = exact_pair
     mod = _exact_students_module()
@@ -802,6 +804,9 @@ def test_exact_students_replay_the_solution_and_distil_it_into_an_any_length_act
                              "--eval-steps", "200").stdout.strip().splitlines()[-1])
     assert printed["teacher"]["steps"] == 200 and printed["student_best_round"]["round"] in (0, 1)
     assert (out / "teacher_gait.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    trio = read_config(ROOT / "experiments" / "starts" / "trio-chain-s0")  # a ctde run's task (a shared actor, neighbours' critic)
+    taught = _exact_students_module().ExactTeacher(npz, dataclasses.replace(trio, gamma=0.999, d_soft=6.0))
+    assert (taught.cfg.reset_gap_high, taught.cfg.train_gap_bound, taught.cfg.n_swimmers) == (trio.reset_gap_high, trio.train_gap_bound, 2)
     assert json.loads((out / "teacher.json").read_text())["teacher"] == str(npz)
     cfg = json.loads((out / "config.json").read_text())
     assert (cfg["mode"], cfg["sense_behind"], cfg["share_actor"], cfg["swimmer_index"], cfg["gamma"]) == ("ctde", "all", True, False, 0.999)
