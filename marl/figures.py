@@ -93,7 +93,9 @@ def fig2(trace: dict, summary: dict, out: Path, name: str = "fig2_gait.png") -> 
     ax.set_ylabel("gap (radii): stroke mean,\nband: within the stroke")
     ax.legend(loc="upper right", fontsize=8)
     lag = summary.get("lag")
-    ax.set_title(f"deterministic policy from the paper's start: ratio {summary['ratio_to_single']:.3f}, lag {lag if lag is not None else 'none'}")
+    lags = lag if isinstance(lag, (list, tuple)) else [lag]  # a chain: one lag per neighbouring pair
+    lag_text = "; ".join("none" if x is None else str(x) for x in lags)
+    ax.set_title(f"deterministic policy from the paper's start: ratio {summary['ratio_to_single']:.3f}, lag{'s' if len(lags) > 1 else ''} {lag_text}")
     ax2 = fig.add_subplot(grid[1, :], sharex=ax)
     _shade(ax2, stages, label=False)
     t = np.arange(2, 2 + len(disp) - 3)
