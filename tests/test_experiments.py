@@ -823,3 +823,25 @@ def test_exact_students_replay_the_solution_and_distil_it_into_an_any_length_act
                           "the task's gamma is 0.9997 but")):
         bad = run("experiments/exact_students.py", *args, "--out", str(tmp_path / "x"), check=False)
         assert bad.returncode == 2 and needle in bad.stderr, bad.stderr
+
+
+def test_the_students_of_the_chains_optimum_pass_the_catch_up_and_hold_a_gait_past_the_prescribed_chains():
+    """The committed students of the chain of three's exact optimum (experiments/starts/
+    exact-chain-sS, experiments/exact_students.py): ctde's any-length actor, replayed from the
+    paper's start past the catch-up of the front swimmer (~3,200 steps, where DAgger's early
+    rounds collided) without contact, the front swimmer never more than 45 radii ahead (the
+    optimum's reaches 40), and over the last quarter faster than the best prescribed chain of
+    three (lags 0, 3: `marl.strokes.best_prescribed`) by 0.02."""
+    from marl.config import SwimmerConfig
+    from marl.evaluate import rollout, summarize
+    from marl.policy import load_policy
+    from marl.strokes import best_prescribed
+
+    students = sorted((ROOT / "experiments" / "starts").glob("exact-chain-s*"))
+    assert [p.name[-1] for p in students] == list("01234"), students
+    _, prescribed = best_prescribed(3)
+    actor, cfg, sc = load_policy(students[1] / "best.pt")
+    assert (cfg.mode, sc.n_swimmers, cfg.share_actor, cfg.swimmer_index, cfg.d_soft) == ("ctde", 3, True, False, 5.0)
+    got = summarize(rollout(actor, cfg.mode, sc, 5000, True), sc)
+    assert got["steps"] == 5000 and got["gap_min"] > SwimmerConfig.d_lower and got["gap_max"] < 45.0
+    assert got["ratio_last_quarter"] > prescribed + 0.02, (got["ratio_last_quarter"], prescribed)
