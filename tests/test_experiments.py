@@ -829,8 +829,8 @@ def test_the_students_of_the_chains_optimum_pass_the_catch_up_and_hold_a_gait_pa
     """The committed students of the chain of three's exact optimum (experiments/starts/
     exact-chain-sS, experiments/exact_students.py): ctde's any-length actor, replayed from the
     paper's start past the catch-up of the front swimmer (~3,200 steps, where DAgger's early
-    rounds collided) without contact, the front swimmer never more than 45 radii ahead (the
-    optimum's reaches 40), and over the last quarter faster than the best prescribed chain of
+    rounds collided) without contact, the front swimmer going ahead as the optimum's does (to
+    gap 40) but no further than 45, and over the last quarter faster than the best prescribed chain of
     three (lags 0, 3: `marl.strokes.best_prescribed`) by 0.02."""
     from marl.config import SwimmerConfig
     from marl.evaluate import rollout, summarize
@@ -842,6 +842,7 @@ def test_the_students_of_the_chains_optimum_pass_the_catch_up_and_hold_a_gait_pa
     _, prescribed = best_prescribed(3)
     actor, cfg, sc = load_policy(students[1] / "best.pt")
     assert (cfg.mode, sc.n_swimmers, cfg.share_actor, cfg.swimmer_index, cfg.d_soft) == ("ctde", 3, True, False, 5.0)
-    got = summarize(rollout(actor, cfg.mode, sc, 5000, True), sc)
-    assert got["steps"] == 5000 and got["gap_min"] > SwimmerConfig.d_lower and got["gap_max"] < 45.0
+    trace = rollout(actor, cfg.mode, sc, 5000, True)
+    got, gaps = summarize(trace, sc), trace["gaps"][:, 0]  # every step's gaps, (T + 1, N - 1)
+    assert got["steps"] == 5000 and gaps.min() > SwimmerConfig.d_lower and 30.0 < gaps[:, 1].max() < 45.0
     assert got["ratio_last_quarter"] > prescribed + 0.02, (got["ratio_last_quarter"], prescribed)
