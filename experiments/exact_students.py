@@ -2,7 +2,7 @@
 actor's teacher.
 
     python experiments/exact_students.py DIR/exact_values.npz --out STUDENT [--task RUN] [--seed S]
-        [--rounds 8] [--steps 512] [--n-envs 64] [--episode-steps 1024] [--start-share 0.125] [--threads 1]
+        [marl.distill's options: --rounds 8 --steps 512 --n-envs 64 --episode-steps 1024 ...] [--threads 1]
 
 `experiments/exact_solution.py` solves the task of a pair or a chain of three exactly; its
 greedy joint action at every arm configuration and grid point of the gaps (exact_values.npz)
@@ -148,31 +148,23 @@ def replay(teacher, steps: int, figure: Path | None = None) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from marl.cli import ArgumentParser, check_threads, nonnegative_int, use_threads
+    from marl.cli import ArgumentParser, check_threads, use_threads
+    from marl.distill import add_dagger_arguments, dagger_kwargs, distill
 
     ap = ArgumentParser(prog="experiments/exact_students.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("exact", type=Path, help="exact_solution.py's exact_values.npz")
     ap.add_argument("--out", type=Path, required=True, help="the student's run folder (new)")
     ap.add_argument("--task", type=Path, default=None, help="a run folder whose config.json sets the students' task (default the training defaults)")
-    ap.add_argument("--seed", type=nonnegative_int, default=0, help="the student's initialization, resets and draws")
-    ap.add_argument("--rounds", type=int, default=8, help="DAgger rounds (default 8)")
-    ap.add_argument("--steps", type=int, default=512, help="steps of every system per round (default 512)")
-    ap.add_argument("--n-envs", type=int, default=64, help="systems stepped side by side (default 64)")
-    ap.add_argument("--episode-steps", type=int, default=1024, help="steps before every system restarts (default 1024)")
-    ap.add_argument("--start-share", type=float, default=0.125, help="share of the systems that restart at the paper's start (default 0.125)")
-    ap.add_argument("--eval-steps", type=int, default=16384, help="steps of each round's replay from the paper's start (default 16384)")
-    ap.add_argument("--threads", type=int, default=1, help="torch and kernel threads (default 1)")
+    add_dagger_arguments(ap)
     args = ap.parse_args(argv)
     check_threads(ap, args.threads)
     use_threads(args.threads)
-    from marl.distill import distill
     from marl.run_folder import read_config
 
     try:
         task = read_config(args.task) if args.task is not None else None
         teacher = ExactTeacher(args.exact, task)
-        rows = distill(teacher, args.out, args.seed, args.rounds, args.steps, args.n_envs, args.episode_steps, args.start_share,
-                       eval_steps=args.eval_steps)
+        rows = distill(teacher, args.out, **dagger_kwargs(args))
     except (ValueError, FileNotFoundError) as e:
         ap.error(str(e))
     keys = ("ratio_to_single", "steps", "terminated", "gap_min", "gap_max", "ratio_last_quarter")

@@ -297,13 +297,9 @@ def _lengths(text: str) -> tuple:
         raise argparse.ArgumentTypeError(f"expected chain lengths like 2,3,4, got {text!r}") from None
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = ArgumentParser(prog="python -m marl.distill", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("teacher", type=Path, help="the teacher's run folder (its best.pt)")
-    ap.add_argument("--out", type=Path, required=True, help="the student's run folder (new)")
+def add_dagger_arguments(ap) -> None:
+    """The distillation's options (`distill`'s keywords) and ``--threads``, on parser `ap`."""
     ap.add_argument("--seed", type=nonnegative_int, default=0, help="the student's initialization, resets and draws")
-    ap.add_argument("--lengths", type=_lengths, default=None,
-                    help="chain lengths to distil on, like 2,3,4 (default the teacher's; a centralized pair's labels any length)")
     ap.add_argument("--rounds", type=int, default=8, help="DAgger rounds (default 8)")
     ap.add_argument("--steps", type=int, default=512, help="steps of every system per round (default 512)")
     ap.add_argument("--n-envs", type=int, default=64, help="systems stepped side by side (default 64)")
@@ -313,12 +309,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--learning-rate", type=float, default=1e-3, help="Adam's step size (default 1e-3)")
     ap.add_argument("--eval-steps", type=int, default=16384, help="steps of each round's replay from the paper's start (default 16384)")
     ap.add_argument("--threads", type=int, default=1, help="torch and kernel threads (default 1)")
+
+
+def dagger_kwargs(args) -> dict:
+    """`distill`'s keywords from the options `add_dagger_arguments` (and ``--seed``) parsed."""
+    keys = ("seed", "rounds", "steps", "n_envs", "episode_steps", "start_share", "epochs", "learning_rate", "eval_steps")
+    return {k: getattr(args, k) for k in keys}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = ArgumentParser(prog="python -m marl.distill", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("teacher", type=Path, help="the teacher's run folder (its best.pt)")
+    ap.add_argument("--out", type=Path, required=True, help="the student's run folder (new)")
+    ap.add_argument("--lengths", type=_lengths, default=None,
+                    help="chain lengths to distil on, like 2,3,4 (default the teacher's; a centralized pair's labels any length)")
+    add_dagger_arguments(ap)
     args = ap.parse_args(argv)
     check_threads(ap, args.threads)
     use_threads(args.threads)
     try:
-        distill(args.teacher, args.out, args.seed, args.rounds, args.steps, args.n_envs, args.episode_steps, args.start_share,
-                args.epochs, args.learning_rate, eval_steps=args.eval_steps, lengths=args.lengths)
+        distill(args.teacher, args.out, lengths=args.lengths, **dagger_kwargs(args))
     except (ValueError, FileNotFoundError) as e:
         ap.error(str(e))
     print(args.out)
