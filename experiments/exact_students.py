@@ -76,7 +76,7 @@ class ExactTeacher:
                                        kickstart="")
         validate(self.cfg)
         self.sc = swimmer_config(self.cfg)
-        self.path, self.joint = npz, True
+        self.path = npz
 
     @property
     def n_swimmers(self) -> int:
