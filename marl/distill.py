@@ -312,7 +312,7 @@ def add_dagger_arguments(ap) -> None:
 
 
 def dagger_kwargs(args) -> dict:
-    """`distill`'s keywords from the options `add_dagger_arguments` (and ``--seed``) parsed."""
+    """`distill`'s keywords (seed and the DAgger settings) from the options `add_dagger_arguments` added."""
     keys = ("seed", "rounds", "steps", "n_envs", "episode_steps", "start_share", "epochs", "learning_rate", "eval_steps")
     return {k: getattr(args, k) for k in keys}
 
