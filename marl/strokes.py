@@ -88,6 +88,46 @@ def run_chain(lags: tuple[int, ...], gap0: float, steps: int) -> tuple[np.ndarra
     return travelled, gaps
 
 
+def hold_chain(lags: tuple[int, ...], gap0: float, steps: int, d_lower: float | None = None,
+               d_upper: float | None = None) -> dict:
+    """How long a prescribed chain (`run_chain`'s, every gap starting at `gap0`) stays within
+    the task's bounds: it runs for at most `steps` steps and stops at the first step after
+    which a gap is at or below `d_lower` (contact, as an episode terminates) or at or above
+    `d_upper` (a swimmer lost); the bounds default to the task's (`marl.config.SwimmerConfig`:
+    5 and 70). Returns ``steps`` (the steps it lasted), ``ended`` (None, "contact" or "lost"),
+    ``gap`` (which gap ended it, 1 the rearmost; None), ``ratio`` (the mean centroid
+    displacement per step over the steps it lasted, to a lone swimmer's) and ``gap_min`` /
+    ``gap_max`` (over every gap and step boundary it lasted)."""
+    from marl import _kernel
+    from marl.config import SwimmerConfig
+
+    sc = SwimmerConfig(n_swimmers=len(lags) + 1)
+    d_lower = sc.d_lower if d_lower is None else float(d_lower)
+    d_upper = sc.d_upper if d_upper is None else float(d_upper)
+    if not 2.0 < d_lower < gap0 < d_upper:
+        raise ValueError(f"hold_chain needs 2 < d_lower < gap0 < d_upper, got d_lower {d_lower}, gap0 {gap0}, d_upper {d_upper}")
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    behind = np.concatenate([[0], np.cumsum(lags)]).astype(int)
+    sw = _kernel.Swimmers(np.full((1, len(lags)), gap0), np.array([[ng_arms(k) for k in behind]]))
+    start = sw.centroids()[0].mean()
+    lo = hi = gap0
+    ended = gap = None
+    for t in range(steps):
+        sw.step(np.array([[ng_action(t, k) for k in behind]], np.int64))
+        g = sw.gaps()[0]
+        lo, hi = min(lo, float(g.min())), max(hi, float(g.max()))
+        if g.min() <= d_lower:
+            ended, gap = "contact", int(g.argmin()) + 1
+        elif g.max() >= d_upper:
+            ended, gap = "lost", int(g.argmax()) + 1
+        if ended:
+            break
+    lasted = t + 1
+    ratio = (sw.centroids()[0].mean() - start) / lasted / single_swimmer_speed()
+    return {"steps": lasted, "ended": ended, "gap": gap, "ratio": float(ratio), "gap_min": lo, "gap_max": hi}
+
+
 def run_pair(lag: int, gap0: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
     """`run_chain` of two swimmers, the front one lagging by `lag`."""
     return run_chain((lag,), gap0, steps)
@@ -138,19 +178,20 @@ def start_gap_for_min(lags, gap_min: float, steps: int, tol: float = 1e-9) -> fl
 def prescribed_chains(n: int, steps: int = 400, gap_min: float = 6.0, curves: bool = False, lag_set=(0, 1, 2, 3)):
     """Every chain of `n` swimmers on the N-G stroke with lags from `lag_set` (0..3) between neighbours, each
     started at the gap that makes its smallest gap over `steps` steps `gap_min`: rows (lags,
-    mean displacement per step, ratio to a lone swimmer, smallest gap, largest gap), the lone
-    swimmer first (lags -1), then fastest first. With `curves`, also each chain's mean
+    mean displacement per step, ratio to a lone swimmer, smallest gap, largest gap, start gap),
+    the lone swimmer first (lags -1, no gaps), then fastest first. With `curves`, also each chain's mean
     displacement after every step, by lags."""
     single = single_swimmer_travel(steps)
     v_single = single[-1] / steps
     rows, travel = [], {(-1,) * (n - 1): single}
     for lags in itertools.product(sorted(set(lag_set)), repeat=n - 1):
-        travelled, gaps = run_chain(lags, start_gap_for_min(lags, gap_min, steps), steps)
+        g0 = start_gap_for_min(lags, gap_min, steps)
+        travelled, gaps = run_chain(lags, g0, steps)
         v = travelled[-1] / steps
-        rows.append((lags, v, v / v_single, gaps.min(), gaps.max()))
+        rows.append((lags, v, v / v_single, gaps.min(), gaps.max(), g0))
         travel[lags] = travelled
     rows.sort(key=lambda r: -r[2])
-    rows = [((-1,) * (n - 1), v_single, 1.0, float("nan"), float("nan"))] + rows
+    rows = [((-1,) * (n - 1), v_single, 1.0, float("nan"), float("nan"), float("nan"))] + rows
     return (rows, travel) if curves else rows
 
 

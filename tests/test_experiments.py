@@ -83,6 +83,31 @@ def test_phase_mismatch_for_a_chain_of_three(tmp_path):
 
 
 @pytest.mark.slow
+def test_phase_mismatch_holds_each_chain_within_the_tasks_bounds(tmp_path):
+    """--hold runs each chain on from its start gap within d_lower 5 and d_upper 70: the
+    pair on one stroke lasts every step at the ratio of its table row (its gaps repeat every
+    cycle), the chains of three, started closed up, end in contact (their gaps drift) after
+    more steps than the table's run, and the lone swimmer's row has no hold."""
+    run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--steps", "40", "--hold", "2000")
+    with open(tmp_path / "phase_mismatch.csv") as f:
+        pair = list(csv.DictReader(f))
+    assert list(pair[0])[-4:] == ["start_gap", "held_steps", "held_end", "held_ratio"] and pair[0]["held_steps"] == ""
+    for r in pair[1:]:
+        assert (r["held_end"], r["held_steps"]) == ("whole", "2000") and float(r["start_gap"]) >= 6.0
+        assert float(r["held_ratio"]) == pytest.approx(float(r["ratio_to_single"]), rel=1e-7)
+    run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--steps", "40", "--n-swimmers", "3", "--lags", "0,3", "--hold", "4000")
+    with open(tmp_path / "phase_mismatch_n3.csv") as f:
+        chains = list(csv.DictReader(f))[1:]
+    assert len(chains) == 4
+    for r in chains:
+        assert r["held_end"] == "contact" and 40 < int(r["held_steps"]) < 4000
+    bad = run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--hold", "-1", check=False)
+    assert bad.returncode != 0 and "got -1" in bad.stderr
+    bad = run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--hold", "100", "--gap-min", "400", check=False)
+    assert bad.returncode != 0 and "got 400" in bad.stderr
+
+
+@pytest.mark.slow
 def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path, run_main):
     """The one-step lookahead of compare_exact.py reproduces the exact solution's own fixed
     point (max_a Q*(s, a) = V*(s) on the grid), and the CLI judges a trained run with it."""

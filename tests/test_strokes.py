@@ -100,3 +100,38 @@ def test_the_papers_reward_pays_a_reciprocal_stroke_that_dips_into_the_soft_band
         earned[d_soft] = sum(float(o.reward[0]) for o in out) / 2
     assert earned[6.0] > 3 * chain * v1 > 0.15, (earned, chain)  # 0.182 per step against 0.161
     assert abs(earned[5.0]) < 1e-9
+
+
+def test_a_pair_on_one_stroke_holds_its_gaps_for_ever_and_a_chain_of_three_does_not():
+    """`hold_chain`: the pair's gap pattern repeats every cycle (the same stroke, the same
+    gaps), so from its 400-step start it lasts any number of steps at the 400-step ratio;
+    the fastest chain of three (lags 0, 3) drifts until a gap reaches d_lower, and the step
+    it stops at is the first at which `run_chain`'s smallest gap is at or below d_lower."""
+    from marl.strokes import hold_chain, run_chain, single_swimmer_speed, start_gap_for_min
+
+    g0 = start_gap_for_min(3, 6.0, 400)
+    travelled, _ = run_chain((3,), g0, 400)
+    pair = hold_chain((3,), g0, 4000)
+    assert pair["ended"] is None and pair["steps"] == 4000 and pair["gap_min"] == pytest.approx(6.0, abs=1e-6)
+    assert pair["ratio"] == pytest.approx(travelled[-1] / 400 / single_swimmer_speed(), rel=1e-9)
+
+    g0 = start_gap_for_min((0, 3), 6.0, 400)
+    chain = hold_chain((0, 3), g0, 4000, d_upper=1e3)
+    travelled, smallest = run_chain((0, 3), g0, chain["steps"])
+    first = int(np.flatnonzero(smallest <= 5.0)[0])  # smallest[t]: after step t
+    assert chain["ended"] == "contact" and 400 < chain["steps"] == first < 4000
+    assert chain["gap_min"] == pytest.approx(smallest.min()) and chain["gap_min"] <= 5.0
+    assert chain["ratio"] == pytest.approx(travelled[-1] / chain["steps"] / single_swimmer_speed(), rel=1e-12)
+    # The same chain with the task's d_upper: it ends no later, and where a gap is lost, above it.
+    task = hold_chain((0, 3), g0, 4000)
+    assert task["steps"] <= chain["steps"] and (task["ended"] == "contact" or task["gap_max"] >= 70.0)
+
+
+@pytest.mark.parametrize("bad, match", [(dict(gap0=4.0), "gap0 4.0"), (dict(gap0=80.0), "gap0 80.0"),
+                                        (dict(d_lower=1.5), "d_lower 1.5"), (dict(steps=0), "got 0")])
+def test_hold_chain_refuses_starts_outside_its_bounds(bad, match):
+    from marl.strokes import hold_chain
+
+    kw = dict(lags=(3,), gap0=10.0, steps=100) | bad
+    with pytest.raises(ValueError, match=match):
+        hold_chain(**kw)
