@@ -4,7 +4,10 @@
 (b) one policy that acts at any chain length (``--policy RUN``: ctde or ippo with
     ``--share-actor true --swimmer-index false``), run unchanged at every M,
 (c) the fastest prescribed chain of N-G strokes at that M (`marl.strokes.best_prescribed`:
-    400 steps, smallest gap 6; lags 0 - 3 up to 5 swimmers, 0 and 3 beyond).
+    400 steps, smallest gap 6; lags 0 - 3 up to 5 swimmers, 0 and 3 beyond). A yardstick of
+    a stroke pattern, not a gait the task can hold: run on from its start within the task's
+    bounds the fastest chain of 3, 4, 6 or 8 ends in contact within 512 - 1,632 steps
+    (`experiments/phase_mismatch.py --hold`), where (a) and (b) are whole episodes.
 
     python experiments/chain_transfer.py --policy RUN [--trained RUN ...] [--counts 2 3 4 6 8]
         [--checkpoint best.pt|last.pt] --out DIR
