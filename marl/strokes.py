@@ -70,19 +70,26 @@ def lag_between(back_arms: np.ndarray, front_arms: np.ndarray) -> int | None:
     return (pb[0] - pf[0]) % 4
 
 
+def _prescribed_chain(lags: tuple[int, ...], gap0: float):
+    """The kernel's chain of `run_chain` at t = 0 (swimmer k + 1 lagging swimmer k by
+    ``lags[k]``, every gap `gap0`) and its actions, (4, 1, N) by t mod 4 (the stroke's period)."""
+    from marl import _kernel
+
+    behind = np.concatenate([[0], np.cumsum(lags)]).astype(int)  # each swimmer's lag behind swimmer 0
+    sw = _kernel.Swimmers(np.full((1, len(lags)), gap0), np.array([[ng_arms(k) for k in behind]]))
+    return sw, np.array([[[ng_action(t, k) for k in behind]] for t in range(4)], np.int64)
+
+
 def run_chain(lags: tuple[int, ...], gap0: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean centroid displacement of a chain after each step (steps,) and its smallest gap at
     the step boundaries (steps + 1,). Swimmer k + 1 lags swimmer k by ``lags[k]`` steps, every
     gap starts at `gap0`."""
-    behind = np.concatenate([[0], np.cumsum(lags)]).astype(int)  # each swimmer's lag behind swimmer 0
-    from marl import _kernel
-
-    sw = _kernel.Swimmers(np.full((1, len(lags)), gap0), np.array([[ng_arms(k) for k in behind]]))
+    sw, actions = _prescribed_chain(lags, gap0)
     start = sw.centroids()[0].mean()
     travelled, gaps = np.empty(steps), np.empty(steps + 1)
     gaps[0] = gap0
     for t in range(steps):
-        sw.step(np.array([[ng_action(t, k) for k in behind]], np.int64))
+        sw.step(actions[t % 4])
         travelled[t] = sw.centroids()[0].mean() - start
         gaps[t + 1] = sw.gaps()[0].min()
     return travelled, gaps
@@ -98,7 +105,6 @@ def hold_chain(lags: tuple[int, ...], gap0: float, steps: int, d_lower: float | 
     ``gap`` (which gap ended it, 1 the rearmost; None), ``ratio`` (the mean centroid
     displacement per step over the steps it lasted, to a lone swimmer's) and ``gap_min`` /
     ``gap_max`` (over every gap and step boundary it lasted)."""
-    from marl import _kernel
     from marl.config import SwimmerConfig
 
     sc = SwimmerConfig(n_swimmers=len(lags) + 1)
@@ -108,13 +114,12 @@ def hold_chain(lags: tuple[int, ...], gap0: float, steps: int, d_lower: float | 
         raise ValueError(f"hold_chain needs 2 < d_lower < gap0 < d_upper, got d_lower {d_lower}, gap0 {gap0}, d_upper {d_upper}")
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
-    behind = np.concatenate([[0], np.cumsum(lags)]).astype(int)
-    sw = _kernel.Swimmers(np.full((1, len(lags)), gap0), np.array([[ng_arms(k) for k in behind]]))
+    sw, actions = _prescribed_chain(lags, gap0)
     start = sw.centroids()[0].mean()
     lo = hi = gap0
     ended = gap = None
     for t in range(steps):
-        sw.step(np.array([[ng_action(t, k) for k in behind]], np.int64))
+        sw.step(actions[t % 4])
         g = sw.gaps()[0]
         lo, hi = min(lo, float(g.min())), max(hi, float(g.max()))
         if g.min() <= d_lower:
