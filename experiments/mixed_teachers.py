@@ -3,6 +3,7 @@ head from one agent and every other swimmer from another.
 
     python experiments/mixed_teachers.py --body RUN_A --head RUN_B [--n-swimmers 3] [--steps 16384]
     python experiments/mixed_teachers.py --body DIR/exact_values.npz --head DIR/exact_values.npz
+    python experiments/mixed_teachers.py --rank RUN [RUN ...] [--n-swimmers 3]
 
 A centralized pair agent drives a chain pairwise as `marl.distill.Teacher` labels it: every
 swimmer with a neighbour behind takes the agent's action for the front of the pair it forms
@@ -13,6 +14,12 @@ agent's own pair, and the head is a pair agent's front swimmer facing a follower
 its own partner. With --head and --body the same run it is that agent's chain. Swapping two
 agents' heads tells whether a chain that collides fails at its head or in its body.
 
+`--rank` replays each agent's own chain (head and body the same agent) and prints them best
+first, scored as `marl.train` scores a chain that ends early: the ratio times the share of the
+replay it lasted. It picks, among several pair agents, the teacher whose pairwise chain swims
+(docs/RESULTS.md, "How often a centralized pair makes a chain"): which agent that is cannot be
+told from its pair's speed.
+
 Either role also takes the exact solution of the pair's task (`experiments/exact_solution.py`'s
 exact_values.npz) in place of a run: its greedy joint action at each pair's arm configuration
 and the grid's nearest gap, labelled pairwise as a pair agent's. Its chain is the chain the best
@@ -22,7 +29,7 @@ trains nothing.
 Deterministic replay from the extension of the paper's start (every arm extended, gaps 20),
 `marl.evaluate.rollout`; prints one JSON line: the ratio over the steps the episode lasted,
 the steps, whether it ended at a bound or in contact, the smallest and largest gap, the ratio
-over its last quarter.
+over its last quarter (with --rank one line per agent, each with its score).
 """
 
 from __future__ import annotations
@@ -115,35 +122,59 @@ def pair_agent(path: Path):
     return teacher
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="experiments/mixed_teachers.py", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--body", type=Path, required=True, help="the centralized pair run (or exact_values.npz) that drives every swimmer but the head")
-    ap.add_argument("--head", type=Path, required=True, help="the centralized pair run (or exact_values.npz) that drives the head")
-    ap.add_argument("--n-swimmers", type=int, default=3, help="chain length (default 3)")
-    ap.add_argument("--steps", type=int, default=16384, help="steps of the replay (default one episode, 16384)")
-    args = ap.parse_args(argv)
-    if not 3 <= args.n_swimmers <= 64:
-        ap.error(f"--n-swimmers must be an integer in [3, 64] (a chain with a body behind its head's pair), got {args.n_swimmers}")
-    if not 1 <= args.steps <= 2**20:
-        ap.error(f"--steps must be an integer in [1, {2**20}], got {args.steps}")
-    try:
-        body, head = pair_agent(args.body), pair_agent(args.head)
-    except (ValueError, FileNotFoundError) as e:
-        ap.error(str(e))
+def chain_replay(body, head, n: int, steps: int) -> dict:
+    """Deterministic replay of the chain of `n` whose head acts as `head` and every other
+    swimmer as `body` (pair agents), from the paper's start: `marl.evaluate.summarize`'s keys
+    that tell how it swam."""
     import torch
 
     from marl.algorithms.mappo import Mappo
     from marl.evaluate import rollout, summarize
     from marl.train_config import swimmer_config
 
-    torch.set_num_threads(1)
     # The chain's task is the body agent's (the pair agents share the paper's task).
-    cfg = dataclasses.replace(body.cfg, n_swimmers=args.n_swimmers, mode=Mappo.name)
+    cfg = dataclasses.replace(body.cfg, n_swimmers=n, mode=Mappo.name)
     sc = swimmer_config(cfg)
     with torch.no_grad():
-        ev = summarize(rollout(mixed_controller(body, head, args.n_swimmers), cfg.mode, sc, args.steps, True), sc)
+        ev = summarize(rollout(mixed_controller(body, head, n), cfg.mode, sc, steps, True), sc)
     keys = ("ratio_to_single", "steps", "terminated", "gap_min", "gap_max", "ratio_last_quarter")
-    print(json.dumps({"body": str(args.body), "head": str(args.head), "n_swimmers": args.n_swimmers, **{k: ev.get(k) for k in keys}}))
+    return {k: ev.get(k) for k in keys}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="experiments/mixed_teachers.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--body", type=Path, help="the centralized pair run (or exact_values.npz) that drives every swimmer but the head")
+    ap.add_argument("--head", type=Path, help="the centralized pair run (or exact_values.npz) that drives the head")
+    ap.add_argument("--rank", type=Path, nargs="+", metavar="RUN",
+                    help="instead of --body and --head: each of these agents' own chain, best first")
+    ap.add_argument("--n-swimmers", type=int, default=3, help="chain length (default 3)")
+    ap.add_argument("--steps", type=int, default=16384, help="steps of the replay (default one episode, 16384)")
+    args = ap.parse_args(argv)
+    if args.rank is not None and (args.body is not None or args.head is not None):
+        ap.error("--rank replays each agent's own chain: give it without --body and --head")
+    if args.rank is None and (args.body is None or args.head is None):
+        ap.error("give --body and --head (a mixed chain), or --rank RUN [RUN ...] (each agent's own chain)")
+    if not 3 <= args.n_swimmers <= 64:
+        ap.error(f"--n-swimmers must be an integer in [3, 64] (a chain with a body behind its head's pair), got {args.n_swimmers}")
+    if not 1 <= args.steps <= 2**20:
+        ap.error(f"--steps must be an integer in [1, {2**20}], got {args.steps}")
+    try:
+        agents = {p: pair_agent(p) for p in (args.rank or [args.body, args.head])}
+    except (ValueError, FileNotFoundError) as e:
+        ap.error(str(e))
+    import torch
+
+    torch.set_num_threads(1)
+    if args.rank is None:
+        ev = chain_replay(agents[args.body], agents[args.head], args.n_swimmers, args.steps)
+        print(json.dumps({"body": str(args.body), "head": str(args.head), "n_swimmers": args.n_swimmers, **ev}))
+        return 0
+    rows = []
+    for path in args.rank:
+        ev = chain_replay(agents[path], agents[path], args.n_swimmers, args.steps)
+        rows.append({"agent": str(path), "n_swimmers": args.n_swimmers, "score": ev["ratio_to_single"] * ev["steps"] / args.steps, **ev})
+    for row in sorted(rows, key=lambda r: -r["score"]):
+        print(json.dumps(row))
     return 0
 
 

@@ -598,8 +598,10 @@ def test_mixed_teachers_drive_the_head_from_one_agent_and_the_body_from_another(
     """experiments/mixed_teachers.py: the chain controller takes every swimmer's action from the
     body agent's pairwise labels but the head's, which is the head agent's (on random chain
     states of four); teacher 1 alone collides at its recorded step (539, a gap below d_lower),
-    and with teacher 0's head the same body swims on past it; a run that is not a centralized
-    pair, or a chain too short to have a body, is refused naming the bad value."""
+    and with teacher 0's head the same body swims on past it; `--rank` puts teacher 0's own
+    chain before teacher 1's, which it scores by the share of the replay it lasted; a run that
+    is not a centralized pair, a chain too short to have a body, or --rank beside --body, is
+    refused naming the bad value."""
     import importlib.util
 
     from marl.distill import Teacher
@@ -625,7 +627,17 @@ def test_mixed_teachers_drive_the_head_from_one_agent_and_the_body_from_another(
     assert alone["terminated"] and alone["steps"] == 539 and alone["gap_min"] < 5.0
     fixed = replay(TEACHERS[1], TEACHERS[0])
     assert not fixed["terminated"] and fixed["steps"] == 1000 and fixed["gap_min"] > 5.0
+    # --rank: each agent's own chain, best first, a chain that ends early scored by the share it lasted.
+    ranked = [json.loads(line) for line in run("experiments/mixed_teachers.py", "--rank", str(TEACHERS[1]), str(TEACHERS[0]),
+                                                 "--steps", "1000").stdout.strip().splitlines()[-2:]]
+    assert [r["agent"] for r in ranked] == [str(TEACHERS[0]), str(TEACHERS[1])]
+    assert ranked[0]["steps"] == 1000 and ranked[0]["score"] == ranked[0]["ratio_to_single"]
+    same = [k for k in alone if k not in ("body", "head")]
+    assert {k: ranked[1][k] for k in same} == {k: alone[k] for k in same} and ranked[1]["score"] == pytest.approx(alone["ratio_to_single"] * 539 / 1000)
     for args, needle in ((["--body", str(CHAIN_STUDENTS[0]), "--head", str(TEACHERS[0])], "a centralized pair agent is needed, got --mode ctde"),
+                         (["--rank", str(TEACHERS[0]), str(CHAIN_STUDENTS[0])], "a centralized pair agent is needed, got --mode ctde"),
+                         (["--rank", str(TEACHERS[0]), "--body", str(TEACHERS[0])], "give it without --body and --head"),
+                         (["--body", str(TEACHERS[0])], "give --body and --head (a mixed chain), or --rank"),
                          (["--body", str(TEACHERS[0]), "--head", str(TEACHERS[0]), "--n-swimmers", "2"], "--n-swimmers must be an integer in [3, 64]")):
         bad = run("experiments/mixed_teachers.py", *args, check=False)
         assert bad.returncode == 2 and needle in bad.stderr, bad.stderr
