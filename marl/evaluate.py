@@ -194,17 +194,24 @@ def evaluate_policy(algorithm, actor, index: int) -> dict:
 
     cfg, sc = algorithm.cfg, algorithm.sc
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(cfg.seed * 100_003 + index)
+        torch.manual_seed(evaluation_seed(cfg.seed, index))
         det = rollout(algorithm.evaluation_policy(actor), cfg.mode, sc, cfg.eval_steps, True)
         sto = rollout(algorithm.collection_policy(actor), cfg.mode, sc, cfg.eval_steps, False, batch=cfg.eval_episodes)
     return _evaluation(det, sto, sc)
+
+
+def evaluation_seed(seed: int, index: int) -> int:
+    """The seed of a run's `index`-th evaluation's stochastic replays: ``seed * 100003 +
+    index``, modulo 2**63 (torch's seeds are 64-bit integers; a run's seed may be any in
+    [0, 2**63))."""
+    return (seed * 100_003 + index) % 2**63
 
 
 def evaluate_replicas(replicas, index: int, sc: SwimmerConfig | None = None) -> list[dict]:
     """The evaluations of every replica of a training run (`marl.replicas.Replicas`), as
     `evaluate_policy` makes a single run's, in one batched replay: each replica's deterministic
     replay and its `eval_episodes` stochastic ones are systems of one env, its draws from its
-    own generator seeded as a single run's evaluation is (``seed * 100003 + index``). `sc`:
+    own generator seeded as a single run's evaluation is (`evaluation_seed`). `sc`:
     the task to replay (default the run's; another chain length for an actor of any length)."""
     import torch
 
@@ -213,7 +220,7 @@ def evaluate_replicas(replicas, index: int, sc: SwimmerConfig | None = None) -> 
     algorithm, K = replicas.algorithm, replicas.K
     cfg, sc = algorithm.cfg, (algorithm.sc if sc is None else sc)
     E = cfg.eval_episodes
-    generators = [torch.Generator().manual_seed(a.cfg.seed * 100_003 + index) for a in replicas.algorithms]
+    generators = [torch.Generator().manual_seed(evaluation_seed(a.cfg.seed, index)) for a in replicas.algorithms]
     deterministic = replica_policy(replicas, algorithm.evaluation_policy(replicas.actor))
     stochastic = replica_policy(replicas, algorithm.collection_policy(replicas.actor), generators)
     with torch.no_grad():
