@@ -35,7 +35,6 @@ over its last quarter (with --rank one line per agent, each with its score).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -45,23 +44,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 def mixed_controller(body, head, n: int):
     """A TensorDict module reading the joint state of `n` swimmers and writing every swimmer's
-    action: the head's from `head`, the others' from `body` (both `marl.distill.Teacher` of a
-    centralized pair)."""
-    import numpy as np
-    import torch
-    from tensordict import TensorDict
-    from tensordict.nn import TensorDictModule
+    action: the head's from `head`, the others' from `body` (`marl.distill.ChainTeacher` of
+    two centralized pairs' `marl.distill.Teacher` or `ExactPair`)."""
+    from marl.curriculum import teacher_controller
+    from marl.distill import ChainTeacher
 
-    from marl.torchrl_env import GROUP
-
-    class Mixed(torch.nn.Module):
-        def forward(self, state):
-            td = TensorDict({"state": state}, batch_size=state.shape[:-1])
-            actions = body.act(td)
-            actions[..., n - 1] = head.act(td)[..., n - 1]
-            return torch.from_numpy(np.ascontiguousarray(actions))
-
-    return TensorDictModule(Mixed(), in_keys=["state"], out_keys=[(GROUP, "action")])
+    return teacher_controller(ChainTeacher(body, head), n)
 
 
 class ExactPair:
@@ -80,6 +68,7 @@ class ExactPair:
         if n != 2:
             raise ValueError(f"{npz} is the exact solution of a chain of {n}: a pair agent's role takes the pair's (exact_solution.py --n-swimmers 2)")
         self.grid, self.policy = ex["grid"], ex["policy"]
+        self.path, self.joint, self.n_swimmers = Path(npz), True, 2  # a pair agent's role (`marl.distill.ChainTeacher`)
         self.cfg = TrainConfig()
         self.sc = swimmer_config(self.cfg)
 
@@ -124,21 +113,12 @@ def pair_agent(path: Path):
 
 def chain_replay(body, head, n: int, steps: int) -> dict:
     """Deterministic replay of the chain of `n` whose head acts as `head` and every other
-    swimmer as `body` (pair agents), from the paper's start: `marl.evaluate.summarize`'s keys
-    that tell how it swam."""
-    import torch
+    swimmer as `body` (pair agents), from the paper's start (`marl.curriculum.chain_replay`):
+    how it swam, and its score."""
+    from marl.curriculum import chain_replay as replay
+    from marl.distill import ChainTeacher
 
-    from marl.algorithms.mappo import Mappo
-    from marl.evaluate import rollout, summarize
-    from marl.train_config import swimmer_config
-
-    # The chain's task is the body agent's (the pair agents share the paper's task).
-    cfg = dataclasses.replace(body.cfg, n_swimmers=n, mode=Mappo.name)
-    sc = swimmer_config(cfg)
-    with torch.no_grad():
-        ev = summarize(rollout(mixed_controller(body, head, n), cfg.mode, sc, steps, True), sc)
-    keys = ("ratio_to_single", "steps", "terminated", "gap_min", "gap_max", "ratio_last_quarter")
-    return {k: ev.get(k) for k in keys}
+    return replay(ChainTeacher(body, head), n, steps)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -167,12 +147,13 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     if args.rank is None:
         ev = chain_replay(agents[args.body], agents[args.head], args.n_swimmers, args.steps)
+        ev.pop("score")
         print(json.dumps({"body": str(args.body), "head": str(args.head), "n_swimmers": args.n_swimmers, **ev}))
         return 0
     rows = []
     for path in args.rank:
         ev = chain_replay(agents[path], agents[path], args.n_swimmers, args.steps)
-        rows.append({"agent": str(path), "n_swimmers": args.n_swimmers, "score": ev["ratio_to_single"] * ev["steps"] / args.steps, **ev})
+        rows.append({"agent": str(path), "n_swimmers": args.n_swimmers, "score": ev.pop("score"), **ev})
     for row in sorted(rows, key=lambda r: -r["score"]):
         print(json.dumps(row))
     return 0

@@ -59,14 +59,14 @@ def student_config(teacher, seed: int, n_swimmers: int | None = None):
     at `n_swimmers` (default the teacher's)."""
     from marl import algorithms
     from marl.algorithms.mappo import Mappo  # ctde: per-swimmer actors, a centralized critic
-    from marl.train_config import validate
+    from marl.train_config import STUDENT_ACTOR, validate
 
     # A centralized teacher reads the joint state: the student senses every neighbour behind.
     behind = "all" if algorithms.get(teacher.mode).joint_action else teacher.sense_behind
     cfg = dataclasses.replace(teacher, mode=Mappo.name, seed=seed, n_swimmers=teacher.n_swimmers if n_swimmers is None else n_swimmers,
-                              sense_behind=behind, share_actor=True, swimmer_index=False, sense_chain_ends=True,
-                              sense_neighbour_arms=True, obs_frames=1, init_actor="", critic_warmup_steps=0, critic_input="state",
-                              train_lengths=[], own_credit=0.0, idle_cost=0.0, kickstart="", kickstart_coef=1.0, kickstart_decay_steps=0)
+                              **{**STUDENT_ACTOR, "sense_behind": behind}, init_actor="", critic_warmup_steps=0, critic_input="state",
+                              train_lengths=[], own_credit=0.0, idle_cost=0.0, kickstart="", kickstart_coef=1.0, kickstart_decay_steps=0,
+                              pair_candidates=0)
     validate(cfg)
     return cfg
 
@@ -131,6 +131,41 @@ class Teacher:
             if self.n_swimmers != 2:
                 return joint.decode(self.logits(state).argmax(-1).numpy(), self.n_swimmers)
             return pairwise_actions(self.logits, state)
+
+
+class ChainTeacher:
+    """A chain's teacher assembled from two centralized pair agents (`Teacher`s): the head
+    (the swimmer with nobody ahead) takes `head`'s action for the front of the pair it forms
+    with the swimmer behind, every other swimmer `body`'s pairwise action (the module's
+    docstring). The rear pair is the body agent's own pair, the head a pair agent's front
+    facing a follower that is not its own partner; with head and body the same agent it is
+    that agent's pairwise chain. What `distill` reads of a teacher: ``cfg`` (the body's),
+    ``path``, ``n_swimmers``, ``check_length``, ``check_student``, ``act``."""
+
+    def __init__(self, body, head):
+        for role, t in (("body", body), ("head", head)):
+            if not (t.joint and t.n_swimmers == 2):
+                raise ValueError(f"the chain's {role} {t.path}: a centralized pair agent is needed, got --mode {t.cfg.mode} "
+                                 f"with {t.n_swimmers} swimmers")
+        self.body, self.head = body, head
+        self.cfg, self.path, self.joint = body.cfg, body.path, True
+        self.head_path = head.path
+
+    n_swimmers = 2  # a pair's agents: they label chains of any length
+
+    def check_length(self, m: int, flag: str = "--lengths") -> None:
+        self.body.check_length(m, flag)
+
+    def check_student(self, student) -> None:
+        """Centralized pairs read the joint state: any student fits."""
+
+    def act(self, td) -> "np.ndarray":
+        """(B, N) int64 codes: the body's pairwise actions, the head's (the last swimmer) from
+        the head agent."""
+        actions = self.body.act(td)
+        if self.head is not self.body:
+            actions[..., -1] = self.head.act(td)[..., -1]
+        return actions
 
 
 def pairwise_actions(pair_logits, state) -> "np.ndarray":
@@ -198,8 +233,9 @@ def distill(teacher_dir, out: Path, seed: int = 0, rounds: int = 8, steps: int =
     xs, ys, rows, best = [], [], [], None
     with RunLock(out):
         atomic_write_text(out / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+        head = {"head": str(teacher.head_path)} if getattr(teacher, "head_path", None) is not None else {}
         atomic_write_text(out / "teacher.json", json.dumps({"teacher": str(teacher.path), "teacher_mode": teacher.cfg.mode,
-                                                            "teacher_seed": teacher.cfg.seed, "lengths": list(lengths)}, indent=2) + "\n")
+                                                            "teacher_seed": teacher.cfg.seed, **head, "lengths": list(lengths)}, indent=2) + "\n")
         record_provenance(out, 0)
         t_step = 0
         tds = {m: _restart(envs[m], starts, m) for m in lengths}

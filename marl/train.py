@@ -59,10 +59,30 @@ def train_replicas(configs: list[TrainConfig], run_dirs: list[Path], resume: boo
     try:
         for run_dir in run_dirs:
             locks.append(RunLock(run_dir).acquire())
-        return _train(configs, [Path(d) for d in run_dirs], resume, progress)
+        run_dirs = [Path(d) for d in run_dirs]
+        return _train(configs, run_dirs, _prepare_start(configs, run_dirs, resume, progress), progress)
     finally:
         for lock in locks:
             lock.release()
+
+
+def _in_curriculum(cfg: TrainConfig, run_dir: Path) -> bool:
+    """The run makes its start (--pair-candidates) and has not begun its own PPO (no last.pt)."""
+    return bool(cfg.pair_candidates) and not (Path(run_dir) / "last.pt").is_file()
+
+
+def _prepare_start(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progress: bool) -> bool:
+    """Runs the chain curriculum (`marl.curriculum`) of runs that make their start and have
+    not begun their PPO, config.json written first so that --resume finds the run; returns
+    whether `_train` resumes (not where it starts after the curriculum)."""
+    if not any(_in_curriculum(c, d) for c, d in zip(configs, run_dirs)):
+        return resume
+    from marl import curriculum
+
+    for c, run_dir in zip(configs, run_dirs):
+        atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(c), indent=2) + "\n")
+    curriculum.prepare(configs, run_dirs, progress)
+    return False
 
 
 def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progress: bool) -> list[dict]:
@@ -99,9 +119,9 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     base_envs, envs = zip(*(_training_env(configs, m, algos[0]) for m in lengths))
     update_frames = cfg.steps_per_update * len(lengths)  # a replica's steps per update
     replicas = Replicas(algos, device)
-    if cfg.init_actor and not resume:
-        for r, c in enumerate(configs):  # each replica's own start where --init-actor names "{seed}"
-            replicas.load_module_states(r, initial_actor(c), None)
+    if (cfg.init_actor or cfg.pair_candidates) and not resume:
+        for r, c in enumerate(configs):  # each replica's own start where --init-actor names "{seed}", or its curriculum's
+            replicas.load_module_states(r, initial_actor(c, run_dirs[r]), None)
     teachers = kickstart_teachers(configs) if cfg.kickstart else None
     labels_key = replicas.kickstart_key  # where a batch holds the teachers' labels
     loss = replicas.base
@@ -377,21 +397,23 @@ def _training_env(configs: list[TrainConfig], m: int, algo):
     return base_env, with_transforms(env, algo.env_transforms())
 
 
-def initial_actor(cfg: TrainConfig) -> dict:
-    """The actor state of the run or checkpoint `cfg.init_actor` names, checked to fit this
-    run's actor: the same actor settings, the same mode or another decentralized one (ctde's
-    and ippo's actors are one network; their critics differ and start afresh), and an actor
-    that acts at each of this run's lengths. ValueError saying what does not fit."""
-    from marl import algorithms
+def initial_actor(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
+    """The actor state of the run or checkpoint `cfg.init_actor` names (with --pair-candidates,
+    the curriculum's student in `run_dir`), checked to fit this run's actor: the same actor
+    settings, the same mode or another decentralized one (ctde's and ippo's actors are one
+    network; their critics differ and start afresh), and an actor that acts at each of this
+    run's lengths. ValueError saying what does not fit."""
+    from marl import algorithms, curriculum
     from marl.policy import check_length
     from marl.run_folder import find_checkpoint, load_checkpoint
     from marl.train_config import config_from_dict
 
-    path = Path(cfg.init_actor)
+    path = Path(cfg.init_actor) if cfg.init_actor else curriculum.student_dir(run_dir)
+    flag = f"--init-actor {cfg.init_actor}" if cfg.init_actor else f"the curriculum's student {path}"
     try:
         ck = load_checkpoint(path if path.is_file() else find_checkpoint(path))
     except FileNotFoundError as e:  # not a failure to write: name the start that is missing
-        raise ValueError(f"--init-actor {cfg.init_actor}: {e}, expected a run folder or a checkpoint") from None
+        raise ValueError(f"{flag}: {e}, expected a run folder or a checkpoint") from None
     src = config_from_dict(ck["config"])
     fields = ("hidden", "obs_encoding", "obs_frames", "share_actor", "swimmer_index", "sense_neighbour_arms", "sense_chain_ends", "sense_behind")
 
@@ -403,7 +425,7 @@ def initial_actor(cfg: TrainConfig) -> dict:
     if src.mode != cfg.mode and not (algorithms.get(src.mode).decentralized and algorithms.get(cfg.mode).decentralized):
         differ.insert(0, f"mode: {src.mode!r} there, {cfg.mode!r} here")
     if differ:
-        raise ValueError(f"--init-actor {cfg.init_actor}: its actor is not this run's ({'; '.join(differ)})")
+        raise ValueError(f"{flag}: its actor is not this run's ({'; '.join(differ)})")
     for m in lengths_of(cfg):
         check_length(src, m)
     return ck["actor"]
@@ -503,12 +525,15 @@ def main(argv: list[str] | None = None) -> int:
         if not torch.cuda.is_available():
             print(f"python -m marl.train: error: --device {cfg.device}: no CUDA device is available here", file=sys.stderr)
             return 2
-    for run_dir in run_dirs:
-        if resume and not (run_dir / "last.pt").is_file():
+    from marl import curriculum
+
+    for c, run_dir in zip(configs, run_dirs):
+        if resume and not (run_dir / "last.pt").is_file() and not (c.pair_candidates and curriculum.folder(run_dir).is_dir()):
             print(f"error: {run_dir} has no last.pt to resume from", file=sys.stderr)
             return 2
-        if not resume and (run_dir / "last.pt").exists():
-            print(f"error: {run_dir} already holds a run; use --resume {run_dir} or another --out", file=sys.stderr)
+        if not resume and ((run_dir / "last.pt").exists() or curriculum.folder(run_dir).exists()):
+            print(f"error: {run_dir} already holds a run{' (its curriculum)' if not (run_dir / 'last.pt').exists() else ''}; "
+                  f"use --resume {run_dir} or another --out", file=sys.stderr)
             return 2
     locks = []
 
@@ -521,7 +546,8 @@ def main(argv: list[str] | None = None) -> int:
             locks.append(RunLock(run_dir).acquire())
         if resume:
             for c, run_dir in zip(configs, run_dirs):
-                _check_resume(run_dir, c, command.accept_config_changes)
+                if not _in_curriculum(c, run_dir):
+                    _check_resume(run_dir, c, command.accept_config_changes)
         else:  # a start or a teacher that does not fit is refused before anything is written
             if cfg.init_actor:
                 for c in configs:
@@ -551,9 +577,9 @@ def main(argv: list[str] | None = None) -> int:
     _kernel.Swimmers(np.full((1, 1), 12.0), np.ones((1, 2, 2), bool), tabulate=False).gaps()
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        rows = _train(configs, run_dirs, resume, True)
+        rows = _train(configs, run_dirs, _prepare_start(configs, run_dirs, resume, True), True)
     except KeyboardInterrupt as e:
-        if all((d / "last.pt").exists() for d in run_dirs):
+        if all((d / "last.pt").exists() or (c.pair_candidates and curriculum.folder(d).is_dir()) for c, d in zip(configs, run_dirs)):
             print(f"\ninterrupted; continue with: python -m marl.train --resume {' '.join(map(str, run_dirs))}", file=sys.stderr)
         else:
             print("\ninterrupted before the first update: nothing was saved to resume, start the run again", file=sys.stderr)

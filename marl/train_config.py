@@ -30,7 +30,8 @@ class TrainConfig:
     mode: str = "centralized"
     """centralized (joint actions, the paper), ctde (MAPPO) or ippo (`marl.algorithms`)."""
     preset: str = "default"
-    """default or paper: the base values that explicit flags then override."""
+    """default, paper or chain: the base values that explicit flags then override. Left
+    out, chain for --mode ctde at --n-swimmers 3 or more (`chain_preset`), default otherwise."""
     total_steps: int = 6_000_000
     """Environment steps (frames) of the run (the paper ran about 1e7 and kept its best
     snapshot, at 5.4e6)."""
@@ -159,6 +160,18 @@ class TrainConfig:
     actor must have this run's actor settings and act at any length (--share-actor true
     --swimmer-index false) or have been trained at this N; a ctde actor may start an ippo run
     and back (one network; the critic starts afresh)."""
+    pair_candidates: int = 0
+    """The chain curriculum (`marl.curriculum`; --preset chain: 4): before the run, train
+    this many centralized pair agents (6e6 steps each, seeds derived from the run's), replay
+    every chain of --n-swimmers that they make pairwise (the head from one agent, the other
+    swimmers from another) from the paper's start, distil the best into the run's actor
+    (`marl.distill`, on the run's training lengths) and start the run's PPO from it. In
+    RUN/curriculum; --resume continues it. For ctde and ippo with the student's actor
+    (--share-actor true --swimmer-index false --sense-chain-ends true --sense-neighbour-arms
+    true --sense-behind all --obs-frames 1) and no --init-actor. 0: off."""
+    pair_steps: int = 6_000_000
+    """Steps of each pair candidate of --pair-candidates (the centralized agent's default run;
+    the candidates also take this run's --n-envs, --steps-per-update and --minibatch-size)."""
     kickstart: str = ""
     """A teacher run folder (its best.pt) or checkpoint: kickstarting (Schmitt et al. 2018,
     arXiv 1803.03835). Every training step is labelled with the teacher's most likely action
@@ -209,7 +222,45 @@ PRESETS = {
     # Table 1 of the paper as far as it goes; one environment as in a plain PPO script.
     "paper": {"learning_rate": 1e-4, "lr_schedule": "constant", "total_steps": 10_000_000, "value_lambda": 0.95, "n_envs": 1, "obs_encoding": "raw", "reward_scale": 1.0, "train_episode_steps": 16384},
     "default": {},
+    "chain": None,  # depends on the chain's length: chain_preset
 }
+
+
+def chain_preset(n_swimmers: int) -> dict:
+    """ctde's defaults for a chain of `n_swimmers` >= 3 (``--preset chain``): the chain
+    curriculum's start (`marl.curriculum`: four centralized pair candidates, the best chain
+    they make, distilled) and PPO from it that keeps it, measured in docs/RESULTS.md ("The
+    chain curriculum"). One actor for every swimmer, defined at any chain length, trained on
+    chains of 2, 3 and 4 swimmers (those up to `n_swimmers`) and of `n_swimmers`, best.pt
+    picked at `n_swimmers`; a critic on each swimmer's neighbourhood; a critic warm-up that
+    leaves the start as it is for 3e5 steps, then two epochs per update (more drive a started
+    actor into standing still); resets with gaps to 21 (a twentieth at the paper's start) and
+    training episodes that end once a gap reaches 26; no soft band (d_soft 5, the paper's
+    ablation: the band pays a stroke in place that a chain's optimum takes instead of
+    swimming). Evaluations replay whole episodes."""
+    return {
+        "pair_candidates": 4, "train_lengths": tuple(sorted({m for m in (2, 3, 4) if m < n_swimmers} | {n_swimmers})),
+        "best_by": "own", "share_actor": True, "swimmer_index": False, "sense_chain_ends": True, "sense_neighbour_arms": True,
+        "sense_behind": "all", "critic_input": "neighbours", "critic_warmup_steps": 300_000, "epochs": 2, "reset_gap_high": 21.0,
+        "train_gap_bound": 26.0, "reset_start_share": 0.05, "d_soft": 5.0, "total_steps": 1_500_000, "eval_every": 300_000,
+        "eval_steps": 16384, "eval_episodes": 1,
+    }
+
+
+def preset_values(preset: str, mode: str, n_swimmers: int) -> dict:
+    """The base values of `preset` for a run of `mode` at `n_swimmers` ("auto": chain for
+    ctde at N >= 3, default otherwise); ValueError for chain at fewer than three."""
+    from marl.algorithms.mappo import Mappo
+
+    if preset == "auto":
+        preset = "chain" if mode == Mappo.name and n_swimmers >= 3 else "default"
+    if preset not in PRESETS:
+        raise ValueError(f"--preset must be one of {sorted(PRESETS)}, got {preset!r}")
+    if preset != "chain":
+        return {**PRESETS[preset], "preset": preset}
+    if n_swimmers < 3:
+        raise ValueError(f"--preset chain sets the defaults of chains of three or more swimmers, got --n-swimmers {n_swimmers}")
+    return {**chain_preset(n_swimmers), "preset": preset}
 
 # Settings that describe how much to run rather than what is learned: a resumed run may change them.
 RESUMABLE = {"total_steps", "device", "compile", "threads"}
@@ -219,7 +270,8 @@ ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": S
                 "swimmer_index": True, "init_actor": "",
                 "train_gap_bound": 0.0, "own_credit": 0.0, "train_lengths": (), "critic_reach": 2,
                 "sense_behind": "all", "critic_warmup_steps": 0, "reset_start_share": 0.0,
-                "idle_cost": 0.0, "best_by": "mean", "kickstart": "", "kickstart_coef": 1.0, "kickstart_decay_steps": 0}
+                "idle_cost": 0.0, "best_by": "mean", "kickstart": "", "kickstart_coef": 1.0, "kickstart_decay_steps": 0, "pair_candidates": 0,
+                "pair_steps": 6_000_000}
 """Fields added after the first runs, with the value that runs saved before them had (None:
 the run's gae_lambda)."""
 
@@ -351,9 +403,12 @@ def parse_args(argv: list[str] | None, prog: str = "python -m marl.train") -> Co
             _check_replicas(configs, args.resume)
             run_dirs = list(args.resume)
         else:
-            preset = given.get("preset", "default")
-            base = {k: v for k, v in PRESETS[preset].items()}
-            base.update({k: _convert(k, v) for k, v in given.items()})
+            explicit = {k: _convert(k, v) for k, v in given.items()}
+            base = preset_values(given.get("preset", "auto"), explicit.get("mode", TrainConfig.mode),
+                                 explicit.get("n_swimmers", TrainConfig.n_swimmers))
+            if explicit.get("init_actor") and "pair_candidates" not in explicit:
+                base.pop("pair_candidates", None)  # the start is named: no curriculum to make one
+            base.update(explicit)
             if args.seeds is not None:
                 if "seed" in given:
                     raise ValueError("--seed and --seeds: give one of them")
@@ -425,7 +480,10 @@ def _convert(name: str, value):
         if kind is tuple:  # hidden, train_lengths
             return tuple(int(v) for v in value.split(",")) if value.strip() else ()
         if kind is int:
-            v = float(value)
+            try:
+                return int(value)  # exactly, however large (a derived seed)
+            except ValueError:
+                v = float(value)  # 6e6
             if not v.is_integer():
                 raise ValueError
             return int(v)
@@ -443,6 +501,7 @@ COUNTS = {
     "n_envs": (1, 2**16), "n_swimmers": (2, 64), "obs_frames": (1, 64), "eval_every": (1, 10**12),
     "eval_steps": (1, 2**20), "eval_episodes": (1, 1024), "train_episode_steps": (1, 2**40), "threads": (1, 256),
     "critic_reach": (1, 63), "critic_warmup_steps": (0, 10**12), "kickstart_decay_steps": (0, 10**12),
+    "pair_candidates": (0, 64), "pair_steps": (1, 10**12),
 }
 MAX_LAYER = 4096
 """Largest hidden layer (a 4096 x 4096 layer is 64 MiB of float32 weights)."""
@@ -521,11 +580,38 @@ def validate(cfg: TrainConfig) -> None:
                              "or with --mode ctde --critic-input neighbours")
     if cfg.critic_reach != TrainConfig.critic_reach and cfg.critic_input != "neighbours":
         raise ValueError(f"--critic-reach {cfg.critic_reach} sets the critic of --critic-input neighbours (ctde), not {cfg.critic_input!r}")
+    if cfg.pair_candidates:
+        check_curriculum(cfg)
+    elif cfg.pair_steps != TrainConfig.pair_steps:
+        raise ValueError(f"--pair-steps {cfg.pair_steps} sets the pair candidates of the chain curriculum: give --pair-candidates K too")
     algorithms.get(cfg.mode).check(cfg)
     from marl import _kernel
 
     for m in lengths_of(cfg):
         _kernel.check_settings(m, **swimmer_config(cfg, m).kernel_kwargs())
+
+
+STUDENT_ACTOR = {"share_actor": True, "swimmer_index": False, "sense_chain_ends": True, "sense_neighbour_arms": True,
+                 "sense_behind": "all", "obs_frames": 1}
+"""The actor settings of `marl.distill`'s student (the chain curriculum's start)."""
+
+
+def check_curriculum(cfg: TrainConfig) -> None:
+    """--pair-candidates: a decentralized run of a chain, with the student's actor and no other
+    start; ValueError naming what does not fit."""
+    if cfg.init_actor:
+        raise ValueError(f"--pair-candidates {cfg.pair_candidates} makes the run's start; --init-actor {cfg.init_actor} names "
+                         "another: give one of them (--pair-candidates 0 with --init-actor)")
+    if not algorithms.get(cfg.mode).decentralized:
+        raise ValueError(f"--pair-candidates {cfg.pair_candidates} starts the per-swimmer actors of ctde or ippo, not "
+                         f"--mode {cfg.mode} (its actor reads the joint state: --kickstart teaches it from a pair)")
+    if cfg.n_swimmers < 3:
+        raise ValueError(f"--pair-candidates {cfg.pair_candidates} makes a start for chains of three or more, got --n-swimmers "
+                         f"{cfg.n_swimmers} (a pair's own run is the start it would make)")
+    differ = [f"{_flag(k)} {getattr(cfg, k)!r} (expected {v!r})" for k, v in STUDENT_ACTOR.items() if getattr(cfg, k) != v]
+    if differ:
+        raise ValueError(f"--pair-candidates {cfg.pair_candidates} starts the run from a distilled student, whose actor this "
+                         f"run's must be: {'; '.join(differ)}")
 
 
 def check_lengths(lengths, flag: str, least: int = 1) -> None:

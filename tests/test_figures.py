@@ -33,7 +33,7 @@ def test_a_chains_figures_name_every_swimmer_and_the_gif_is_full_size(tmp_path, 
     """A chain of three: its replay's stages are read with its displacements (a policy that
     does not move is not a "synchronization"), and the animation keeps the env's 640 x 160."""
     run = tmp_path / "run"
-    run_main("marl.train", "--mode", "ctde", "--n-swimmers", "3", "--total-steps", "1024", "--steps-per-update", "1024",
+    run_main("marl.train", "--mode", "ctde", "--n-swimmers", "3", "--preset", "default", "--total-steps", "1024", "--steps-per-update", "1024",
              "--n-envs", "16", "--epochs", "1", "--eval-every", "1024", "--eval-steps", "32", "--eval-episodes", "1",
              "--compile", "false", "--out", run)
     run_main("marl.figures", run, "--out", tmp_path / "figs", "--steps", "64", "--episodes", "1", "--gif-steps", "4")

@@ -415,7 +415,7 @@ def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
         (central, ["--mode", "ctde"], "mode: 'centralized' there, 'ctde' here"),
         (pair, ["--mode", "ctde", *any_length, "--hidden", "64,64"], "hidden: (128, 128, 64) there, (64, 64) here"),
         (pair, ["--mode", "ctde", *any_length, "--sense-behind", "none"], "sense_behind: 'all' there, 'none' here"),
-        (fixed, ["--mode", "ctde", "--n-swimmers", "3"], "trained with 2 swimmers"),
+        (fixed, ["--mode", "ctde", "--n-swimmers", "3", "--preset", "default"], "trained with 2 swimmers"),
     ):
         r = run_main("marl.train", *args, "--init-actor", str(source), "--out", str(tmp_path / "x"), *TINY, check=False)
         assert r.returncode == 2 and needle in r.stderr, r.stderr
@@ -432,7 +432,7 @@ def test_each_replica_starts_from_its_own_seeds_actor(tmp_path, run_main):
     run_main("marl.train", *any_length, "--seeds", "0,1", "--total-steps", "1024", "--out", str(pairs), *TINY)
     starts = {s: torch.load(pairs / f"ctde-n2-s{s}" / "best.pt", weights_only=False)["actor"] for s in (0, 1)}
     assert any(not torch.allclose(starts[0][k], starts[1][k], atol=1e-3) for k in starts[0]), "the two starts differ"
-    chain = [*any_length, "--n-swimmers", "3", "--learning-rate", "1e-9", "--init-actor", str(pairs / "ctde-n2-s{seed}"), *TINY]
+    chain = [*any_length, "--n-swimmers", "3", "--preset", "default", "--learning-rate", "1e-9", "--init-actor", str(pairs / "ctde-n2-s{seed}"), *TINY]
     run_main("marl.train", *chain, "--seeds", "1,0", "--total-steps", "1024", "--out", str(tmp_path / "chain"))
     for s in (0, 1):
         run = tmp_path / "chain" / f"ctde-n3-s{s}"
@@ -459,7 +459,7 @@ def test_a_critic_warmup_leaves_the_started_actor_exactly_as_it_was(tmp_path, ru
     run_main("marl.train", *any_length, "--total-steps", "1024", "--out", str(pair), *TINY)
     start = torch.load(pair / "best.pt", weights_only=False)["actor"]
     tiny = [a for a in TINY if a not in ("--compile", "false")] + ["--compile", compiled]
-    chain = [*any_length, "--n-swimmers", "3", "--init-actor", str(pair), "--critic-warmup-steps", "1536",
+    chain = [*any_length, "--n-swimmers", "3", "--preset", "default", "--init-actor", str(pair), "--critic-warmup-steps", "1536",
              "--lr-schedule", "constant", "--seed", "5", *tiny]
     split, straight = tmp_path / "split", tmp_path / "straight"
     run_main("marl.train", *chain, "--total-steps", "2048", "--out", str(split))  # two updates, both warming up
@@ -659,8 +659,8 @@ def test_kickstarting_pulls_each_replicas_actor_to_its_teacher(tmp_path, run_mai
     from marl.train_config import swimmer_config
 
     starts = ROOT / "experiments" / "starts"
-    chain = ["--mode", "ctde", "--n-swimmers", "3", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true",
-             "--sense-behind", "all", "--learning-rate", "1e-3", "--total-steps", "8192", *TINY,
+    chain = ["--mode", "ctde", "--n-swimmers", "3", "--preset", "default", "--share-actor", "true", "--swimmer-index", "false",
+             "--sense-chain-ends", "true", "--sense-behind", "all", "--learning-rate", "1e-3", "--total-steps", "8192", *TINY,
              "--minibatch-size", "64", "--epochs", "4", "--max-grad-norm", "100"]  # 512 gradient steps
     teach = ["--kickstart", str(starts / "pairwise-chain-s{seed}"), "--kickstart-coef", "20", "--kickstart-decay-steps", "32768"]
     run_main("marl.train", *chain, *teach, "--seeds", "0,1", "--out", str(tmp_path / "k"))
@@ -743,7 +743,7 @@ def test_kickstarting_refuses_a_teacher_that_cannot_label_the_run(tmp_path, run_
     for args, needle in (
         ([*any_length, "--kickstart", str(tmp_path / "none")], f"--kickstart {tmp_path / 'none'}: no checkpoint at"),
         ([*any_length, "--sense-behind", "none", "--kickstart", str(student)], "sense_behind: 'all', the student's 'none'"),
-        ([*any_length, "--n-swimmers", "3", "--train-lengths", "2,3", "--critic-input", "neighbours", "--kickstart", str(trio)],
+        ([*any_length, "--n-swimmers", "3", "--preset", "default", "--train-lengths", "2,3", "--critic-input", "neighbours", "--kickstart", str(trio)],
          "--n-swimmers / --train-lengths holds 2: a centralized teacher of 3 swimmers labels chains of 3 only"),
         (["--mode", "centralized", "--kickstart", str(student)],
          f"--kickstart {student}: a ctde run, whose actor reads each swimmer's observation; --mode centralized reads the joint state"),

@@ -1,0 +1,201 @@
+"""The chain curriculum: the start `marl.train` gives a decentralized chain (``--pair-candidates K``,
+the default of ``--mode ctde`` at N >= 3, ``--preset chain``).
+
+From scratch a decentralized chain of three stays on the plateau, and a chain started from a
+pair's policy keeps its start: PPO in the chain mends a collision now and then, and it has not
+made a chain faster than the one it started from (docs/RESULTS.md, "Chains of three and more").
+What decides a chain is the pair it starts from, and which pair makes a chain cannot be told
+from the pair: a centralized pair agent drives a chain pairwise (every swimmer with a neighbour
+behind as the front of the pair it forms with it, the rear swimmer as the rear of the last pair,
+`marl.distill`), and about one pair agent in four swims that chain whole at >= 1.20; the others
+collide within some hundred steps, where the head, a pair's front facing a follower that is not
+its partner, waits for it. So the curriculum trains several pairs and keeps the chain that swims:
+
+1. `K` centralized pair agents, the paper's agent with this project's defaults (6e6 steps),
+   each its own seed derived from the run's (`pair_seed`), trained as replicas in one process:
+   ``RUN/curriculum/pair-k``.
+2. Each chain a pair of them makes at the run's length, the head from one agent and every other
+   swimmer from another (`marl.distill.ChainTeacher`; K x K chains, each agent's own among them),
+   replayed deterministically from the paper's start and scored as `marl.train` scores a chain
+   that ends early: the ratio times the share of the replay it lasted. ``RUN/curriculum/ranking.json``,
+   best first.
+3. The best chain distilled (`marl.distill`, DAgger) into ctde's any-length actor on the run's
+   training lengths: ``RUN/curriculum/student``, a run folder.
+4. The run itself: its PPO from that student (`marl.train`'s ``--init-actor``, here implied).
+
+Every stage is resumable: ``python -m marl.train --resume RUN`` continues the pairs where they
+stopped, and redoes a ranking or a distillation that did not finish (minutes each). The stages'
+folders are `marl.train` and `marl.distill` run folders, read by `marl.evaluate` and
+`marl.policy` as any other.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from marl.io import atomic_write_text
+
+FOLDER = "curriculum"
+"""The curriculum's folder inside a run folder."""
+
+RANK_STEPS = 16384
+"""Steps of each chain's replay in the ranking (a whole episode)."""
+
+DISTILL = {}
+"""`marl.distill.distill`'s settings for the student beyond its teacher, seed and lengths
+(empty: its defaults, 8 DAgger rounds of 512 steps on 64 systems per length)."""
+
+
+def pair_seed(seed: int, k: int) -> int:
+    """The seed of a run's `k`-th pair candidate: a stream of its own derived from the run's
+    seed (numpy's SeedSequence, as `marl.train` derives the streams of other chain lengths)."""
+    return int(np.random.SeedSequence([seed, 2, k]).generate_state(1, np.uint64)[0] >> 1)
+
+
+def folder(run_dir: Path) -> Path:
+    return Path(run_dir) / FOLDER
+
+
+def student_dir(run_dir: Path) -> Path:
+    """Where the curriculum's student (the run's start) lies."""
+    return folder(run_dir) / "student"
+
+
+def pair_configs(cfg) -> list:
+    """The `TrainConfig`s of a run's pair candidates: the centralized agent's defaults at two
+    swimmers for --pair-steps, the run's seed derived (`pair_seed`), its networks' sizes and
+    observation encoding (which the student inherits and the run's actor must share), its
+    systems and update sizes, threads, device and compilation."""
+    from marl.algorithms.centralized import Centralized
+    from marl.train_config import TrainConfig
+
+    return [TrainConfig(mode=Centralized.name, seed=pair_seed(cfg.seed, k), total_steps=cfg.pair_steps, hidden=cfg.hidden,
+                        obs_encoding=cfg.obs_encoding, n_envs=cfg.n_envs, steps_per_update=cfg.steps_per_update,
+                        minibatch_size=cfg.minibatch_size, threads=cfg.threads, device=cfg.device, compile=cfg.compile)
+            for k in range(cfg.pair_candidates)]
+
+
+def teacher_controller(teacher, n: int):
+    """A TensorDict module that writes every swimmer's action as `teacher` (a
+    `marl.distill.Teacher` or `ChainTeacher`) labels the joint state of `n` swimmers."""
+    import torch
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+
+    from marl.torchrl_env import GROUP
+
+    class Controller(torch.nn.Module):
+        def forward(self, state):
+            td = TensorDict({"state": state}, batch_size=state.shape[:-1])
+            return torch.from_numpy(np.ascontiguousarray(teacher.act(td)))
+
+    return TensorDictModule(Controller(), in_keys=["state"], out_keys=[(GROUP, "action")])
+
+
+def chain_replay(teacher, n: int, steps: int = 16384) -> dict:
+    """Deterministic replay of the chain of `n` swimmers that `teacher` drives (a centralized
+    pair's `marl.distill.Teacher` or a `ChainTeacher`), from the paper's start, in the body
+    agent's task: `marl.evaluate.summarize`'s keys that tell how it swam, and its ``score``,
+    the ratio times the share of the `steps` it lasted."""
+    import torch
+
+    from marl.algorithms.mappo import Mappo
+    from marl.evaluate import rollout, summarize
+    from marl.train_config import swimmer_config
+
+    cfg = dataclasses.replace(teacher.cfg, n_swimmers=n, mode=Mappo.name)
+    sc = swimmer_config(cfg)
+    with torch.no_grad():
+        ev = summarize(rollout(teacher_controller(teacher, n), cfg.mode, sc, steps, True), sc)
+    row = {k: ev.get(k) for k in ("ratio_to_single", "steps", "terminated", "gap_min", "gap_max", "ratio_last_quarter")}
+    return {"score": row["ratio_to_single"] * row["steps"] / steps, **row}
+
+
+def rank(paths: list, n: int, steps: int = 16384, progress: bool = False) -> list[dict]:
+    """Every chain of `n` that the centralized pair agents in `paths` (run folders) make, the
+    head from one and the body from another (each one's own chain among them), best first by
+    ``score``; an agent's own chain first where two score alike. One row each: ``body``,
+    ``head`` (indices into `paths`), and `chain_replay`'s keys."""
+    from marl.distill import ChainTeacher, Teacher
+
+    agents = [Teacher(Path(p)) for p in paths]
+    rows = []
+    for b, body in enumerate(agents):
+        for h, head in enumerate(agents):
+            rows.append({"body": b, "head": h, **chain_replay(ChainTeacher(body, head), n, steps)})
+            if progress:
+                print(json.dumps({"curriculum": "chain", **rows[-1]}), file=sys.stderr)
+    return sorted(rows, key=lambda r: (-r["score"], r["body"] != r["head"]))
+
+
+def _pending_pairs(configs: list, run_dirs: list) -> list[tuple[list, list, bool]]:
+    """The pair candidates still to train, as groups `marl.train.train_replicas` runs together:
+    (configs, folders, resume). A folder that holds a run of other settings is a ValueError."""
+    from marl.run_folder import load_checkpoint
+    from marl.train_config import RESUMABLE, config_from_dict
+
+    fresh, resumed = ([], []), {}
+    for cfg, run_dir in zip(configs, run_dirs):
+        for k, pc in enumerate(pair_configs(cfg)):
+            d = folder(run_dir) / f"pair-{k}"
+            if not (d / "last.pt").is_file():
+                fresh[0].append(pc)
+                fresh[1].append(d)
+                continue
+            saved = dataclasses.asdict(config_from_dict(json.loads((d / "config.json").read_text())))
+            differ = [f"{key}: {saved[key]!r} there, {v!r} here" for key, v in dataclasses.asdict(pc).items()
+                      if key not in RESUMABLE and saved[key] != v]
+            if differ:
+                raise ValueError(f"{d} holds a pair of other settings than this run's candidate {k} ({'; '.join(differ)})")
+            frames = load_checkpoint(d / "last.pt")["frames"]
+            if frames < pc.total_steps:
+                resumed.setdefault(frames, ([], []))
+                resumed[frames][0].append(pc)
+                resumed[frames][1].append(d)
+    groups = [(cs, ds, True) for cs, ds in resumed.values()]
+    return groups + ([(fresh[0], fresh[1], False)] if fresh[0] else [])
+
+
+def prepare(configs: list, run_dirs: list, progress: bool = True) -> None:
+    """Stages 1 - 3 for the runs of `configs` (replicas: the same settings but the seed), one
+    run folder each, where they are not done yet: the pair candidates of every run trained
+    together as replicas, each run's chains ranked and its best distilled. Afterwards each
+    run's start is `student_dir(run_dir)`."""
+    from marl.distill import ChainTeacher, Teacher, distill
+    from marl.run_folder import find_checkpoint
+    from marl.train import train_replicas
+    from marl.train_config import lengths_of
+
+    for cs, ds, resume in _pending_pairs(configs, run_dirs):
+        print(f"curriculum: {'continuing' if resume else 'training'} {len(ds)} centralized pair candidate(s): "
+              f"{', '.join(map(str, ds))}", file=sys.stderr)
+        train_replicas(cs, ds, resume, progress)
+    for cfg, run_dir in zip(configs, run_dirs):
+        if student_dir(run_dir).joinpath("best.pt").is_file():
+            continue
+        pairs = [folder(run_dir) / f"pair-{k}" for k in range(cfg.pair_candidates)]
+        ranking_file = folder(run_dir) / "ranking.json"
+        if ranking_file.is_file():
+            ranking = json.loads(ranking_file.read_text())
+        else:
+            for p in pairs:
+                find_checkpoint(p)  # FileNotFoundError naming a pair that has no policy
+            print(f"curriculum: ranking the {len(pairs) ** 2} chains of {cfg.n_swimmers} that {run_dir}'s pairs make", file=sys.stderr)
+            rows = rank(pairs, cfg.n_swimmers, RANK_STEPS, progress=progress)
+            ranking = {"n_swimmers": cfg.n_swimmers, "pairs": [str(p) for p in pairs], "chains": rows}
+            atomic_write_text(ranking_file, json.dumps(ranking, indent=1) + "\n")
+        top = ranking["chains"][0]
+        print(f"curriculum: {run_dir}: the chain of body pair-{top['body']} and head pair-{top['head']}, ratio "
+              f"{top['ratio_to_single']:.3f} over {top['steps']} steps; distilling it on lengths "
+              f"{','.join(map(str, lengths_of(cfg)))}", file=sys.stderr)
+        teacher = ChainTeacher(Teacher(pairs[top["body"]]), Teacher(pairs[top["head"]]))
+        partial = folder(run_dir) / "student.partial"
+        shutil.rmtree(partial, ignore_errors=True)  # an interrupted distillation is run again
+        distill(teacher, partial, seed=cfg.seed, lengths=lengths_of(cfg), progress=progress, **DISTILL)
+        partial.rename(student_dir(run_dir))  # whole, or not there

@@ -1,0 +1,174 @@
+"""The chain curriculum (`marl.curriculum`, ``--pair-candidates``): ctde's default start at N >= 3."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+STARTS = ROOT / "experiments" / "starts"
+TINY = ["--steps-per-update", "1024", "--n-envs", "16", "--minibatch-size", "256", "--eval-every", "1024", "--eval-steps", "64",
+        "--eval-episodes", "1", "--compile", "false"]
+
+
+def test_ctdes_defaults_for_chains_are_the_curriculum_and_a_pairs_stay_as_they_were():
+    """Left out, --preset is chain for ctde at N >= 3 (four pair candidates, trained on chains
+    of 2 to 4 and of N), default for a pair, for ippo and for the centralized agent; a named
+    start replaces the curriculum's."""
+    from marl.train_config import TrainConfig, parse_args
+
+    def cfg(*args):
+        return parse_args(list(args)).configs[0]
+
+    three = cfg("--mode", "ctde", "--n-swimmers", "3")
+    assert (three.preset, three.pair_candidates, three.train_lengths, three.best_by) == ("chain", 4, (2, 3), "own")
+    assert (three.share_actor, three.swimmer_index, three.critic_input, three.init_actor) == (True, False, "neighbours", "")
+    assert cfg("--mode", "ctde", "--n-swimmers", "6").train_lengths == (2, 3, 4, 6)
+    pair = cfg("--mode", "ctde")
+    assert pair == TrainConfig(mode="ctde"), "the pair's defaults are unchanged"
+    for args in (("--mode", "ippo", "--n-swimmers", "3"), ("--mode", "centralized", "--n-swimmers", "3"),
+                 ("--mode", "ctde", "--n-swimmers", "3", "--preset", "default")):
+        c = cfg(*args)
+        assert (c.preset, c.pair_candidates, c.train_lengths) == ("default", 0, ()), args
+    named = cfg("--mode", "ctde", "--n-swimmers", "3", "--init-actor", "somewhere")
+    assert (named.preset, named.pair_candidates, named.init_actor, named.train_lengths) == ("chain", 0, "somewhere", (2, 3))
+
+
+def test_a_chain_teacher_takes_its_head_from_one_agent_and_the_rest_from_another():
+    """`ChainTeacher`: the head (the last swimmer) acts as the head agent's front of the pair
+    it leads, every other swimmer as the body agent's pairwise chain; with one agent it is
+    that agent's pairwise chain; a teacher that is not a centralized pair is refused."""
+    from tensordict import TensorDict
+
+    from marl.distill import ChainTeacher, Teacher
+
+    body, head = Teacher(STARTS / "centralized-pair-s1"), Teacher(STARTS / "centralized-pair-s3")
+    g = torch.Generator().manual_seed(0)
+    n = 4
+    state = torch.cat([(torch.rand(256, 2 * n, generator=g) > 0.5).float(), torch.rand(256, n - 1, generator=g) * 0.4], -1)
+    td = TensorDict({"state": state}, batch_size=[256])
+    mixed, own_body, own_head = ChainTeacher(body, head).act(td), body.act(td), head.act(td)
+    assert np.array_equal(mixed[:, :-1], own_body[:, :-1]) and np.array_equal(mixed[:, -1], own_head[:, -1])
+    assert (own_body[:, -1] != own_head[:, -1]).any(), "the two agents' heads differ somewhere: the test tells them apart"
+    assert np.array_equal(ChainTeacher(body, body).act(td), own_body)
+    with pytest.raises(ValueError, match="centralized pair agent is needed"):
+        ChainTeacher(body, Teacher(STARTS / "pairwise-chain-s0"))
+
+
+@pytest.fixture
+def small_stages(monkeypatch):
+    """The curriculum's ranking replays and distillation on a test's budget."""
+    from marl import curriculum
+
+    monkeypatch.setattr(curriculum, "RANK_STEPS", 64)
+    monkeypatch.setattr(curriculum, "DISTILL", {"rounds": 1, "steps": 32, "n_envs": 8, "eval_steps": 64})
+
+
+def test_the_curriculum_trains_pairs_ranks_their_chains_distils_the_best_and_starts_the_run(tmp_path, run_main, small_stages):
+    """``--mode ctde --n-swimmers 3 --pair-candidates 2``: two centralized pairs of their derived
+    seeds, every (body, head) chain of three they make ranked best first by the ratio times the
+    share of the replay it lasted (each row the replay of its chain), the top chain's student
+    in RUN/curriculum/student, and the run's PPO started from it (after an update at a
+    negligible step size the run's actor is the student's). A second start into the folder is
+    refused; a run stopped after its ranking resumes with the distillation and its PPO."""
+    from marl import curriculum
+    from marl.distill import ChainTeacher, Teacher
+
+    run = tmp_path / "run"
+    args = ["--mode", "ctde", "--n-swimmers", "3", "--pair-candidates", "2", "--pair-steps", "1024", "--critic-warmup-steps", "0",
+            "--total-steps", "1024", "--learning-rate", "1e-9", "--epochs", "1", *TINY]
+    run_main("marl.train", *args, "--out", run)
+    pairs = [run / "curriculum" / f"pair-{k}" for k in (0, 1)]
+    for k, p in enumerate(pairs):
+        saved = json.loads((p / "config.json").read_text())
+        assert (saved["mode"], saved["n_swimmers"], saved["seed"], saved["total_steps"]) == ("centralized", 2, curriculum.pair_seed(0, k), 1024)
+        assert torch.load(p / "last.pt", weights_only=False)["frames"] == 1024
+    assert curriculum.pair_seed(0, 0) != curriculum.pair_seed(0, 1) != curriculum.pair_seed(1, 1)
+    ranking = json.loads((run / "curriculum" / "ranking.json").read_text())
+    chains = ranking["chains"]
+    assert sorted((c["body"], c["head"]) for c in chains) == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    scores = [c["score"] for c in chains]
+    assert scores == sorted(scores, reverse=True)
+    agents = [Teacher(p) for p in pairs]
+    for c in chains:
+        again = curriculum.chain_replay(ChainTeacher(agents[c["body"]], agents[c["head"]]), 3, 64)
+        assert again["score"] == pytest.approx(c["score"]) and again["steps"] == c["steps"]
+        assert c["score"] == pytest.approx(c["ratio_to_single"] * c["steps"] / 64)
+    top = chains[0]
+    student = run / "curriculum" / "student"
+    taught = json.loads((student / "teacher.json").read_text())
+    assert (taught["teacher"], taught["head"], taught["lengths"]) == (str(pairs[top["body"]]), str(pairs[top["head"]]), [2, 3])
+    start = torch.load(student / "best.pt", weights_only=False)["actor"]
+    last = torch.load(run / "last.pt", weights_only=False)
+    actor = last["actor"]
+    for k in start:
+        torch.testing.assert_close(actor[k], start[k], rtol=0, atol=1e-6)
+    config = json.loads((run / "config.json").read_text())
+    assert (config["pair_candidates"], config["init_actor"], config["train_lengths"]) == (2, "", [2, 3])
+
+    r = run_main("marl.train", *args, "--out", run, check=False)
+    assert r.returncode == 2 and f"--resume {run}" in r.stderr, r.stderr
+    for f in ("last.pt", "best.pt"):
+        (run / f).unlink()
+    import shutil
+
+    shutil.rmtree(student)
+    (run / "curriculum" / "student.partial").mkdir()  # a distillation that was stopped
+    run_main("marl.train", "--resume", run)
+    assert json.loads((run / "curriculum" / "ranking.json").read_text()) == ranking, "the ranking is read, not redone"
+    assert (student / "best.pt").is_file() and not (run / "curriculum" / "student.partial").exists()
+    assert torch.load(run / "last.pt", weights_only=False)["frames"] == last["frames"] > 0
+
+
+def test_pair_candidates_resume_where_they_stopped_and_a_folder_of_other_settings_is_refused(tmp_path, run_main):
+    """Pairs that stopped short of --pair-steps are one group to resume (at their frames), those
+    without a run one group to start; a candidate's folder holding a pair of other settings is
+    refused, naming the setting."""
+    from marl import curriculum
+    from marl.train_config import parse_args
+
+    base = ["--mode", "ctde", "--n-swimmers", "3", "--pair-candidates", "2", *TINY]
+    cfg = parse_args([*base, "--pair-steps", "2048"]).configs[0]
+    run = tmp_path / "run"
+    first = curriculum.pair_configs(cfg)[0]
+    run_main("marl.train", "--mode", "centralized", "--seed", first.seed, "--total-steps", "1024", *TINY[:6], "--compile", "false",
+             "--out", run / "curriculum" / "pair-0")
+    groups = curriculum._pending_pairs([cfg], [run])
+    assert [(len(cs), [d.name for d in ds], resume) for cs, ds, resume in groups] == [(1, ["pair-0"], True), (1, ["pair-1"], False)]
+    other = parse_args([*base, "--pair-steps", "2048", "--hidden", "64,64"]).configs[0]
+    with pytest.raises(ValueError, match=r"pair-0 holds a pair of other settings .*hidden"):
+        curriculum._pending_pairs([other], [run])
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--mode", "ctde", "--n-swimmers", "3", "--pair-candidates", "2", "--init-actor", "x"], "give one of them"),
+        (["--mode", "centralized", "--n-swimmers", "3", "--pair-candidates", "2"], "not --mode centralized"),
+        (["--mode", "ctde", "--n-swimmers", "3", "--obs-frames", "2"], "--obs-frames 2 (expected 1)"),
+        (["--mode", "ctde", "--pair-candidates", "2", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true"],
+         "chains of three or more, got --n-swimmers 2"),
+        (["--mode", "ctde", "--preset", "chain"], "--preset chain sets the defaults of chains of three or more"),
+        (["--mode", "ctde", "--pair-steps", "1000"], "give --pair-candidates K too"),
+        (["--mode", "ctde", "--n-swimmers", "3", "--pair-candidates", "65"], "--pair-candidates must be an integer in [0, 64], got 65"),
+    ],
+)
+def test_a_curriculum_that_cannot_make_the_runs_start_is_refused(tmp_path, args, needle, run_main):
+    r = run_main("marl.train", *args, "--out", tmp_path / "x", check=False)
+    assert r.returncode == 2 and needle in r.stderr, r.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_derived_seed_is_read_exactly_and_evaluates():
+    """The candidates' seeds are 63-bit: --seed reads one to the last digit (not through a
+    float), and its evaluations' seed stays within torch's 64-bit range."""
+    from marl.evaluate import evaluation_seed
+    from marl.train_config import parse_args
+
+    seed = (1 << 63) - 1
+    assert parse_args(["--seed", str(seed)]).configs[0].seed == seed
+    assert parse_args(["--total-steps", "6e6"]).configs[0].total_steps == 6_000_000
+    assert evaluation_seed(3, 7) == 3 * 100_003 + 7  # a small seed's evaluations are as they were
+    torch.Generator().manual_seed(evaluation_seed(seed, 30))
