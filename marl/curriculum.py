@@ -16,8 +16,8 @@ its partner, waits for it. So the curriculum trains several pairs and keeps the 
    ``RUN/curriculum/pair-k``.
 2. Each chain a pair of them makes at the run's length, the head from one agent and every other
    swimmer from another (`marl.distill.ChainTeacher`; K x K chains, each agent's own among them),
-   replayed deterministically from the paper's start and scored as `marl.train` scores a chain
-   that ends early: the ratio times the share of the replay it lasted. ``RUN/curriculum/ranking.json``,
+   replayed deterministically from the paper's start (side by side, one batch) and scored as
+   `marl.train` scores a chain that ends early: the ratio times the share of the replay it lasted. ``RUN/curriculum/ranking.json``,
    best first.
 3. The best chain distilled (`marl.distill`, DAgger) into ctde's any-length actor on the run's
    training lengths: ``RUN/curriculum/student``, a run folder.
@@ -121,16 +121,42 @@ def rank(paths: list, n: int, steps: int = 16384, progress: bool = False) -> lis
     """Every chain of `n` that the centralized pair agents in `paths` (run folders) make, the
     head from one and the body from another (each one's own chain among them), best first by
     ``score``; an agent's own chain first where two score alike. One row each: ``body``,
-    ``head`` (indices into `paths`), and `chain_replay`'s keys."""
-    from marl.distill import ChainTeacher, Teacher
+    ``head`` (indices into `paths`), and `chain_replay`'s keys. The K x K chains are replayed
+    side by side, systems of one env (each chain's replay is `chain_replay`'s)."""
+    import torch
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+
+    from marl.algorithms.mappo import Mappo
+    from marl.distill import Teacher
+    from marl.evaluate import rollout, summarize
+    from marl.torchrl_env import GROUP
+    from marl.train_config import swimmer_config
 
     agents = [Teacher(Path(p)) for p in paths]
+    combos = [(b, h) for b in range(len(agents)) for h in range(len(agents))]
+    body, head = (torch.tensor([c[i] for c in combos]) for i in (0, 1))
+    rows_of = torch.arange(len(combos))
+
+    class Chains(torch.nn.Module):
+        def forward(self, state):
+            td = TensorDict({"state": state}, batch_size=state.shape[:-1])
+            codes = torch.stack([torch.from_numpy(a.act(td)) for a in agents])  # (K, K x K systems, n)
+            out = codes[body, rows_of].clone()
+            out[:, -1] = codes[head, rows_of, -1]
+            return out
+
+    cfg = dataclasses.replace(agents[0].cfg, n_swimmers=n, mode=Mappo.name)  # the pairs' task (the paper's)
+    sc = swimmer_config(cfg)
+    controller = TensorDictModule(Chains(), in_keys=["state"], out_keys=[(GROUP, "action")])
+    with torch.no_grad():
+        trace = rollout(controller, cfg.mode, sc, steps, True, batch=len(combos), progress=progress)
     rows = []
-    for b, body in enumerate(agents):
-        for h, head in enumerate(agents):
-            rows.append({"body": b, "head": h, **chain_replay(ChainTeacher(body, head), n, steps)})
-            if progress:
-                print(json.dumps({"curriculum": "chain", **rows[-1]}), file=sys.stderr)
+    for j, (b, h) in enumerate(combos):
+        one = {k: v[j : j + 1] if k in ("ended", "terminated") else v[:, j : j + 1] for k, v in trace.items()}
+        ev = summarize(one, sc)
+        row = {k: ev.get(k) for k in ("ratio_to_single", "steps", "terminated", "gap_min", "gap_max", "ratio_last_quarter")}
+        rows.append({"body": b, "head": h, "score": row["ratio_to_single"] * row["steps"] / steps, **row})
     return sorted(rows, key=lambda r: (-r["score"], r["body"] != r["head"]))
 
 
