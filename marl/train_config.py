@@ -242,7 +242,7 @@ def chain_preset(n_swimmers: int) -> dict:
         "pair_candidates": 4, "train_lengths": tuple(sorted({m for m in (2, 3, 4) if m < n_swimmers} | {n_swimmers})),
         "best_by": "own", "share_actor": True, "swimmer_index": False, "sense_chain_ends": True, "sense_neighbour_arms": True,
         "sense_behind": "all", "critic_input": "neighbours", "critic_warmup_steps": 300_000, "epochs": 2, "reset_gap_high": 21.0,
-        "train_gap_bound": 26.0, "reset_start_share": 0.05, "d_soft": 5.0, "total_steps": 1_500_000, "eval_every": 300_000,
+        "train_gap_bound": 26.0, "reset_start_share": 0.05, "d_soft": 5.0, "total_steps": 1_000_000, "eval_every": 300_000,
         "eval_steps": 16384, "eval_episodes": 1,
     }
 
