@@ -4,6 +4,9 @@
     python -m marl.train --mode ctde                   # per-swimmer actors, critic on the joint state
     python -m marl.train --mode ippo                   # per-swimmer actors and critics
     python -m marl.train --preset paper ...            # exactly Table 1 of the paper
+    python -m marl.train --mode ctde --n-swimmers 3    # a chain: --preset chain, the chain curriculum
+                                                       # (`marl.curriculum`: pair agents, the best chain they
+                                                       # make, distilled), then PPO from it
     python -m marl.train --mode ippo --share-actor true --swimmer-index false --train-lengths 2,3,4
                                                        # one swimmer policy over chains of 2, 3 and 4
     python -m marl.train --mode ctde --share-actor true --swimmer-index false --critic-input neighbours --train-lengths 2,3,4

@@ -323,6 +323,7 @@ marl.figures read and --resume continues.
   python -m marl.train --mode centralized|ctde|ippo [--n-swimmers N] [--seed S] [--out DIR]
   python -m marl.train --mode ctde --seeds 0-4 [--out DIR]   # five seeds at once, one folder each
   python -m marl.train --preset paper ...        # the paper's Table 1
+  python -m marl.train --mode ctde --n-swimmers 3   # a chain: --preset chain (the chain curriculum, then PPO)
   python -m marl.train --mode ippo --share-actor true --swimmer-index false --train-lengths 2,3,4
   python -m marl.train --resume RUN_DIR [RUN_DIR ...] [--total-steps N]
 
