@@ -3,7 +3,7 @@ head from one agent and every other swimmer from another.
 
     python experiments/mixed_teachers.py --body RUN_A --head RUN_B [--n-swimmers 3] [--steps 16384]
     python experiments/mixed_teachers.py --body DIR/exact_values.npz --head DIR/exact_values.npz
-    python experiments/mixed_teachers.py --rank RUN [RUN ...] [--n-swimmers 3]
+    python experiments/mixed_teachers.py --rank RUN [RUN ...] [--n-swimmers 3] [--mixed]
 
 A centralized pair agent drives a chain pairwise as `marl.distill.Teacher` labels it: every
 swimmer with a neighbour behind takes the agent's action for the front of the pair it forms
@@ -18,7 +18,9 @@ agents' heads tells whether a chain that collides fails at its head or in its bo
 first, scored as `marl.train` scores a chain that ends early: the ratio times the share of the
 replay it lasted. It picks, among several pair agents, the teacher whose pairwise chain swims
 (docs/RESULTS.md, "How often a centralized pair makes a chain"): which agent that is cannot be
-told from its pair's speed.
+told from its pair's speed. With `--mixed` it replays every chain the agents make, the head
+from one and the body from another (`marl.curriculum.rank`, the chain curriculum's ranking:
+K x K chains, side by side in one replay), best first.
 
 Either role also takes the exact solution of the pair's task (`experiments/exact_solution.py`'s
 exact_values.npz) in place of a run: its greedy joint action at each pair's arm configuration
@@ -127,11 +129,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--head", type=Path, help="the centralized pair run (or exact_values.npz) that drives the head")
     ap.add_argument("--rank", type=Path, nargs="+", metavar="RUN",
                     help="instead of --body and --head: each of these agents' own chain, best first")
+    ap.add_argument("--mixed", action="store_true", help="with --rank: every (body, head) chain of the agents, not only each one's own")
     ap.add_argument("--n-swimmers", type=int, default=3, help="chain length (default 3)")
     ap.add_argument("--steps", type=int, default=16384, help="steps of the replay (default one episode, 16384)")
     args = ap.parse_args(argv)
     if args.rank is not None and (args.body is not None or args.head is not None):
         ap.error("--rank replays each agent's own chain: give it without --body and --head")
+    if args.mixed and args.rank is None:
+        ap.error("--mixed ranks the chains of the agents of --rank RUN [RUN ...]: give those")
     if args.rank is None and (args.body is None or args.head is None):
         ap.error("give --body and --head (a mixed chain), or --rank RUN [RUN ...] (each agent's own chain)")
     if not 3 <= args.n_swimmers <= 64:
@@ -149,6 +154,14 @@ def main(argv: list[str] | None = None) -> int:
         ev = chain_replay(agents[args.body], agents[args.head], args.n_swimmers, args.steps)
         ev.pop("score")
         print(json.dumps({"body": str(args.body), "head": str(args.head), "n_swimmers": args.n_swimmers, **ev}))
+        return 0
+    if args.mixed:
+        from marl.curriculum import rank
+
+        if any(p.suffix == ".npz" for p in args.rank):
+            ap.error("--mixed ranks centralized pair runs; an exact solution goes with --body / --head")
+        for row in rank(args.rank, args.n_swimmers, args.steps):
+            print(json.dumps({**row, "body": str(args.rank[row["body"]]), "head": str(args.rank[row["head"]]), "n_swimmers": args.n_swimmers}))
         return 0
     rows = []
     for path in args.rank:

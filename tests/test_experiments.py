@@ -634,7 +634,15 @@ def test_mixed_teachers_drive_the_head_from_one_agent_and_the_body_from_another(
     assert ranked[0]["steps"] == 1000 and ranked[0]["score"] == ranked[0]["ratio_to_single"]
     same = [k for k in alone if k not in ("body", "head")]
     assert {k: ranked[1][k] for k in same} == {k: alone[k] for k in same} and ranked[1]["score"] == pytest.approx(alone["ratio_to_single"] * 539 / 1000)
+    # --mixed: every (body, head) chain, each row that chain's replay.
+    mixed_rows = [json.loads(line) for line in run("experiments/mixed_teachers.py", "--rank", str(TEACHERS[1]), str(TEACHERS[0]), "--mixed",
+                                                     "--steps", "1000").stdout.strip().splitlines()[-4:]]
+    assert sorted((r["body"], r["head"]) for r in mixed_rows) == sorted((str(b), str(h)) for b in TEACHERS[:2] for h in TEACHERS[:2])
+    by = {(r["body"], r["head"]): r for r in mixed_rows}
+    assert {k: by[str(TEACHERS[1]), str(TEACHERS[0])][k] for k in same} == {k: fixed[k] for k in same}
+    assert by[str(TEACHERS[1]), str(TEACHERS[1])]["steps"] == 539 and mixed_rows[-1]["score"] == min(r["score"] for r in mixed_rows)
     for args, needle in ((["--body", str(CHAIN_STUDENTS[0]), "--head", str(TEACHERS[0])], "a centralized pair agent is needed, got --mode ctde"),
+                         (["--body", str(TEACHERS[0]), "--head", str(TEACHERS[0]), "--mixed"], "give those"),
                          (["--rank", str(TEACHERS[0]), str(CHAIN_STUDENTS[0])], "a centralized pair agent is needed, got --mode ctde"),
                          (["--rank", str(TEACHERS[0]), "--body", str(TEACHERS[0])], "give it without --body and --head"),
                          (["--body", str(TEACHERS[0])], "give --body and --head (a mixed chain), or --rank"),
