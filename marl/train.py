@@ -122,7 +122,8 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     base_envs, envs = zip(*(_training_env(configs, m, algos[0]) for m in lengths))
     update_frames = cfg.steps_per_update * len(lengths)  # a replica's steps per update
     replicas = Replicas(algos, device)
-    if (cfg.init_actor or cfg.pair_candidates) and not resume:
+    started = bool(cfg.init_actor or cfg.pair_candidates) and not resume  # from a start, evaluated before the first update
+    if started:
         for r, c in enumerate(configs):  # each replica's own start where --init-actor names "{seed}", or its curriculum's
             replicas.load_module_states(r, initial_actor(c, run_dirs[r]), None)
     teachers = kickstart_teachers(configs) if cfg.kickstart else None
@@ -195,6 +196,25 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
     n_updates = math.ceil(end / update_frames)
     samplers = [a.collection_policy(replicas.actor) for a in algos]  # each replica's, for its logs
     last_rows: list = [m[-1] if m else {} for m in metrics]
+
+    def record(r: int, ev: dict) -> None:
+        """Replica r's evaluation `ev`: eval.csv, TensorBoard, best.pt where it scores best."""
+        evals[r].append(ev)
+        score = _score(ev, configs[r].best_by)
+        if score > best[r]:
+            best[r] = score
+            actor_state, _ = replicas.module_states(r)
+            save_checkpoint(run_dirs[r] / "best.pt", {"config": dataclasses.asdict(configs[r]), "actor": actor_state, "frames": ev["frames"], "eval": ev})
+        for k, v in ev.items():
+            if k != "frames" and isinstance(v, (int, float)) and v is not None:
+                writers[r].add_scalar(f"eval/{k}", v, ev["frames"])
+        write_csv(run_dirs[r] / "eval.csv", evals[r])
+        if r == 0:
+            bar.set_postfix(ratio=f"{ev['det_ratio_to_single']:.3f}", lag=ev["det_lag"], refresh=False)
+
+    if started:  # the start is a policy of the run's: best.pt is never worse than it
+        for r, ev in enumerate(evaluate_lengths(replicas, 0, lengths)):
+            record(r, {"frames": 0, **ev})
     try:
         t_batch = time.perf_counter()
         for batches in zip(*collectors):  # one batch per length
@@ -278,19 +298,7 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
                         "charts/kickstart_coef": kick} if teachers else {}),
                 }
                 if due:
-                    ev = {"frames": frames, **new_evals[r]}
-                    evals[r].append(ev)
-                    score = _score(ev, configs[r].best_by)
-                    if score > best[r]:
-                        best[r] = score
-                        actor_state, _ = replicas.module_states(r)
-                        save_checkpoint(run_dirs[r] / "best.pt", {"config": dataclasses.asdict(configs[r]), "actor": actor_state, "frames": frames, "eval": ev})
-                    for k, v in ev.items():
-                        if k != "frames" and isinstance(v, (int, float)) and v is not None:
-                            writers[r].add_scalar(f"eval/{k}", v, frames)
-                    write_csv(run_dirs[r] / "eval.csv", evals[r])
-                    if r == 0:
-                        bar.set_postfix(ratio=f"{ev['det_ratio_to_single']:.3f}", lag=ev["det_lag"], refresh=False)
+                    record(r, {"frames": frames, **new_evals[r]})
                 for k, v in row.items():
                     if "/" in k:
                         writers[r].add_scalar(k, v, frames)

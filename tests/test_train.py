@@ -1,6 +1,7 @@
 """Training and evaluation on tiny budgets: one real CLI run per mode, the rest in-process
 through the same `main` functions (what needs a signal runs in its own process)."""
 
+import csv
 import dataclasses
 import json
 import subprocess
@@ -409,6 +410,12 @@ def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
     for k in start:
         torch.testing.assert_close(a[k], start[k], rtol=0, atol=1e-6)
     assert any(not torch.allclose(b[k], start[k], atol=1e-3) for k in start), "a fresh actor is not the pair's"
+    # The start is evaluated before the first update (at frames 0), a fresh actor is not; no
+    # later snapshot of a negligible step size scores above it, so best.pt is the start itself.
+    frames_a, frames_b = ([int(row["frames"]) for row in csv.DictReader(open(tmp_path / d / "eval.csv"))] for d in "ab")
+    assert frames_a[0] == 0 and frames_a[1:] == frames_b and 0 not in frames_b, (frames_a, frames_b)
+    best_a = torch.load(tmp_path / "a" / "best.pt", weights_only=False)
+    assert best_a["frames"] == 0 and all(torch.equal(best_a["actor"][k], start[k]) for k in start)
     run_main("marl.train", "--mode", "ctde", "--total-steps", "1024", "--out", str(fixed), *TINY)
     run_main("marl.train", "--mode", "centralized", "--total-steps", "1024", "--out", str(central), *TINY)
     for source, args, needle in (
