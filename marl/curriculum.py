@@ -20,7 +20,9 @@ its partner, waits for it. So the curriculum trains several pairs and keeps the 
    `marl.train` scores a chain that ends early: the ratio times the share of the replay it lasted. ``RUN/curriculum/ranking.json``,
    best first.
 3. The best chain distilled (`marl.distill`, DAgger) into ctde's any-length actor on the run's
-   training lengths: ``RUN/curriculum/student``, a run folder.
+   training lengths: ``RUN/curriculum/student``, a run folder; its best.pt the round whose
+   replay at N scored best (``best_by="own"``: the ranked chain is the chain of N, and where
+   head and body come from two agents their pair, the chain of two, may not swim at all).
 4. The run itself: its PPO from that student (`marl.train`'s ``--init-actor``, here implied).
 
 Every stage is resumable: ``python -m marl.train --resume RUN`` continues the pairs where they
@@ -223,5 +225,5 @@ def prepare(configs: list, run_dirs: list, progress: bool = True) -> None:
         teacher = ChainTeacher(Teacher(pairs[top["body"]]), Teacher(pairs[top["head"]]))
         partial = folder(run_dir) / "student.partial"
         shutil.rmtree(partial, ignore_errors=True)  # an interrupted distillation is run again
-        distill(teacher, partial, seed=cfg.seed, lengths=lengths_of(cfg), progress=progress, **DISTILL)
+        distill(teacher, partial, seed=cfg.seed, lengths=lengths_of(cfg), best_by="own", progress=progress, **DISTILL)
         partial.rename(student_dir(run_dir))  # whole, or not there

@@ -32,8 +32,9 @@ arms at random) and the paper's start, restarted every ``--episode-steps``.
 After each round the student replays a whole episode deterministically from the paper's
 start (`marl.evaluate.rollout`, as ``marl.evaluate --deterministic``). DIR is a run folder
 like `marl.train`'s: config.json (the student's `TrainConfig`, mode ctde, at the longest of
-``--lengths``), best.pt (the round whose replays' mean ratio over the lengths was the highest;
-its ``eval`` that round's row at the longest length), distill.csv (a row per round and length:
+``--lengths``), best.pt (the round whose replays' mean ratio over the lengths was the highest,
+or with ``--best-by own`` whose replay at the longest length scored highest, its ratio times the
+share of the replay it lasted; its ``eval`` that round's row at the longest length), distill.csv (a row per round and length:
 agreement with the teacher on the round's states, loss, replay ratio, gaps, lag) and
 provenance.json, each written atomically. It is what ``marl.train --init-actor DIR``,
 `marl.policy.load` and `marl.evaluate` read. A distillation takes minutes and is not resumed:
@@ -187,10 +188,14 @@ def pairwise_actions(pair_logits, state) -> "np.ndarray":
 
 def distill(teacher_dir, out: Path, seed: int = 0, rounds: int = 8, steps: int = 512, n_envs: int = 64,
             episode_steps: int = 1024, start_share: float = 0.125, epochs: int = 4, learning_rate: float = 1e-3,
-            minibatch: int = 512, eval_steps: int = 16384, progress: bool = True, lengths: tuple | None = None) -> list[dict]:
+            minibatch: int = 512, eval_steps: int = 16384, progress: bool = True, lengths: tuple | None = None,
+            best_by: str = "mean") -> list[dict]:
     """Distills the teacher's policy into a fresh student (see the module's docstring) on
     chains of each of `lengths` (default the teacher's length; `n_envs` systems each) and
-    writes the run folder `out`. `teacher_dir` is a run folder or checkpoint, or a teacher
+    writes the run folder `out`; best.pt is the round of the best mean ratio over the lengths
+    (`best_by` "mean") or of the best replay at the longest length ("own": a chain's student
+    whose shorter chains the teacher does not swim, as a head and body of two pair agents
+    make). `teacher_dir` is a run folder or checkpoint, or a teacher
     already built (what `Teacher` offers: ``cfg``, ``path``, ``n_swimmers``, ``check_length``,
     ``check_student``, ``act``; experiments/exact_students.py's exact solution). Returns the
     rows of distill.csv."""
@@ -213,6 +218,8 @@ def distill(teacher_dir, out: Path, seed: int = 0, rounds: int = 8, steps: int =
         raise ValueError(f"--learning-rate must lie in (0, 1), got {learning_rate}")
     if lengths is not None:
         check_lengths(lengths, "--lengths")
+    if best_by not in ("mean", "own"):
+        raise ValueError(f"--best-by must be 'mean' or 'own', got {best_by!r}")
     out = Path(out)
     if (out / "best.pt").exists() or (out / "last.pt").exists():
         raise ValueError(f"--out {out} already holds a run (best.pt or last.pt): choose another folder")
@@ -281,12 +288,13 @@ def distill(teacher_dir, out: Path, seed: int = 0, rounds: int = 8, steps: int =
                     print(json.dumps(round_rows[-1]), file=sys.stderr)
             rows += round_rows
             write_csv(out / "distill.csv", rows)
-            score = float(np.mean([row["det_ratio_to_single"] for row in round_rows]))
+            mean = float(np.mean([row["det_ratio_to_single"] for row in round_rows]))
+            eval_row = next(row for row in round_rows if row["length"] == cfg.n_swimmers)
+            score = mean if best_by == "mean" else eval_row["det_ratio_to_single"] * eval_row["det_steps"] / eval_steps
             if best is None or score > best:
                 best = score
-                eval_row = next(row for row in round_rows if row["length"] == cfg.n_swimmers)
                 save_checkpoint(out / "best.pt", {"config": dataclasses.asdict(cfg), "actor": module_state(actor), "frames": 0,
-                                                  "eval": {**eval_row, "mean_ratio_over_lengths": score}})
+                                                  "eval": {**eval_row, "mean_ratio_over_lengths": mean}})
     return rows
 
 
@@ -359,12 +367,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True, help="the student's run folder (new)")
     ap.add_argument("--lengths", type=_lengths, default=None,
                     help="chain lengths to distil on, like 2,3,4 (default the teacher's; a centralized pair's labels any length)")
+    ap.add_argument("--best-by", choices=("mean", "own"), default="mean",
+                    help="best.pt: the round of the best mean ratio over the lengths, or of the best replay at the longest (own)")
     add_dagger_arguments(ap)
     args = ap.parse_args(argv)
     check_threads(ap, args.threads)
     use_threads(args.threads)
     try:
-        distill(args.teacher, args.out, lengths=args.lengths, **dagger_kwargs(args))
+        distill(args.teacher, args.out, lengths=args.lengths, best_by=args.best_by, **dagger_kwargs(args))
     except (ValueError, FileNotFoundError) as e:
         ap.error(str(e))
     print(args.out)
