@@ -63,18 +63,19 @@ def small_stages(monkeypatch):
     from marl import curriculum
 
     monkeypatch.setattr(curriculum, "RANK_STEPS", 64)
-    monkeypatch.setattr(curriculum, "DISTILL", {"rounds": 1, "steps": 32, "n_envs": 8, "eval_steps": 64})
+    monkeypatch.setattr(curriculum, "DISTILL", {"rounds": 2, "steps": 32, "n_envs": 8, "eval_steps": 64})
 
 
 def test_the_curriculum_trains_pairs_ranks_their_chains_distils_the_best_and_starts_the_run(tmp_path, run_main, small_stages):
     """``--mode ctde --n-swimmers 3 --pair-candidates 2``: two centralized pairs of their derived
     seeds, every (body, head) chain of three they make ranked best first by the ratio times the
     share of the replay it lasted (each row the replay of its chain), the top chain's student
-    in RUN/curriculum/student, and the run's PPO started from it (after an update at a
+    in RUN/curriculum/student (its round picked by the replay at N), and the run's PPO started from it (after an update at a
     negligible step size the run's actor is the student's). A second start into the folder is
     refused; a run stopped after its ranking resumes with the distillation and its PPO."""
     from marl import curriculum
     from marl.distill import ChainTeacher, Teacher
+    from marl.io import read_csv
 
     run = tmp_path / "run"
     args = ["--mode", "ctde", "--n-swimmers", "3", "--pair-candidates", "2", "--pair-steps", "1024", "--critic-warmup-steps", "0",
@@ -100,6 +101,8 @@ def test_the_curriculum_trains_pairs_ranks_their_chains_distils_the_best_and_sta
     student = run / "curriculum" / "student"
     taught = json.loads((student / "teacher.json").read_text())
     assert (taught["teacher"], taught["head"], taught["lengths"]) == (str(pairs[top["body"]]), str(pairs[top["head"]]), [2, 3])
+    at3 = [float(x["det_ratio_to_single"]) * int(x["det_steps"]) / 64 for x in read_csv(student / "distill.csv") if int(x["length"]) == 3]
+    assert int(torch.load(student / "best.pt", weights_only=False)["eval"]["round"]) == int(np.argmax(at3))  # picked at N
     start = torch.load(student / "best.pt", weights_only=False)["actor"]
     last = torch.load(run / "last.pt", weights_only=False)
     actor = last["actor"]

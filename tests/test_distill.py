@@ -54,7 +54,8 @@ def test_a_centralized_teachers_labels_are_its_actions_and_bad_input_is_refused(
     """With the paper's agent as the teacher, each swimmer's label is its part of the joint
     action the run's own policy (`marl.policy`) takes on that state, and in a longer chain its
     part of the pair policy's action on the pair it leads; a student distilled on two lengths
-    has a row per round and length and keeps the round of the best mean. A folder that already
+    has a row per round and length and keeps the round of the best mean (with --best-by own,
+    of the best replay at the longest length). A folder that already
     holds a run, a decentralized teacher that senses otherwise, a teacher asked for a length it
     cannot label and bad numbers are refused."""
     from marl.distill import Teacher, student_config
@@ -99,6 +100,18 @@ def test_a_centralized_teachers_labels_are_its_actions_and_bad_input_is_refused(
     assert saved["config"]["n_swimmers"] == 3 and int(saved["eval"]["length"]) == 3
     ratios = {r: np.mean([float(x["det_ratio_to_single"]) for x in rows if int(x["round"]) == r]) for r in (0, 1)}
     assert saved["eval"]["mean_ratio_over_lengths"] == pytest.approx(max(ratios.values()))
+    # --best-by own: the round whose replay at the longest length scored best (ratio times the
+    # share of the replay it lasted; the first such round on ties), whatever the shorter ones did.
+    own_out = tmp_path / "student-own"
+    run_main("marl.distill", run, "--out", own_out, "--rounds", "3", "--steps", "16", "--n-envs", "8", "--eval-steps", "64",
+             "--lengths", "2,3", "--best-by", "own")
+    at3 = [float(x["det_ratio_to_single"]) * int(x["det_steps"]) / 64 for x in read_csv(own_out / "distill.csv") if int(x["length"]) == 3]
+    saved = load_checkpoint(own_out / "best.pt")
+    assert int(saved["eval"]["round"]) == int(np.argmax(at3)) and int(saved["eval"]["length"]) == 3
+    from marl.distill import distill
+
+    with pytest.raises(ValueError, match="--best-by must be 'mean' or 'own', got 'last'"):
+        distill(run, tmp_path / "v", best_by="last")
     again = run_main("marl.distill", run, "--out", out, "--rounds", "1", check=False)
     assert again.returncode == 2 and f"--out {out} already holds a run" in again.stderr
     other = dataclasses.replace(cfg, sense_behind="head")
