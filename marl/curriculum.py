@@ -115,6 +115,12 @@ def chain_replay(teacher, n: int, steps: int = 16384) -> dict:
     sc = swimmer_config(cfg)
     with torch.no_grad():
         ev = summarize(rollout(teacher_controller(teacher, n), cfg.mode, sc, steps, True), sc)
+    return _chain_row(ev, steps)
+
+
+def _chain_row(ev: dict, steps: int) -> dict:
+    """A chain's replay (`marl.evaluate.summarize` of `steps` steps) as the ranking keeps it:
+    how it swam, and its ``score``, the ratio times the share of the steps it lasted."""
     row = {k: ev.get(k) for k in ("ratio_to_single", "steps", "terminated", "gap_min", "gap_max", "ratio_last_quarter")}
     return {"score": row["ratio_to_single"] * row["steps"] / steps, **row}
 
@@ -156,9 +162,7 @@ def rank(paths: list, n: int, steps: int = 16384, progress: bool = False) -> lis
     rows = []
     for j, (b, h) in enumerate(combos):
         one = {k: v[j : j + 1] if k in ("ended", "terminated") else v[:, j : j + 1] for k, v in trace.items()}
-        ev = summarize(one, sc)
-        row = {k: ev.get(k) for k in ("ratio_to_single", "steps", "terminated", "gap_min", "gap_max", "ratio_last_quarter")}
-        rows.append({"body": b, "head": h, "score": row["ratio_to_single"] * row["steps"] / steps, **row})
+        rows.append({"body": b, "head": h, **_chain_row(summarize(one, sc), steps)})
     return sorted(rows, key=lambda r: (-r["score"], r["body"] != r["head"]))
 
 
@@ -166,7 +170,7 @@ def _pending_pairs(configs: list, run_dirs: list) -> list[tuple[list, list, bool
     """The pair candidates still to train, as groups `marl.train.train_replicas` runs together:
     (configs, folders, resume). A folder that holds a run of other settings is a ValueError."""
     from marl.run_folder import load_checkpoint
-    from marl.train_config import RESUMABLE, config_from_dict
+    from marl.train_config import changed_settings, config_from_dict
 
     fresh, resumed = ([], []), {}
     for cfg, run_dir in zip(configs, run_dirs):
@@ -177,8 +181,7 @@ def _pending_pairs(configs: list, run_dirs: list) -> list[tuple[list, list, bool
                 fresh[1].append(d)
                 continue
             saved = dataclasses.asdict(config_from_dict(json.loads((d / "config.json").read_text())))
-            differ = [f"{key}: {saved[key]!r} there, {v!r} here" for key, v in dataclasses.asdict(pc).items()
-                      if key not in RESUMABLE and saved[key] != v]
+            differ = changed_settings(saved, dataclasses.asdict(pc))
             if differ:
                 raise ValueError(f"{d} holds a pair of other settings than this run's candidate {k} ({'; '.join(differ)})")
             frames = load_checkpoint(d / "last.pt")["frames"]

@@ -45,7 +45,7 @@ import numpy as np
 
 from marl.io import atomic_write_text, remove_stale_temps
 from marl.run_folder import RunLock, RunFolderBusy
-from marl.train_config import RESUMABLE, TrainConfig, lengths_of, parse_args, swimmer_config
+from marl.train_config import TrainConfig, lengths_of, parse_args, swimmer_config
 
 
 def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> dict:
@@ -67,6 +67,13 @@ def train_replicas(configs: list[TrainConfig], run_dirs: list[Path], resume: boo
     finally:
         for lock in locks:
             lock.release()
+
+
+def _resumable(cfg: TrainConfig, run_dir: Path) -> bool:
+    """--resume has something to continue: last.pt, or the run's curriculum (--pair-candidates)."""
+    from marl import curriculum
+
+    return (run_dir / "last.pt").is_file() or bool(cfg.pair_candidates and curriculum.folder(run_dir).is_dir())
 
 
 def _in_curriculum(cfg: TrainConfig, run_dir: Path) -> bool:
@@ -516,11 +523,10 @@ def _check_resume(run_dir: Path, cfg: TrainConfig, accept_changes: bool) -> None
     """A resumed run continues last.pt: its settings must be config.json's (less what may
     change on resume), unless the user accepts the edit."""
     from marl.run_folder import load_checkpoint
-    from marl.train_config import config_from_dict
+    from marl.train_config import changed_settings, config_from_dict
 
     saved = dataclasses.asdict(config_from_dict(load_checkpoint(run_dir / "last.pt")["config"]))
-    now = dataclasses.asdict(cfg)
-    differ = [f"{k}: {saved[k]!r} in last.pt, {now[k]!r} in config.json" for k in now if k not in RESUMABLE and saved[k] != now[k]]
+    differ = changed_settings(saved, dataclasses.asdict(cfg), ("in last.pt", "in config.json"))
     if differ and not accept_changes:
         raise ValueError(f"config.json was edited since last.pt was written ({'; '.join(differ)}); "
                          "resume with --accept-config-changes to train on with the edit, or restore config.json")
@@ -539,7 +545,7 @@ def main(argv: list[str] | None = None) -> int:
     from marl import curriculum
 
     for c, run_dir in zip(configs, run_dirs):
-        if resume and not (run_dir / "last.pt").is_file() and not (c.pair_candidates and curriculum.folder(run_dir).is_dir()):
+        if resume and not _resumable(c, run_dir):
             print(f"error: {run_dir} has no last.pt to resume from", file=sys.stderr)
             return 2
         if not resume and ((run_dir / "last.pt").exists() or curriculum.folder(run_dir).exists()):
@@ -590,7 +596,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rows = _train(configs, run_dirs, _prepare_start(configs, run_dirs, resume, True), True)
     except KeyboardInterrupt as e:
-        if all((d / "last.pt").exists() or (c.pair_candidates and curriculum.folder(d).is_dir()) for c, d in zip(configs, run_dirs)):
+        if all(_resumable(c, d) for c, d in zip(configs, run_dirs)):
             print(f"\ninterrupted; continue with: python -m marl.train --resume {' '.join(map(str, run_dirs))}", file=sys.stderr)
         else:
             print("\ninterrupted before the first update: nothing was saved to resume, start the run again", file=sys.stderr)

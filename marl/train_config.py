@@ -266,6 +266,12 @@ def preset_values(preset: str, mode: str, n_swimmers: int) -> dict:
 RESUMABLE = {"total_steps", "device", "compile", "threads"}
 
 
+def changed_settings(saved: dict, now: dict, where: tuple = ("there", "here")) -> list[str]:
+    """The settings outside RESUMABLE in which two runs' configs (`dataclasses.asdict` of
+    TrainConfigs) differ, each as "key: <saved> where[0], <now> where[1]"."""
+    return [f"{k}: {saved[k]!r} {where[0]}, {v!r} {where[1]}" for k, v in now.items() if k not in RESUMABLE and saved[k] != v]
+
+
 ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": SwimmerConfig.d_soft, "sense_chain_ends": False,
                 "swimmer_index": True, "init_actor": "",
                 "train_gap_bound": 0.0, "own_credit": 0.0, "train_lengths": (), "critic_reach": 2,
