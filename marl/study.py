@@ -175,7 +175,28 @@ def _frames(run_dir: Path) -> int:
     return int(metrics[-1]["frames"]) if metrics else 0
 
 
-def run_group(config: dict, folder: str, train_flags: list[str], total_steps: int, eval_steps: int, threads: int) -> dict:
+def train_commands(group: dict, cfgs: list, dirs: list[Path], train_flags: list[str], runs: Path) -> list[list[str]]:
+    """The marl.train command lines that finish a group's runs: each run trains to its own
+    config's total_steps (the cells of a study differ in it where a preset sets it: ctde's
+    chain curriculum runs 1e6 PPO steps, the pair's defaults 6e6); the runs that stopped at
+    one step and budget resume together (a chain run stopped in its curriculum, before last.pt,
+    too), the ones not begun start as replicas."""
+    from marl.train import resumable
+
+    todo = [(c, d) for c, d in zip(cfgs, dirs) if _frames(d) < c.total_steps]
+    by_stop: dict[tuple[int, int], list] = {}
+    for c, d in todo:
+        if resumable(c, d):
+            by_stop.setdefault((_frames(d), c.total_steps), []).append(d)
+    commands = [["--resume", *map(str, ds), "--total-steps", str(total)] for (_, total), ds in by_stop.items()]
+    fresh = [c for c, d in todo if not resumable(c, d)]
+    if fresh:
+        commands.append([*train_flags, "--mode", group["mode"], "--n-swimmers", str(group["n_swimmers"]),
+                         "--seeds", ",".join(str(c.seed) for c in fresh), "--out", str(runs)])
+    return commands
+
+
+def run_group(config: dict, folder: str, train_flags: list[str], eval_steps: int, threads: int) -> dict:
     """One group of a study (a Tune trial): trains its seeds as replicas, or resumes them from
     their last.pt, then replays each one's best.pt and last.pt from the paper's start. Raises
     on failure (Tune then retries)."""
@@ -196,18 +217,7 @@ def run_group(config: dict, folder: str, train_flags: list[str], total_steps: in
         ratios = [_latest_ratio(d) for d in dirs]
         tune.report({"frames": min(frames), "ratio_median": statistics.median(ratios) if ratios else 0.0, "done": 0})
 
-    todo = [(c, d) for c, d in zip(cfgs, dirs) if _frames(d) < total_steps]
-    started = [(c, d) for c, d in todo if (d / "last.pt").exists()]
-    fresh = [(c, d) for c, d in todo if not (d / "last.pt").exists()]
-    # Runs that stopped at different steps resume in groups of one step each.
-    by_frames: dict[int, list] = {}
-    for c, d in started:
-        by_frames.setdefault(_frames(d), []).append(d)
-    commands = [["--resume", *map(str, ds), "--total-steps", str(total_steps)] for ds in by_frames.values()]
-    if fresh:
-        commands.append([*train_flags, "--mode", group["mode"], "--n-swimmers", str(group["n_swimmers"]),
-                         "--seeds", ",".join(str(c.seed) for c, _ in fresh), "--out", str(runs)])
-    for cmd in commands:
+    for cmd in train_commands(group, cfgs, dirs, train_flags, runs):
         code, last = _train(cmd, log, threads, report)
         if code != 0:
             raise RuntimeError(f"marl.train exited with status {code}: {last[:300]}")
@@ -462,13 +472,12 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _stop)
     # The runs get the study's niceness back (see _restore_niceness).
     runtime_env = {"env_vars": {"MARL_STUDY_NICENESS": str(os.getpriority(os.PRIO_PROCESS, 0))}}
-    total = grid[0][1].total_steps
     if args.address:
         ray.init(address=args.address, log_to_driver=False, runtime_env=runtime_env)
     else:
         ray.init(num_cpus=args.cpus, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
     trainable = tune.with_resources(
-        tune.with_parameters(run_group, folder=str(folder), train_flags=train_flags, total_steps=total,
+        tune.with_parameters(run_group, folder=str(folder), train_flags=train_flags,
                              eval_steps=args.final_eval_steps, threads=args.cpus_per_group),
         {"cpu": args.cpus_per_group},
     )

@@ -69,7 +69,7 @@ def train_replicas(configs: list[TrainConfig], run_dirs: list[Path], resume: boo
             lock.release()
 
 
-def _resumable(cfg: TrainConfig, run_dir: Path) -> bool:
+def resumable(cfg: TrainConfig, run_dir: Path) -> bool:
     """--resume has something to continue: last.pt, or the run's curriculum (--pair-candidates)."""
     from marl import curriculum
 
@@ -545,7 +545,7 @@ def main(argv: list[str] | None = None) -> int:
     from marl import curriculum
 
     for c, run_dir in zip(configs, run_dirs):
-        if resume and not _resumable(c, run_dir):
+        if resume and not resumable(c, run_dir):
             print(f"error: {run_dir} has no last.pt to resume from", file=sys.stderr)
             return 2
         if not resume and ((run_dir / "last.pt").exists() or curriculum.folder(run_dir).exists()):
@@ -596,7 +596,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rows = _train(configs, run_dirs, _prepare_start(configs, run_dirs, resume, True), True)
     except KeyboardInterrupt as e:
-        if all(_resumable(c, d) for c, d in zip(configs, run_dirs)):
+        if all(resumable(c, d) for c, d in zip(configs, run_dirs)):
             print(f"\ninterrupted; continue with: python -m marl.train --resume {' '.join(map(str, run_dirs))}", file=sys.stderr)
         else:
             print("\ninterrupted before the first update: nothing was saved to resume, start the run again", file=sys.stderr)

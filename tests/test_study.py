@@ -125,3 +125,39 @@ def test_a_run_row_gives_the_replays_length_and_the_steps_and_wall_time_of_the_f
     write_csv(tmp_path / "eval.csv", [{"frames": f, "det_ratio_to_single": 1.0} for f, _ in evals])
     row = run_row("ctde-n2-s0", TrainConfig(mode="ctde"), tmp_path, "done")
     assert row["first_1.05"] is None and row["wall_to_1.05_s"] is None  # never got there
+
+
+def test_each_run_of_a_study_trains_to_its_own_budget_and_a_run_stopped_in_its_curriculum_resumes(tmp_path):
+    """The cells of one study differ in total_steps where a preset sets it (ctde's chain
+    curriculum at N >= 3: 1e6 PPO steps; the pair's defaults: 6e6): a stopped run resumes to
+    its own config's budget, not to another cell's; a chain run stopped before its PPO (no
+    last.pt, a curriculum folder) resumes rather than starting afresh, which marl.train refuses."""
+    from marl import curriculum
+    from marl.io import write_csv
+    from marl.study import parse_study_args, train_commands
+
+    _, flags, grid, _ = parse_study_args(["--modes", "centralized", "ctde", "--seeds", "0-2", "--n-swimmers", "2", "3"])
+    cfgs = dict(grid)
+    assert (cfgs["centralized-n2-s0"].total_steps, cfgs["ctde-n3-s0"].total_steps) == (6_000_000, 1_000_000)
+    runs = tmp_path / "runs"
+
+    def stopped(name, frames):
+        d = runs / name
+        d.mkdir(parents=True)
+        write_csv(d / "metrics.csv", [{"frames": frames, "time_s": 1.0}])
+        (d / "last.pt").write_bytes(b"")
+        return d
+
+    group = {"mode": "ctde", "n_swimmers": 3, "seeds": [0, 1, 2]}
+    names = [f"ctde-n3-s{s}" for s in group["seeds"]]
+    dirs = [stopped(names[0], 524_288), runs / names[1], stopped(names[2], 1_015_808)]
+    curriculum.folder(dirs[1]).mkdir(parents=True)  # stopped while training its pairs
+    commands = train_commands(group, [cfgs[n] for n in names], dirs, flags, runs)
+    assert commands == [["--resume", str(dirs[0]), "--total-steps", "1000000"], ["--resume", str(dirs[1]), "--total-steps", "1000000"]]
+
+    group = {"mode": "centralized", "n_swimmers": 2, "seeds": [0, 1, 2]}
+    names = [f"centralized-n2-s{s}" for s in group["seeds"]]
+    dirs = [stopped(names[0], 524_288), stopped(names[1], 524_288), runs / names[2]]
+    commands = train_commands(group, [cfgs[n] for n in names], dirs, flags, runs)
+    assert commands == [["--resume", str(dirs[0]), str(dirs[1]), "--total-steps", "6000000"],
+                        [*flags, "--mode", "centralized", "--n-swimmers", "2", "--seeds", "2", "--out", str(runs)]]
