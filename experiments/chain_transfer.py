@@ -2,14 +2,16 @@
 
 (a) runs trained at that M (``--trained RUN ...``, each at its own swimmer count),
 (b) one policy that acts at any chain length (``--policy RUN``: ctde or ippo with
-    ``--share-actor true --swimmer-index false``), run unchanged at every M,
+    ``--share-actor true --swimmer-index false``), run unchanged at every M; with several
+    (``--policy RUN RUN ...``, the seeds of one recipe) each is replayed, and the figure
+    gives their median and range,
 (c) the fastest prescribed chain of N-G strokes at that M (`marl.strokes.best_prescribed`:
     400 steps, smallest gap 6; lags 0 - 3 up to 5 swimmers, 0 and 3 beyond). A yardstick of
     a stroke pattern, not a gait the task can hold: run on from its start within the task's
     bounds the fastest chain of 3, 4, 6 or 8 ends in contact within 512 - 1,632 steps
     (`experiments/phase_mismatch.py --hold`), where (a) and (b) are whole episodes.
 
-    python experiments/chain_transfer.py --policy RUN [--trained RUN ...] [--counts 2 3 4 6 8]
+    python experiments/chain_transfer.py --policy RUN [RUN ...] [--trained RUN ...] [--counts 2 3 4 6 8]
         [--checkpoint best.pt|last.pt] --out DIR
 
 Every learned ratio is `marl.evaluate`'s: the deterministic replay of best.pt from the
@@ -20,7 +22,7 @@ Prints the table and writes DIR/transfer.csv
 (source, run, n_swimmers, ratio, last_quarter: the ratio over the last quarter of the steps
 it lasted, the gait held without the approach from gap 20; steps, terminated, gap_min, gap_max,
 lag, swimmer_ratios: each swimmer's own, rear first) and DIR/transfer.png (ratio against M for (a), (b) and (c), and
-the gait (b) holds).
+the gait (b) holds; with several runs of (a) or (b), the median across them and the range).
 
 Variants of (b), the policy run unchanged:
 
@@ -40,6 +42,8 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
 
 from marl.cli import use_threads  # noqa: E402
 from marl.io import save_figure, write_csv  # noqa: E402
@@ -106,7 +110,7 @@ def replay(run: Path, n_swimmers: int | None, steps: int, checkpoint: str | None
             "swimmer_ratios": ";".join(f"{r:.3f}" for r in s["swimmer_ratios"])}
 
 
-def table(policy: Path, trained: list[Path], counts: list[int], steps: int, checkpoint: str | None = None,
+def table(policies: list[Path], trained: list[Path], counts: list[int], steps: int, checkpoint: str | None = None,
           sense_behind: str | None = None, pair_views: bool = False) -> list[dict]:
     from marl.strokes import best_prescribed
 
@@ -115,10 +119,19 @@ def table(policy: Path, trained: list[Path], counts: list[int], steps: int, chec
         lags, ratio = best_prescribed(m)
         rows.append({"source": "prescribed", "run": "", "n_swimmers": m, "ratio": ratio, "last_quarter": None, "steps": 400, "terminated": False,
                      "gap_min": 6.0, "gap_max": None, "lag": ";".join(map(str, lags)), "swimmer_ratios": ""})
-        rows.append({"source": "one policy", **replay(policy, m, steps, checkpoint, sense_behind, pair_views)})
+        for policy in policies:
+            rows.append({"source": "one policy", **replay(policy, m, steps, checkpoint, sense_behind, pair_views)})
     for run in trained:
         rows.append({"source": "trained at M", **replay(run, None, steps, checkpoint)})
     return rows
+
+
+def _by_m(rows: list[dict], source: str, key: str) -> dict[int, list[float]]:
+    by_m: dict[int, list[float]] = {}
+    for r in rows:
+        if r["source"] == source:
+            by_m.setdefault(r["n_swimmers"], []).append(r[key])
+    return by_m
 
 
 def plot(rows: list[dict], path: Path) -> Path:
@@ -130,15 +143,27 @@ def plot(rows: list[dict], path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6, 4))
     styles = {"trained at M": dict(marker="o", linestyle="none"), "one policy": dict(marker="^", linestyle="-"),
               "prescribed": dict(marker="s", linestyle="--", color="k")}
-    for source, style in styles.items():
-        pts = sorted((r["n_swimmers"], r["ratio"]) for r in rows if r["source"] == source)
-        if pts:
-            ax.plot(*zip(*pts), label={"trained at M": "(a) trained at M", "one policy": "(b) one policy, run unchanged",
-                                       "prescribed": "(c) best prescribed chain"}[source], **style)
+    labels = {"trained at M": "(a) trained at M", "one policy": "(b) one policy, run unchanged", "prescribed": "(c) best prescribed chain (400 steps)"}
+    for (source, style), color in zip(styles.items(), ("C0", "C1", "k")):
+        by_m = _by_m(rows, source, "ratio")
+        if by_m:
+            ms = sorted(by_m)
+            runs = max(len(v) for v in by_m.values())
+            label = labels[source] + (f", median of {runs} runs" if runs > 1 else "")
+            ax.plot(ms, [np.median(by_m[m]) for m in ms], label=label, **{"color": color, **style})
+            if runs > 1:
+                lo, hi = [min(by_m[m]) for m in ms], [max(by_m[m]) for m in ms]
+                if style.get("linestyle") == "none":
+                    med = [np.median(by_m[m]) for m in ms]
+                    ax.errorbar(ms, med, yerr=[np.subtract(med, lo), np.subtract(hi, med)], fmt="none", color=color, capsize=3)
+                else:
+                    ax.fill_between(ms, lo, hi, color=color, alpha=0.2, linewidth=0)
     # The gait (b) holds after its approach: the last quarter of replays that lasted.
-    held = sorted((r["n_swimmers"], r["last_quarter"]) for r in rows if r["source"] == "one policy" and not r["terminated"])
+    held = _by_m([r for r in rows if not r["terminated"]], "one policy", "last_quarter")
     if held:
-        ax.plot(*zip(*held), marker="^", markerfacecolor="none", linestyle=":", color="C1", label="(b) held: the last quarter")
+        ms = sorted(held)
+        ax.plot(ms, [np.median(held[m]) for m in ms], marker="^", markerfacecolor="none", linestyle=":", color="C1",
+                label="(b) held: the last quarter" + (" (median)" if max(len(v) for v in held.values()) > 1 else ""))
     ax.axhline(1.0, color="grey", linewidth=0.8, linestyle=":")
     ax.set_xticks(sorted({r["n_swimmers"] for r in rows}))
     ax.set_xlabel("swimmers in the chain M")
@@ -149,7 +174,8 @@ def plot(rows: list[dict], path: Path) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", required=True, type=Path, help="run folder of a policy that acts at any chain length")
+    ap.add_argument("--policy", required=True, nargs="+", type=Path,
+                    help="run folders of policies that act at any chain length (several: the seeds of one recipe)")
     ap.add_argument("--trained", nargs="*", type=Path, default=[], help="run folders trained at the chain lengths compared")
     ap.add_argument("--counts", nargs="+", type=int, default=[2, 3, 4, 6, 8], help="chain lengths M (2 to 8), default 2 3 4 6 8")
     ap.add_argument("--steps", type=int, default=16384, help="steps of each replay (default one episode, 16384)")
@@ -166,28 +192,32 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--counts must be chain lengths in 2..8, got {bad}")
     if not 8 <= args.steps <= 2**24:
         ap.error(f"--steps must be an integer in [8, 16777216], got {args.steps}")
-    for run in [args.policy, *args.trained]:
+    for run in [*args.policy, *args.trained]:
         if not (run / "config.json").is_file():
             ap.error(f"{run} is not a run folder (no config.json)")
     use_threads(1)
     from marl.policy import check_length
     from marl.run_folder import read_config
 
+    for policy in args.policy:
+        try:
+            for m in args.counts:
+                check_length(read_config(policy), m)
+        except ValueError as e:
+            ap.error(f"--policy {policy}: {e}")
     try:
-        for m in args.counts:
-            check_length(read_config(args.policy), m)
         # A policy that --compose-pair-views cannot compose is refused by its first replay.
         rows = table(args.policy, args.trained, sorted(set(args.counts)), args.steps, args.checkpoint, args.sense_behind, args.compose_pair_views)
     except ValueError as e:
-        ap.error(f"--policy {args.policy}: {e}")
+        ap.error(f"--policy {' '.join(map(str, args.policy))}: {e}")
     args.out.mkdir(parents=True, exist_ok=True)
     write_csv(args.out / "transfer.csv", rows)
-    print(f"{'source':>14} {'M':>3} {'ratio':>7} {'held':>6} {'steps':>6} {'ended':>6} {'gaps (last quarter)':>20}  {'lags':>8}  swimmers, rear first")
+    print(f"{'source':>14} {'M':>3} {'ratio':>7} {'held':>6} {'steps':>6} {'ended':>6} {'gaps (last quarter)':>20}  {'lags':>8}  swimmers, rear first; run")
     for r in sorted(rows, key=lambda r: (r["n_swimmers"], r["source"])):
         gaps = f"{r['gap_min']:.2f} - {r['gap_max']:.2f}" if r["gap_max"] is not None else "(smallest 6)"
         held = "-" if r["last_quarter"] is None else f"{r['last_quarter']:.3f}"  # the last quarter's ratio
         print(f"{r['source']:>14} {r['n_swimmers']:>3} {r['ratio']:>7.3f} {held:>6} {r['steps']:>6} {'yes' if r['terminated'] else 'no':>6} {gaps:>20}  "
-              f"{r['lag']:>8}  {r['swimmer_ratios'].replace(';', ' ')}")
+              f"{r['lag']:>8}  {r['swimmer_ratios'].replace(';', ' ')}; {Path(r['run']).name if r['run'] else '-'}")
     plot(rows, args.out / "transfer.png")
     print(f"wrote {args.out / 'transfer.csv'} and {args.out / 'transfer.png'}")
     return 0

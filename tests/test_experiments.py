@@ -260,6 +260,25 @@ def test_chain_transfer_replays_one_policy_at_every_length(tmp_path, run_main):
 
     bad = run("experiments/chain_transfer.py", "--policy", str(joint), "--counts", "2", "--out", str(out), check=False)
     assert bad.returncode != 0 and "--policy" in bad.stderr and "trained with 3 swimmers" in bad.stderr
+
+    # Several policies (the seeds of one recipe): each replayed as marl.evaluate replays it;
+    # one among them that cannot act at a length is refused by its folder.
+    other = tmp_path / "anyn-s1"
+    run_main("marl.train", "--mode", "ctde", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true",
+             "--seed", "1", "--out", other, *tiny)
+    run("experiments/chain_transfer.py", "--policy", str(anyn), str(other), "--counts", "2", "3", "--steps", "64", "--out", str(out / "two"))
+    with open(out / "two" / "transfer.csv") as f:
+        two = [r for r in csv.DictReader(f) if r["source"] == "one policy"]
+    assert sorted((r["run"], int(r["n_swimmers"])) for r in two) == sorted((str(d), m) for d in (anyn, other) for m in (2, 3))
+    for r in two:
+        if r["run"] == str(other):
+            ev = json.loads(run_main("marl.evaluate", str(other), "--deterministic", "--steps", "64", "--n-swimmers", r["n_swimmers"]).stdout)
+            assert float(r["ratio"]) == pytest.approx(ev["ratio_to_single"], rel=1e-6)
+        else:
+            assert float(r["ratio"]) == pytest.approx(float(plain[int(r["n_swimmers"])]["ratio"]), rel=1e-9)
+    assert (out / "two" / "transfer.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = run("experiments/chain_transfer.py", "--policy", str(anyn), str(joint), "--counts", "2", "--out", str(out), check=False)
+    assert bad.returncode != 0 and f"--policy {joint}:" in bad.stderr and "trained with 3 swimmers" in bad.stderr
     bad = run("experiments/chain_transfer.py", "--policy", str(joint), "--counts", "3", "--compose-pair-views", "--out", str(out), check=False)
     assert bad.returncode != 0 and "--sense-chain-ends true" in bad.stderr
     bad = run("experiments/chain_transfer.py", "--policy", str(anyn), "--counts", "9", "--out", str(out), check=False)
