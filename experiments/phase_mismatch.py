@@ -25,6 +25,8 @@ contact, or d_upper 70, a swimmer lost), as a learned gait is replayed for a who
 (16384): the CSV gets the columns start_gap, held_steps (the steps it lasted), held_end
 (contact, lost or whole) and held_ratio (the ratio over them). A chain on fixed strokes does
 not hold its gaps, so a yardstick measured over 400 steps need not last an episode.
+``--hold-from G``: the held run starts with every gap G (20: the paper's start, as a learned
+chain's replay does) instead of at the chain's own start gap.
 """
 
 from __future__ import annotations
@@ -62,18 +64,21 @@ def _plot(curves: dict, steps: int, title: str, path: Path) -> None:
 HOLD_COLUMNS = ",start_gap,held_steps,held_end,held_ratio"
 
 
-def held(lags: tuple, g0: float, hold: int) -> tuple[str, str]:
-    """The ``--hold`` columns of one chain (CSV, printed); empty for the lone swimmer."""
+def held(lags: tuple, g0: float, hold: int, hold_from: float | None = None) -> tuple[str, str]:
+    """The ``--hold`` columns of one chain (CSV, printed); empty for the lone swimmer. The
+    held run starts at `hold_from` where given, at the chain's own start gap `g0` otherwise."""
     if not hold:
         return "", ""
     if lags[0] < 0:
         return ",,,,", ""
+    g0 = g0 if hold_from is None else hold_from
     h = hold_chain(lags, g0, hold)
     end = h["ended"] or "whole"
     return f",{g0:.10g},{h['steps']},{end},{h['ratio']:.10g}", f" {g0:8.3f} {h['steps']:>6} {end:>8} {h['ratio']:8.4f}"
 
 
-def chain_table(n: int, steps: int, gap_min: float, out: Path, lag_set=(0, 1, 2, 3), hold: int = 0) -> list[tuple]:
+def chain_table(n: int, steps: int, gap_min: float, out: Path, lag_set=(0, 1, 2, 3), hold: int = 0,
+                hold_from: float | None = None) -> list[tuple]:
     """The table and figure of chains of `n` swimmers (the ``--n-swimmers`` >= 3 output)."""
     rows, curves = prescribed_chains(n, steps, gap_min, curves=True, lag_set=lag_set)
     single = curves[(-1,) * (n - 1)]
@@ -82,7 +87,7 @@ def chain_table(n: int, steps: int, gap_min: float, out: Path, lag_set=(0, 1, 2,
     print(f"{'lags':>10} {'disp/step':>12} {'ratio':>8} {'gap_min':>8} {'gap_max':>8}"
           + (f" {'start':>8} {'held':>6} {'end':>8} {'ratio':>8}" if hold else ""))
     for lags, v, r, lo, hi, g0 in rows:
-        csv_cols, printed = held(lags, g0, hold)
+        csv_cols, printed = held(lags, g0, hold, hold_from)
         lines.append(",".join(map(str, lags)) + f",{v:.10g},{r:.10g},{lo:.10g},{hi:.10g}" + csv_cols)
         print(f"{','.join(map(str, lags)):>10} {v:12.6f} {r:8.4f} {lo:8.3f} {hi:8.3f}" + printed, flush=True)
     atomic_write_text(out / f"phase_mismatch_n{n}.csv", "\n".join(lines) + "\n")
@@ -104,6 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hold", type=int, default=0, metavar="STEPS",
                     help="also run each chain on from its start gap for up to STEPS steps within the task's bounds "
                          "(d_lower 5, d_upper 70): how long it lasts and its ratio over that (default 0: not)")
+    ap.add_argument("--hold-from", type=float, default=None, metavar="GAP",
+                    help="with --hold, start the held run with every gap GAP (20: the paper's start) "
+                         "instead of at the chain's own start gap")
     args = ap.parse_args(argv)
     try:
         lag_set = sorted({int(x) for x in args.lags.split(",")})
@@ -126,8 +134,16 @@ def main(argv: list[str] | None = None) -> int:
         sc = SwimmerConfig()
         if not sc.d_lower < args.gap_min < sc.d_upper:
             ap.error(f"--hold runs chains within the task's bounds: --gap-min must be in ({sc.d_lower:g}, {sc.d_upper:g}), got {args.gap_min:g}")
+    if args.hold_from is not None:
+        from marl.config import SwimmerConfig
+
+        sc = SwimmerConfig()
+        if not args.hold:
+            ap.error("--hold-from needs --hold STEPS (how long the held run lasts)")
+        if not sc.d_lower < args.hold_from < sc.d_upper:
+            ap.error(f"--hold-from must be a gap within the task's bounds ({sc.d_lower:g}, {sc.d_upper:g}), got {args.hold_from:g}")
     if args.n_swimmers > 2:
-        chain_table(args.n_swimmers, args.steps, args.gap_min, args.out, lag_set, args.hold)
+        chain_table(args.n_swimmers, args.steps, args.gap_min, args.out, lag_set, args.hold, args.hold_from)
         return 0
 
     single = single_swimmer_travel(args.steps)
@@ -146,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'lag':>4} {'disp/step':>12} {'ratio':>8} {'gap_min':>8} {'gap_max':>8}"
           + (f" {'start':>8} {'held':>6} {'end':>8} {'ratio':>8}" if args.hold else ""))
     for k, v, r, lo, hi, g0 in rows:
-        csv_cols, printed = held((k,), g0, args.hold)
+        csv_cols, printed = held((k,), g0, args.hold, args.hold_from)
         lines.append(f"{k},{v:.10g},{r:.10g},{lo:.10g},{hi:.10g}" + csv_cols)
         print(f"{k:>4} {v:12.6f} {r:8.4f} {lo:8.3f} {hi:8.3f}" + printed)
     atomic_write_text(args.out / "phase_mismatch.csv", "\n".join(lines) + "\n")

@@ -106,6 +106,24 @@ def test_phase_mismatch_holds_each_chain_within_the_tasks_bounds(tmp_path):
     bad = run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--hold", "100", "--gap-min", "400", check=False)
     assert bad.returncode != 0 and "got 400" in bad.stderr
 
+    # --hold-from G starts every held run at gap G: from the paper's start (20) the pair's lag 3
+    # gains less than closed up (1.300 at gap 6), and far apart a chain swims at a lone
+    # swimmer's speed (the coupling falls off with distance).
+    run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--steps", "40", "--hold", "400", "--hold-from", "20")
+    with open(tmp_path / "phase_mismatch.csv") as f:
+        lag3 = {r["lag_steps"]: r for r in csv.DictReader(f)}["3"]
+    assert float(lag3["start_gap"]) == 20.0 and lag3["held_end"] == "whole"
+    assert 1.0 < float(lag3["held_ratio"]) < float(lag3["ratio_to_single"]) - 0.1
+    run("experiments/phase_mismatch.py", "--out", str(tmp_path), "--steps", "40", "--n-swimmers", "3", "--lags", "0,3", "--hold", "400",
+        "--hold-from", "60")
+    with open(tmp_path / "phase_mismatch_n3.csv") as f:
+        far = list(csv.DictReader(f))[1:]
+    for r in far:
+        assert float(r["start_gap"]) == 60.0 and r["held_end"] == "whole" and float(r["held_ratio"]) == pytest.approx(1.0, abs=0.01), r
+    for bad_args, needle in ((["--hold-from", "20"], "--hold-from needs --hold"), (["--hold", "100", "--hold-from", "80"], "got 80")):
+        bad = run("experiments/phase_mismatch.py", "--out", str(tmp_path), *bad_args, check=False)
+        assert bad.returncode != 0 and needle in bad.stderr, bad.stderr
+
 
 @pytest.mark.slow
 def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path, run_main):
