@@ -9,7 +9,12 @@
     400 steps, smallest gap 6; lags 0 - 3 up to 5 swimmers, 0 and 3 beyond). A yardstick of
     a stroke pattern, not a gait the task can hold: run on from its start within the task's
     bounds the fastest chain of 3, 4, 6 or 8 ends in contact within 512 - 1,632 steps
-    (`experiments/phase_mismatch.py --hold`), where (a) and (b) are whole episodes.
+    (`experiments/phase_mismatch.py --hold`), where (a) and (b) are whole episodes; and
+(c') the prescribed chain scored as (a) and (b) are (`marl.strokes.best_prescribed_held`):
+    of the same lag combinations, each started from every gap 20 and run for ``--steps``
+    within the task's bounds, the one that goes furthest (its ratio over the steps it
+    lasted). A stroke on a fixed schedule cannot close up from gap 20, which a learned
+    chain does first.
 
     python experiments/chain_transfer.py --policy RUN [RUN ...] [--trained RUN ...] [--counts 2 3 4 6 8]
         [--checkpoint best.pt|last.pt] --out DIR
@@ -19,7 +24,7 @@ extension of the paper's start (every arm extended, every gap 20), a whole episo
 (``--steps``, default 16,384); of an episode that ends early (a swimmer lost at d_upper, or
 a collision) the ratio is over the steps it lasted, and ``steps`` and ``terminated`` say so.
 Prints the table and writes DIR/transfer.csv
-(source, run, n_swimmers, ratio, last_quarter: the ratio over the last quarter of the steps
+(source: trained at M, one policy, prescribed, prescribed from the start; run, n_swimmers, ratio, last_quarter: the ratio over the last quarter of the steps
 it lasted, the gait held without the approach from gap 20; steps, terminated, gap_min, gap_max,
 lag, swimmer_ratios: each swimmer's own, rear first) and DIR/transfer.png (ratio against M for (a), (b) and (c), and
 the gait (b) holds; with several runs of (a) or (b), the median across them and the range).
@@ -112,13 +117,18 @@ def replay(run: Path, n_swimmers: int | None, steps: int, checkpoint: str | None
 
 def table(policies: list[Path], trained: list[Path], counts: list[int], steps: int, checkpoint: str | None = None,
           sense_behind: str | None = None, pair_views: bool = False) -> list[dict]:
-    from marl.strokes import best_prescribed
+    from marl.evaluate import PAPER_GAP
+    from marl.strokes import best_prescribed, best_prescribed_held
 
     rows = []
     for m in counts:
         lags, ratio = best_prescribed(m)
         rows.append({"source": "prescribed", "run": "", "n_swimmers": m, "ratio": ratio, "last_quarter": None, "steps": 400, "terminated": False,
                      "gap_min": 6.0, "gap_max": None, "lag": ";".join(map(str, lags)), "swimmer_ratios": ""})
+        h = best_prescribed_held(m, PAPER_GAP, steps)
+        rows.append({"source": "prescribed from the start", "run": "", "n_swimmers": m, "ratio": h["ratio"], "last_quarter": None,
+                     "steps": h["steps"], "terminated": h["ended"] is not None, "gap_min": h["gap_min"], "gap_max": h["gap_max"],
+                     "lag": ";".join(map(str, h["lags"])), "swimmer_ratios": ""})
         for policy in policies:
             rows.append({"source": "one policy", **replay(policy, m, steps, checkpoint, sense_behind, pair_views)})
     for run in trained:
@@ -142,9 +152,10 @@ def plot(rows: list[dict], path: Path) -> Path:
 
     fig, ax = plt.subplots(figsize=(6, 4))
     styles = {"trained at M": dict(marker="o", linestyle="none"), "one policy": dict(marker="^", linestyle="-"),
-              "prescribed": dict(marker="s", linestyle="--", color="k")}
-    labels = {"trained at M": "(a) trained at M", "one policy": "(b) one policy, run unchanged", "prescribed": "(c) best prescribed chain (400 steps)"}
-    for (source, style), color in zip(styles.items(), ("C0", "C1", "k")):
+              "prescribed": dict(marker="s", linestyle="--"), "prescribed from the start": dict(marker="s", markerfacecolor="none", linestyle=":")}
+    labels = {"trained at M": "(a) trained at M", "one policy": "(b) one policy, run unchanged", "prescribed": "(c) best prescribed chain (400 steps)",
+              "prescribed from the start": "(c') prescribed, from gap 20 in the task"}
+    for (source, style), color in zip(styles.items(), ("C0", "C1", "k", "grey")):
         by_m = _by_m(rows, source, "ratio")
         if by_m:
             ms = sorted(by_m)
@@ -212,11 +223,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--policy {' '.join(map(str, args.policy))}: {e}")
     args.out.mkdir(parents=True, exist_ok=True)
     write_csv(args.out / "transfer.csv", rows)
-    print(f"{'source':>14} {'M':>3} {'ratio':>7} {'held':>6} {'steps':>6} {'ended':>6} {'gaps (last quarter)':>20}  {'lags':>8}  swimmers, rear first; run")
+    print(f"{'source':>25} {'M':>3} {'ratio':>7} {'held':>6} {'steps':>6} {'ended':>6} {'gaps (last quarter)':>20}  {'lags':>8}  swimmers, rear first; run")
     for r in sorted(rows, key=lambda r: (r["n_swimmers"], r["source"])):
         gaps = f"{r['gap_min']:.2f} - {r['gap_max']:.2f}" if r["gap_max"] is not None else "(smallest 6)"
         held = "-" if r["last_quarter"] is None else f"{r['last_quarter']:.3f}"  # the last quarter's ratio
-        print(f"{r['source']:>14} {r['n_swimmers']:>3} {r['ratio']:>7.3f} {held:>6} {r['steps']:>6} {'yes' if r['terminated'] else 'no':>6} {gaps:>20}  "
+        print(f"{r['source']:>25} {r['n_swimmers']:>3} {r['ratio']:>7.3f} {held:>6} {r['steps']:>6} {'yes' if r['terminated'] else 'no':>6} {gaps:>20}  "
               f"{r['lag']:>8}  {r['swimmer_ratios'].replace(';', ' ')}; {Path(r['run']).name if r['run'] else '-'}")
     plot(rows, args.out / "transfer.png")
     print(f"wrote {args.out / 'transfer.csv'} and {args.out / 'transfer.png'}")

@@ -214,3 +214,25 @@ def best_prescribed(n: int, steps: int = 400, gap_min: float = 6.0) -> tuple[tup
     lag_set = (0, 1, 2, 3) if n <= ALL_LAGS_UP_TO else (0, 3)
     lags, _, ratio, *_ = prescribed_chains(n, steps, gap_min, lag_set=lag_set)[1]
     return tuple(lags), float(ratio)
+
+
+def best_prescribed_held(n: int, start_gap: float = 20.0, steps: int = 16384) -> dict:
+    """The prescribed chain of `n` swimmers that goes furthest in the task from every gap
+    `start_gap` (20: the paper's start, where a learned chain's replay begins) within
+    `steps` steps: each chain of `best_prescribed`'s lag set run by `hold_chain` (it stops at
+    contact or a lost swimmer), ranked by the distance it covers, its ratio times the share of
+    the steps it lasted (a chain that ends early goes no further). Returns `hold_chain`'s
+    dict of the furthest (``steps`` it lasted, ``ended``, ``ratio`` over those steps, gaps)
+    with ``lags`` and ``chains``, how many were run. A yardstick scored as a learned replay
+    is, where `best_prescribed`'s is a 400-step window at the chain's own start."""
+    if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= 8:
+        raise ValueError(f"n must be an integer in [2, 8], got {n!r}")
+    lag_set = (0, 1, 2, 3) if n <= ALL_LAGS_UP_TO else (0, 3)
+    best, chains = None, 0
+    for lags in itertools.product(lag_set, repeat=n - 1):
+        h = {"lags": tuple(lags), **hold_chain(lags, start_gap, steps)}
+        chains += 1
+        if best is None or h["ratio"] * h["steps"] > best["ratio"] * best["steps"]:
+            best = h
+    return {**best, "chains": chains}
+

@@ -223,7 +223,7 @@ def test_chain_transfer_replays_one_policy_at_every_length(tmp_path, run_main):
     """chain_transfer.py's learned ratios are marl.evaluate's (deterministic, from the
     extension of the paper's start) at every chain length, its prescribed rows
     `best_prescribed`'s; a policy tied to its own length is refused by name."""
-    from marl.strokes import best_prescribed
+    from marl.strokes import best_prescribed, best_prescribed_held
 
     tiny = ["--steps-per-update", "1024", "--n-envs", "16", "--epochs", "1", "--eval-every", "2048",
             "--eval-steps", "64", "--eval-episodes", "2", "--compile", "false", "--total-steps", "1024"]
@@ -237,12 +237,17 @@ def test_chain_transfer_replays_one_policy_at_every_length(tmp_path, run_main):
     with open(out / "transfer.csv") as f:
         rows = list(csv.DictReader(f))
     assert sorted((r["source"], int(r["n_swimmers"])) for r in rows) == [
-        ("one policy", 2), ("one policy", 3), ("prescribed", 2), ("prescribed", 3), ("trained at M", 3)]
+        ("one policy", 2), ("one policy", 3), ("prescribed", 2), ("prescribed", 3), ("prescribed from the start", 2),
+        ("prescribed from the start", 3), ("trained at M", 3)]
     for r in rows:
         m = int(r["n_swimmers"])
         if r["source"] == "prescribed":
             lags, ratio = best_prescribed(m)
             assert float(r["ratio"]) == pytest.approx(ratio, rel=1e-9) and r["lag"] == ";".join(map(str, lags))
+            continue
+        if r["source"] == "prescribed from the start":  # from gap 20, over the replays' steps
+            h = best_prescribed_held(m, 20.0, 64)
+            assert (float(r["ratio"]), int(r["steps"]), r["lag"]) == (pytest.approx(h["ratio"], rel=1e-9), h["steps"], ";".join(map(str, h["lags"])))
             continue
         run_dir = anyn if r["source"] == "one policy" else joint
         ev = json.loads(run_main("marl.evaluate", str(run_dir), "--deterministic", "--steps", "64", "--n-swimmers", str(m)).stdout)
@@ -258,7 +263,7 @@ def test_chain_transfer_replays_one_policy_at_every_length(tmp_path, run_main):
 
     # Each swimmer's own ratio, rear first: their mean is the chain's.
     for r in rows:
-        if r["source"] != "prescribed":
+        if not r["source"].startswith("prescribed"):
             own = [float(x) for x in r["swimmer_ratios"].split(";")]
             assert len(own) == int(r["n_swimmers"]) and np.mean(own) == pytest.approx(float(r["ratio"]), abs=2e-3)
 

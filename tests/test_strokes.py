@@ -1,5 +1,7 @@
 """Gait analysis: the lag convention and the stage detection, on prescribed strokes."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -135,3 +137,26 @@ def test_hold_chain_refuses_starts_outside_its_bounds(bad, match):
     kw = dict(lags=(3,), gap0=10.0, steps=100) | bad
     with pytest.raises(ValueError, match=match):
         hold_chain(**kw)
+
+
+def test_the_prescribed_chain_that_goes_furthest_from_the_papers_start():
+    """`best_prescribed_held`: of every chain of the lag set, run from every gap 20 within the
+    task's bounds, the one that covers the most distance (ratio x steps lasted). From gap 20 a
+    prescribed pair cannot close up, so it gains less than at its 400-step start (1.300 at lag
+    3, smallest gap 6); far apart a chain swims at a lone swimmer's speed; a chain started near
+    contact that ends early is beaten by one that lasts further."""
+    from marl.strokes import best_prescribed, best_prescribed_held, hold_chain
+
+    pair = best_prescribed_held(2, 20.0, 400)
+    runs = {lag: hold_chain((lag,), 20.0, 400) for lag in range(4)}
+    assert pair["chains"] == 4 and pair["ratio"] * pair["steps"] == max(h["ratio"] * h["steps"] for h in runs.values())
+    assert 1.0 < pair["ratio"] < best_prescribed(2)[1] - 0.1
+    assert best_prescribed_held(3, 60.0, 400)["ratio"] == pytest.approx(1.0, abs=0.01)
+    near = best_prescribed_held(3, 8.0, 400)
+    every = [hold_chain(lags, 8.0, 400) for lags in itertools.product(range(4), repeat=2)]
+    fastest = max(every, key=lambda h: h["ratio"])
+    assert near["chains"] == 16 and fastest["ended"] == "contact"  # from gap 8 the fastest chain collides within 400 steps
+    assert near["ended"] is None and near["ratio"] < fastest["ratio"]
+    assert near["ratio"] * near["steps"] == max(h["ratio"] * h["steps"] for h in every)
+    with pytest.raises(ValueError, match="got 9"):
+        best_prescribed_held(9)
