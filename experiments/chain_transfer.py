@@ -144,42 +144,56 @@ def _by_m(rows: list[dict], source: str, key: str) -> dict[int, list[float]]:
     return by_m
 
 
-def plot(rows: list[dict], path: Path) -> Path:
+def plot(rows: list[dict], path: Path, floor: float = 0.9) -> Path:
+    """Ratio against M: the median of each source's runs, (a)'s range as error bars, each run
+    of (b) as a faint line, (b)'s held gait; the axis starts at `floor`, and a replay below it
+    (a chain that collided early) is marked at the floor with its ratio written beside it."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
     styles = {"trained at M": dict(marker="o", linestyle="none"), "one policy": dict(marker="^", linestyle="-"),
               "prescribed": dict(marker="s", linestyle="--"), "prescribed from the start": dict(marker="s", markerfacecolor="none", linestyle=":")}
     labels = {"trained at M": "(a) trained at M", "one policy": "(b) one policy, run unchanged", "prescribed": "(c) best prescribed chain (400 steps)",
               "prescribed from the start": "(c') prescribed, from gap 20 in the task"}
-    for (source, style), color in zip(styles.items(), ("C0", "C1", "k", "grey")):
+    colors = {"trained at M": "C0", "one policy": "C1", "prescribed": "k", "prescribed from the start": "grey"}
+    low = []
+    for source, style in styles.items():
         by_m = _by_m(rows, source, "ratio")
-        if by_m:
-            ms = sorted(by_m)
-            runs = max(len(v) for v in by_m.values())
-            label = labels[source] + (f", median of {runs} runs" if runs > 1 else "")
-            ax.plot(ms, [np.median(by_m[m]) for m in ms], label=label, **{"color": color, **style})
-            if runs > 1:
-                lo, hi = [min(by_m[m]) for m in ms], [max(by_m[m]) for m in ms]
-                if style.get("linestyle") == "none":
-                    med = [np.median(by_m[m]) for m in ms]
-                    ax.errorbar(ms, med, yerr=[np.subtract(med, lo), np.subtract(hi, med)], fmt="none", color=color, capsize=3)
-                else:
-                    ax.fill_between(ms, lo, hi, color=color, alpha=0.2, linewidth=0)
+        if not by_m:
+            continue
+        ms = sorted(by_m)
+        med = [float(np.median(by_m[m])) for m in ms]
+        several = max(len(v) for v in by_m.values()) > 1
+        ax.plot(ms, med, label=labels[source] + (" (median)" if several else ""), color=colors[source], zorder=3, **style)
+        if several and source == "trained at M":
+            lo, hi = [max(min(by_m[m]), floor) for m in ms], [max(by_m[m]) for m in ms]
+            ax.errorbar(ms, med, yerr=[np.subtract(med, lo), np.subtract(hi, med)], fmt="none", color=colors[source], capsize=3, zorder=3)
+        low += [(m, r, colors[source]) for m in ms for r in by_m[m] if r < floor]
+    runs = sorted({r["run"] for r in rows if r["source"] == "one policy"})
+    if len(runs) > 1:
+        for run in runs:
+            pts = sorted((r["n_swimmers"], max(r["ratio"], floor)) for r in rows if r["source"] == "one policy" and r["run"] == run)
+            ax.plot(*zip(*pts), color="C1", alpha=0.3, linewidth=0.8, zorder=2)
     # The gait (b) holds after its approach: the last quarter of replays that lasted.
     held = _by_m([r for r in rows if not r["terminated"]], "one policy", "last_quarter")
     if held:
         ms = sorted(held)
         ax.plot(ms, [np.median(held[m]) for m in ms], marker="^", markerfacecolor="none", linestyle=":", color="C1",
                 label="(b) held: the last quarter" + (" (median)" if max(len(v) for v in held.values()) > 1 else ""))
+    for m in sorted({m for m, _, _ in low}):
+        below = sorted((r, color) for x, r, color in low if x == m)
+        ax.plot([m], [floor], marker="v", color=below[0][1], zorder=4, linestyle="none")
+        ax.annotate(", ".join(f"{r:.2f}" for r, _ in below), (m, floor), xytext=(5, 3), textcoords="offset points", fontsize=7, color=below[0][1])
     ax.axhline(1.0, color="grey", linewidth=0.8, linestyle=":")
+    ax.set_ylim(bottom=floor - 0.01)
     ax.set_xticks(sorted({r["n_swimmers"] for r in rows}))
     ax.set_xlabel("swimmers in the chain M")
     ax.set_ylabel("ratio to a lone swimmer")
-    ax.legend()
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
+    fig.tight_layout()
     return save_figure(fig, path)
 
 
