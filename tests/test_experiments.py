@@ -423,6 +423,7 @@ CHAIN_STUDENTS = sorted((ROOT / "experiments" / "starts").glob("pairwise-chain-s
 TEACHERS = sorted((ROOT / "experiments" / "starts").glob("centralized-pair-s*"))  # the students' teachers
 TRIOS = sorted((ROOT / "experiments" / "starts").glob("centralized-trio-s*"))  # the centralized agent at N = 3, kickstarted
 TRIO_STUDENTS = sorted((ROOT / "experiments" / "starts").glob("trio-chain-s*"))  # marl.distill of the trios
+CURRICULUM = sorted((ROOT / "experiments" / "starts").glob("chain-curriculum-s*"))  # ctde's defaults at N = 4 (best.pt)
 
 
 def test_the_committed_teachers_replay_their_evaluation_and_swim_lag_3():
@@ -933,3 +934,37 @@ def test_the_students_of_the_chains_optimum_pass_the_catch_up_and_hold_a_gait_pa
     got, gaps = summarize(trace, sc), trace["gaps"][:, 0]  # every step's gaps, (T + 1, N - 1)
     assert got["steps"] == 5000 and gaps.min() > SwimmerConfig.d_lower and 30.0 < gaps[:, 1].max() < 45.0
     assert got["ratio_last_quarter"] > prescribed + 0.02, (got["ratio_last_quarter"], prescribed)
+
+
+def test_the_committed_curriculum_chains_are_one_policy_for_any_length():
+    """experiments/starts/chain-curriculum-sS (ctde's defaults at N = 4, the chain curriculum,
+    best.pt): each is the shared any-length actor trained on chains of 2, 3 and 4 from the
+    best chain its four pairs make (ranking.json); `marl.policy.load` acts with it for every
+    swimmer of a chain of 8, and seed 0 replays its whole-episode evaluation at N = 4 (every
+    gap above d_lower; the other lengths and seeds are docs/RESULTS.md's table)."""
+    from marl.config import SwimmerConfig
+    from marl.env import parallel_env
+    from marl.evaluate import rollout, summarize
+    from marl.policy import load, load_policy
+    from marl.run_folder import load_checkpoint
+    from marl.train_config import lengths_of
+
+    assert [p.name[-1] for p in CURRICULUM] == list("01234"), CURRICULUM
+    for start in CURRICULUM:
+        _, cfg, sc = load_policy(start / "best.pt")
+        assert (cfg.mode, sc.n_swimmers, cfg.pair_candidates, lengths_of(cfg)) == ("ctde", 4, 4, (2, 3, 4))
+        assert cfg.share_actor and not cfg.swimmer_index
+        ranking = json.loads((start / "ranking.json").read_text())
+        assert ranking["n_swimmers"] == 4 and len(ranking["chains"]) == 16
+        scores = [r["score"] for r in ranking["chains"]]
+        assert scores == sorted(scores, reverse=True)
+        chain = load(start, n_swimmers=8)
+        env = parallel_env(**chain.env_config())
+        obs, _ = env.reset(seed=0)
+        assert set(chain.act(obs)) == set(env.agents) and len(env.agents) == 8
+    saved = load_checkpoint(CURRICULUM[0] / "best.pt")["eval"]
+    actor, cfg, sc = load_policy(CURRICULUM[0] / "best.pt")
+    ev = summarize(rollout(actor, cfg.mode, sc, 16384, True), sc)
+    assert ev["ratio_to_single"] == pytest.approx(saved["det_ratio_n4"], rel=1e-6) and ev["steps"] == 16384 == int(saved["det_steps_n4"])
+    assert ev["gap_min"] > SwimmerConfig.d_lower and ev["ratio_to_single"] > 1.2
+
