@@ -40,7 +40,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from marl.io import atomic_write_text, save_figure  # noqa: E402
-from marl.strokes import hold_chain, prescribed_chains, run_chain, run_pair, single_swimmer_travel, start_gap_for_min  # noqa: E402
+from marl.strokes import hold_chain, prescribed_chains, run_chain, run_pair, single_swimmer_travel, start_gap_for_min, swimmer_ratios  # noqa: E402
 
 
 def _plot(curves: dict, steps: int, title: str, path: Path) -> None:
@@ -91,6 +91,10 @@ def chain_table(n: int, steps: int, gap_min: float, out: Path, lag_set=(0, 1, 2,
         lines.append(",".join(map(str, lags)) + f",{v:.10g},{r:.10g},{lo:.10g},{hi:.10g}" + csv_cols)
         print(f"{','.join(map(str, lags)):>10} {v:12.6f} {r:8.4f} {lo:8.3f} {hi:8.3f}" + printed, flush=True)
     atomic_write_text(out / f"phase_mismatch_n{n}.csv", "\n".join(lines) + "\n")
+    print("the four fastest, each swimmer's own ratio over the run (rear first) and the gaps at its end (rearmost first):")
+    for lags, _, r, _, _, g0 in rows[1:5]:
+        own, end = swimmer_ratios(lags, g0, steps)
+        print(f"{','.join(map(str, lags)):>10} {r:8.4f}: {' '.join(f'{x:.3f}' for x in own)}; gaps {g0:.2f} -> {' '.join(f'{x:.2f}' for x in end)}")
     best = {f"lags {','.join(map(str, lags))}": curves[lags] for lags, *_ in rows[1:5]}
     _plot({"single swimmer": single, **best}, steps, f"chains of {n} on N-G strokes (smallest gap {gap_min:g})",
           out / f"phase_mismatch_n{n}.png")

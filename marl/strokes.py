@@ -95,6 +95,17 @@ def run_chain(lags: tuple[int, ...], gap0: float, steps: int) -> tuple[np.ndarra
     return travelled, gaps
 
 
+def swimmer_ratios(lags: tuple[int, ...], gap0: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each swimmer's own mean displacement per step over `steps` steps of `run_chain`'s chain,
+    to a lone swimmer's, rear first (N,), and the gaps at the end (N - 1,), the rearmost first.
+    Their mean is the chain's ratio; where they differ the chain is not holding its gaps."""
+    sw, actions = _prescribed_chain(lags, gap0)
+    start = sw.centroids()[0].copy()
+    for t in range(steps):
+        sw.step(actions[t % 4])
+    return (sw.centroids()[0] - start) / steps / single_swimmer_speed(), sw.gaps()[0].copy()
+
+
 def hold_chain(lags: tuple[int, ...], gap0: float, steps: int, d_lower: float | None = None,
                d_upper: float | None = None) -> dict:
     """How long a prescribed chain (`run_chain`'s, every gap starting at `gap0`) stays within

@@ -160,3 +160,26 @@ def test_the_prescribed_chain_that_goes_furthest_from_the_papers_start():
     assert near["ratio"] * near["steps"] == max(h["ratio"] * h["steps"] for h in every)
     with pytest.raises(ValueError, match="got 9"):
         best_prescribed_held(9)
+
+
+def test_each_swimmers_ratio_of_a_prescribed_chain():
+    """`swimmer_ratios`: their mean is the chain's ratio (`run_chain`'s mean centroid); the pair
+    on one stroke holds its gap, so both swimmers go equally far and the gap ends as it began;
+    the fastest chain of three does not hold its gaps, so its swimmers go different distances,
+    and what the rear one gains on the middle one is what gap 1 closed."""
+    from marl.strokes import run_chain, single_swimmer_speed, start_gap_for_min, swimmer_ratios
+
+    g0 = start_gap_for_min(3, 6.0, 400)
+    own, gaps = swimmer_ratios((3,), g0, 400)
+    assert own[0] == pytest.approx(own[1], abs=1e-9) and gaps[0] == pytest.approx(g0, abs=1e-6)
+    g0 = start_gap_for_min((0, 3), 6.0, 400)
+    own, gaps = swimmer_ratios((0, 3), g0, 400)
+    travelled, _ = run_chain((0, 3), g0, 400)
+    assert own.mean() == pytest.approx(travelled[-1] / 400 / single_swimmer_speed(), rel=1e-9)
+    assert own.max() - own.min() > 0.1
+    # After a whole number of strokes the arms are as at the start, so the spacing of two
+    # neighbours' centroids changes by their gap's change: gap 1 opens by what the swimmer
+    # ahead of the rear one gains on it (here the rear one falls back: 7.22 -> 11.53).
+    assert (own[1] - own[0]) * 400 * single_swimmer_speed() == pytest.approx(gaps[0] - g0, abs=1e-6)
+    assert gaps[0] > g0 + 4
+
