@@ -41,8 +41,10 @@ The study folder (``--out``, default ``studies/<timestamp>``):
 - ``ratio_n<N>.png``: each mode's evaluation ratio against environment steps, the median
   across seeds with the band from the lowest to the highest seed;
 - ``ratio_by_n.png`` (with several swimmer counts): each mode's best ratio against N, the
-  median and range across seeds, beside the best prescribed chain of N-G strokes
-  (`marl.strokes.best_prescribed`, for N <= 8).
+  median and range across seeds, beside two prescribed chains of N-G strokes (N <= 8,
+  ``prescribed.json``): the fastest over 400 steps at its own start, smallest gap 6
+  (`marl.strokes.best_prescribed`), and the one that goes furthest from the paper's start
+  over a replay of the study's length (`marl.strokes.best_prescribed_held`).
 """
 
 from __future__ import annotations
@@ -383,24 +385,34 @@ def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]
     return paths
 
 
-def prescribed_best(folder: Path, counts: list[int]) -> dict[int, dict]:
-    """The fastest prescribed chain of each swimmer count <= 8 (`marl.strokes.best_prescribed`,
-    400 steps, smallest gap 6), kept in the study folder (prescribed.json)."""
+def prescribed_best(folder: Path, counts: list[int], steps: int = 16384) -> dict[int, dict]:
+    """The prescribed chains of each swimmer count <= 8 beside which the study's replays are
+    plotted, kept in the study folder (prescribed.json): the fastest over 400 steps at its own
+    start, smallest gap 6 (`marl.strokes.best_prescribed`: ``lags``, ``ratio``), and the one
+    that goes furthest from the paper's start in a replay of `steps` steps
+    (`marl.strokes.best_prescribed_held`: ``from_start``, scored as the study's replays are)."""
     path = folder / "prescribed.json"
     known = {int(k): v for k, v in json.loads(path.read_text()).items()} if path.is_file() else {}
-    from marl.strokes import best_prescribed
+    from marl.evaluate import PAPER_GAP
+    from marl.strokes import best_prescribed, best_prescribed_held
 
     for n in counts:
-        if n not in known and n <= 8:
+        if n > 8:
+            continue
+        if n not in known:
             lags, ratio = best_prescribed(n)
             known[n] = {"lags": list(lags), "ratio": ratio}
+        if known[n].get("from_start", {}).get("of_steps") != steps:
+            h = best_prescribed_held(n, PAPER_GAP, steps)
+            known[n]["from_start"] = {"lags": list(h["lags"]), "ratio": h["ratio"], "steps": h["steps"], "ended": h["ended"], "of_steps": steps}
     atomic_write_text(path, json.dumps({str(k): v for k, v in sorted(known.items())}, indent=2) + "\n")
     return known
 
 
-def plot_by_n(folder: Path, rows: list[dict]) -> Path | None:
+def plot_by_n(folder: Path, rows: list[dict], steps: int = 16384) -> Path | None:
     """ratio_by_n.png: each mode's best ratio against N (median, range across seeds) beside the
-    best prescribed chain of each N."""
+    prescribed chains of each N (`prescribed_best`: the 400-step figure, and the one that goes
+    furthest from the paper's start in a replay of `steps`)."""
     counts = sorted({r["n_swimmers"] for r in rows})
     if len(counts) < 2:
         return None
@@ -420,10 +432,12 @@ def plot_by_n(folder: Path, rows: list[dict]) -> Path | None:
                 lo.append(statistics.median(ratios) - min(ratios))
                 hi.append(max(ratios) - statistics.median(ratios))
         ax.errorbar(xs, med, yerr=[lo, hi], marker="o", capsize=3, label=mode)
-    best = prescribed_best(folder, counts)
+    best = prescribed_best(folder, counts, steps)
     pts = [(n, best[n]["ratio"]) for n in counts if n in best]
     if pts:
-        ax.plot(*zip(*pts), "k--", marker="s", label="best prescribed chain")
+        ax.plot(*zip(*pts), "k--", marker="s", label="best prescribed chain (400 steps, smallest gap 6)")
+        ax.plot(*zip(*[(n, best[n]["from_start"]["ratio"]) for n in counts if n in best]), color="grey", linestyle=":", marker="s",
+                markerfacecolor="none", label="prescribed, from the paper's start")
     ax.axhline(1.0, color="grey", linewidth=0.8, linestyle=":")
     ax.set_xticks(counts)
     ax.set_xlabel("swimmers N")
@@ -520,7 +534,7 @@ def main(argv: list[str] | None = None) -> int:
     write_csv(folder / "study.csv", rows)
     write_summary(folder, rows)
     plot_bands(folder, grid)
-    plot_by_n(folder, rows)
+    plot_by_n(folder, rows, args.final_eval_steps)
     print((folder / "summary.md").read_text())
     return 0 if all(r["status"] == "done" for r in rows) else 1
 

@@ -161,3 +161,25 @@ def test_each_run_of_a_study_trains_to_its_own_budget_and_a_run_stopped_in_its_c
     commands = train_commands(group, [cfgs[n] for n in names], dirs, flags, runs)
     assert commands == [["--resume", str(dirs[0]), str(dirs[1]), "--total-steps", "6000000"],
                         [*flags, "--mode", "centralized", "--n-swimmers", "2", "--seeds", "2", "--out", str(runs)]]
+
+
+def test_the_plot_by_n_puts_both_prescribed_yardsticks_beside_the_modes(tmp_path):
+    """ratio_by_n.png: the modes' ratios against N beside the best prescribed chain of each N
+    over 400 steps and the prescribed chain that goes furthest from the paper's start in a
+    replay as long as the study's, both kept in prescribed.json (recomputed for another
+    replay length)."""
+    from marl.strokes import best_prescribed, best_prescribed_held
+    from marl.study import plot_by_n
+
+    rows = [{"mode": m, "n_swimmers": n, "best_ratio": 1.0 + 0.01 * s} for m in ("centralized", "ctde") for n in (2, 3) for s in range(3)]
+    assert plot_by_n(tmp_path, rows, 200).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    kept = json.loads((tmp_path / "prescribed.json").read_text())
+    for n in (2, 3):
+        lags, ratio = best_prescribed(n)
+        h = best_prescribed_held(n, 20.0, 200)
+        assert (kept[str(n)]["lags"], kept[str(n)]["ratio"]) == (list(lags), pytest.approx(ratio))
+        assert kept[str(n)]["from_start"] == {"lags": list(h["lags"]), "ratio": pytest.approx(h["ratio"]), "steps": h["steps"],
+                                              "ended": h["ended"], "of_steps": 200}
+    plot_by_n(tmp_path, rows, 100)
+    assert json.loads((tmp_path / "prescribed.json").read_text())["3"]["from_start"]["of_steps"] == 100
+    assert plot_by_n(tmp_path, [r for r in rows if r["n_swimmers"] == 2]) is None  # one N: no plot
