@@ -193,6 +193,49 @@ def _pending_pairs(configs: list, run_dirs: list) -> list[tuple[list, list, bool
     return groups + ([(fresh[0], fresh[1], False)] if fresh[0] else [])
 
 
+def adopt_pairs(cfg, run_dir: Path, sources: list) -> Path | None:
+    """Gives a chain run that has not begun the finished pair candidates of another run
+    folder, where one of `sources` holds all of this run's candidates, each trained to its
+    budget with this run's candidate settings (a run's pairs depend on its seed and update
+    sizes, not on N: the chain runs of one seed at N = 3 and N = 4 train the same four):
+    writes the run's config.json and copies the pairs into its curriculum folder, so that
+    ``marl.train --resume`` goes on to the ranking. Returns the source used, or None (nothing
+    copied) where no source holds them all."""
+    from marl.run_folder import load_checkpoint
+    from marl.train_config import changed_settings, config_from_dict
+
+    run_dir = Path(run_dir)
+    if run_dir.exists() and any(run_dir.iterdir()):
+        return None  # begun: its own pairs (or `_pending_pairs`' check of them) decide
+    wanted = pair_configs(cfg)
+
+    def holds(src: Path) -> bool:
+        for k, pc in enumerate(wanted):
+            d = folder(src) / f"pair-{k}"
+            if not (d / "last.pt").is_file() or not (d / "config.json").is_file():
+                return False
+            saved = dataclasses.asdict(config_from_dict(json.loads((d / "config.json").read_text())))
+            if changed_settings(saved, dataclasses.asdict(pc)) or load_checkpoint(d / "last.pt")["frames"] < pc.total_steps:
+                return False
+        return True
+
+    for src in sources:
+        src = Path(src)
+        if src.resolve() == run_dir.resolve() or not holds(src):
+            continue
+        staging = run_dir.with_name(run_dir.name + ".adopting")
+        shutil.rmtree(staging, ignore_errors=True)
+        for k in range(len(wanted)):
+            shutil.copytree(folder(src) / f"pair-{k}", folder(staging) / f"pair-{k}")
+        atomic_write_text(staging / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+        run_dir.parent.mkdir(parents=True, exist_ok=True)
+        if run_dir.exists():
+            run_dir.rmdir()  # empty
+        staging.rename(run_dir)  # whole, or not there
+        return src
+    return None
+
+
 def prepare(configs: list, run_dirs: list, progress: bool = True) -> None:
     """Stages 1 - 3 for the runs of `configs` (replicas: the same settings but the seed), one
     run folder each, where they are not done yet: the pair candidates of every run trained

@@ -14,7 +14,9 @@ core measured faster than one process on every core: docs/RESULTS.md, "Replicate
 training"), each cell's seeds are shared out over as many groups as the study has CPUs (5
 seeds on 2 CPUs: groups of 3 and 2, so that no core waits idle at the end), and the costliest
 groups start first (more swimmers, then the decentralized modes, then larger groups).
-Trials run on a local Ray instance
+ctde's chain runs (N >= 3) of one seed train their four pair candidates once: a run not
+begun takes the finished pairs of the study's run of its seed at another N (they depend on
+the seed, not on N). Trials run on a local Ray instance
 with ``--cpus`` CPUs (default: the machine's), or on the cluster at ``--address`` (whose nodes
 need this package installed at the same commit); Tune's dashboard and progress table show
 them. A trial that fails or whose process dies is retried (``--retries``, Tune's
@@ -198,6 +200,28 @@ def train_commands(group: dict, cfgs: list, dirs: list[Path], train_flags: list[
     return commands
 
 
+def adopt_sibling_pairs(cfgs: list, dirs: list[Path], runs: Path, log: Path | None = None) -> dict[Path, Path]:
+    """The study's chain runs that have not begun take the finished pair candidates of its run
+    of the same mode and seed at another swimmer count (`marl.curriculum.adopt_pairs`: the
+    chain curriculum's pairs depend on the seed, not on N, so ctde at N = 3 and 4 would train
+    the same four): the pairs are trained once per seed. Returns {run: the run whose pairs it
+    took}; a line in `log` for each."""
+    from marl import curriculum
+
+    taken = {}
+    for c, d in zip(cfgs, dirs):
+        if not c.pair_candidates:
+            continue
+        siblings = sorted(p for p in runs.glob(f"{c.mode}-n*-s{c.seed}") if p.is_dir() and p.name != d.name)
+        src = curriculum.adopt_pairs(c, d, siblings)
+        if src is not None:
+            taken[d] = src
+            if log is not None:
+                with open(log, "a") as f:
+                    f.write(f"{d.name}: the pair candidates of {src.name}, trained already\n")
+    return taken
+
+
 def run_group(config: dict, folder: str, train_flags: list[str], eval_steps: int, threads: int) -> dict:
     """One group of a study (a Tune trial): trains its seeds as replicas, or resumes them from
     their last.pt, then replays each one's best.pt and last.pt from the paper's start. Raises
@@ -219,6 +243,7 @@ def run_group(config: dict, folder: str, train_flags: list[str], eval_steps: int
         ratios = [_latest_ratio(d) for d in dirs]
         tune.report({"frames": min(frames), "ratio_median": statistics.median(ratios) if ratios else 0.0, "done": 0})
 
+    adopt_sibling_pairs(cfgs, dirs, runs, log)
     for cmd in train_commands(group, cfgs, dirs, train_flags, runs):
         code, last = _train(cmd, log, threads, report)
         if code != 0:

@@ -175,3 +175,38 @@ def test_a_derived_seed_is_read_exactly_and_evaluates():
     assert parse_args(["--total-steps", "6e6"]).configs[0].total_steps == 6_000_000
     assert evaluation_seed(3, 7) == 3 * 100_003 + 7  # a small seed's evaluations are as they were
     torch.Generator().manual_seed(evaluation_seed(seed, 30))
+
+
+def test_a_studys_chain_runs_of_one_seed_train_their_pairs_once(tmp_path, run_main, small_stages):
+    """The chain curriculum's pairs depend on the seed and the update sizes, not on N: a study's
+    ctde run at N = 4 that has not begun takes the finished pairs of its run at N = 3 (copied,
+    byte for byte, with its config.json written), resumes into the ranking at its own length
+    without training them again; pairs of other settings, or a run already begun, are left."""
+    from marl.study import adopt_sibling_pairs, train_commands
+    from marl.train_config import parse_args
+
+    runs = tmp_path / "runs"
+    flags = ["--mode", "ctde", "--pair-candidates", "1", "--pair-steps", "1024", "--critic-warmup-steps", "0", "--total-steps", "1024",
+             "--epochs", "1", *TINY]
+    run_main("marl.train", *flags, "--n-swimmers", "3", "--out", runs / "ctde-n3-s0")
+    pair = runs / "ctde-n3-s0" / "curriculum" / "pair-0"
+    before = {f.name: f.read_bytes() for f in pair.iterdir() if f.is_file()}
+
+    other = parse_args([*flags, "--pair-steps", "2048", "--n-swimmers", "5"]).configs[0]  # its pairs train for 2048 steps
+    assert adopt_sibling_pairs([other], [runs / "ctde-n5-s0"], runs) == {} and not (runs / "ctde-n5-s0").exists()
+
+    four = parse_args([*flags, "--n-swimmers", "4"]).configs[0]
+    d4 = runs / "ctde-n4-s0"
+    log = runs / "group.log"
+    assert adopt_sibling_pairs([four], [d4], runs, log) == {d4: runs / "ctde-n3-s0"}
+    assert "pair candidates of ctde-n3-s0" in log.read_text()
+    copied = d4 / "curriculum" / "pair-0"
+    assert {f.name: f.read_bytes() for f in copied.iterdir() if f.is_file()} == before
+    assert json.loads((d4 / "config.json").read_text())["n_swimmers"] == 4
+    assert train_commands({"mode": "ctde", "n_swimmers": 4, "seeds": [0]}, [four], [d4], flags, runs) == [
+        ["--resume", str(d4), "--total-steps", "1024"]]
+    assert adopt_sibling_pairs([four], [d4], runs) == {}, "a run begun keeps what it has"
+    run_main("marl.train", "--resume", d4)
+    assert (copied / "last.pt").read_bytes() == before["last.pt"], "the pair was not trained again"
+    assert json.loads((d4 / "curriculum" / "ranking.json").read_text())["n_swimmers"] == 4
+    assert torch.load(d4 / "last.pt", weights_only=False)["frames"] >= 1024
