@@ -132,16 +132,12 @@ def main(argv: list[str] | None = None) -> int:
                  f"with {len(lag_set)} lags")
     if not 0 <= args.hold <= 2**24:
         ap.error(f"--hold must be a number of steps in [0, 16777216] (0: not), got {args.hold}")
-    if args.hold:
-        from marl.config import SwimmerConfig
+    from marl.config import SwimmerConfig
 
-        sc = SwimmerConfig()
-        if not sc.d_lower < args.gap_min < sc.d_upper:
-            ap.error(f"--hold runs chains within the task's bounds: --gap-min must be in ({sc.d_lower:g}, {sc.d_upper:g}), got {args.gap_min:g}")
+    sc = SwimmerConfig()  # the task's bounds
+    if args.hold and not sc.d_lower < args.gap_min < sc.d_upper:
+        ap.error(f"--hold runs chains within the task's bounds: --gap-min must be in ({sc.d_lower:g}, {sc.d_upper:g}), got {args.gap_min:g}")
     if args.hold_from is not None:
-        from marl.config import SwimmerConfig
-
-        sc = SwimmerConfig()
         if not args.hold:
             ap.error("--hold-from needs --hold STEPS (how long the held run lasts)")
         if not sc.d_lower < args.hold_from < sc.d_upper:

@@ -166,25 +166,34 @@ def rank(paths: list, n: int, steps: int = 16384, progress: bool = False) -> lis
     return sorted(rows, key=lambda r: (-r["score"], r["body"] != r["head"]))
 
 
-def _pending_pairs(configs: list, run_dirs: list) -> list[tuple[list, list, bool]]:
-    """The pair candidates still to train, as groups `marl.train.train_replicas` runs together:
-    (configs, folders, resume). A folder that holds a run of other settings is a ValueError."""
+def _held_pair(d: Path, pc) -> tuple[list[str], int] | None:
+    """What the pair folder `d` holds against the candidate settings `pc`: None where it has
+    no last.pt, else (the settings in which its run differs, `changed_settings`; the frames
+    its last.pt reached)."""
     from marl.run_folder import load_checkpoint
     from marl.train_config import changed_settings, config_from_dict
 
+    if not (d / "last.pt").is_file():
+        return None
+    saved = dataclasses.asdict(config_from_dict(json.loads((d / "config.json").read_text())))
+    return changed_settings(saved, dataclasses.asdict(pc)), load_checkpoint(d / "last.pt")["frames"]
+
+
+def _pending_pairs(configs: list, run_dirs: list) -> list[tuple[list, list, bool]]:
+    """The pair candidates still to train, as groups `marl.train.train_replicas` runs together:
+    (configs, folders, resume). A folder that holds a run of other settings is a ValueError."""
     fresh, resumed = ([], []), {}
     for cfg, run_dir in zip(configs, run_dirs):
         for k, pc in enumerate(pair_configs(cfg)):
             d = folder(run_dir) / f"pair-{k}"
-            if not (d / "last.pt").is_file():
+            held = _held_pair(d, pc)
+            if held is None:
                 fresh[0].append(pc)
                 fresh[1].append(d)
                 continue
-            saved = dataclasses.asdict(config_from_dict(json.loads((d / "config.json").read_text())))
-            differ = changed_settings(saved, dataclasses.asdict(pc))
+            differ, frames = held
             if differ:
                 raise ValueError(f"{d} holds a pair of other settings than this run's candidate {k} ({'; '.join(differ)})")
-            frames = load_checkpoint(d / "last.pt")["frames"]
             if frames < pc.total_steps:
                 resumed.setdefault(frames, ([], []))
                 resumed[frames][0].append(pc)
@@ -201,9 +210,6 @@ def adopt_pairs(cfg, run_dir: Path, sources: list) -> Path | None:
     writes the run's config.json and copies the pairs into its curriculum folder, so that
     ``marl.train --resume`` goes on to the ranking. Returns the source used, or None (nothing
     copied) where no source holds them all."""
-    from marl.run_folder import load_checkpoint
-    from marl.train_config import changed_settings, config_from_dict
-
     run_dir = Path(run_dir)
     if run_dir.exists() and any(run_dir.iterdir()):
         return None  # begun: its own pairs (or `_pending_pairs`' check of them) decide
@@ -211,11 +217,8 @@ def adopt_pairs(cfg, run_dir: Path, sources: list) -> Path | None:
 
     def holds(src: Path) -> bool:
         for k, pc in enumerate(wanted):
-            d = folder(src) / f"pair-{k}"
-            if not (d / "last.pt").is_file() or not (d / "config.json").is_file():
-                return False
-            saved = dataclasses.asdict(config_from_dict(json.loads((d / "config.json").read_text())))
-            if changed_settings(saved, dataclasses.asdict(pc)) or load_checkpoint(d / "last.pt")["frames"] < pc.total_steps:
+            held = _held_pair(folder(src) / f"pair-{k}", pc)
+            if held is None or held[0] or held[1] < pc.total_steps:
                 return False
         return True
 

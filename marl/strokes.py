@@ -217,13 +217,17 @@ beyond (4^(N-1) chains grow past a thousand at N = 7; the fastest chains of 3 to
 mix only those two lags)."""
 
 
+def _lag_set(n: int) -> tuple:
+    """The lags the best prescribed chains of `n` swimmers combine (ALL_LAGS_UP_TO); `n` checked."""
+    if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= 8:
+        raise ValueError(f"n must be an integer in [2, 8], got {n!r}")
+    return (0, 1, 2, 3) if n <= ALL_LAGS_UP_TO else (0, 3)
+
+
 def best_prescribed(n: int, steps: int = 400, gap_min: float = 6.0) -> tuple[tuple, float]:
     """The fastest prescribed chain of `n` swimmers (`prescribed_chains`): (lags, ratio to a
     lone swimmer), over lags 0..3 for n <= ALL_LAGS_UP_TO, over lags 0 and 3 beyond."""
-    if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= 8:
-        raise ValueError(f"n must be an integer in [2, 8], got {n!r}")
-    lag_set = (0, 1, 2, 3) if n <= ALL_LAGS_UP_TO else (0, 3)
-    lags, _, ratio, *_ = prescribed_chains(n, steps, gap_min, lag_set=lag_set)[1]
+    lags, _, ratio, *_ = prescribed_chains(n, steps, gap_min, lag_set=_lag_set(n))[1]
     return tuple(lags), float(ratio)
 
 
@@ -236,11 +240,8 @@ def best_prescribed_held(n: int, start_gap: float = 20.0, steps: int = 16384) ->
     dict of the furthest (``steps`` it lasted, ``ended``, ``ratio`` over those steps, gaps)
     with ``lags`` and ``chains``, how many were run. A yardstick scored as a learned replay
     is, where `best_prescribed`'s is a 400-step window at the chain's own start."""
-    if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= 8:
-        raise ValueError(f"n must be an integer in [2, 8], got {n!r}")
-    lag_set = (0, 1, 2, 3) if n <= ALL_LAGS_UP_TO else (0, 3)
     best, chains = None, 0
-    for lags in itertools.product(lag_set, repeat=n - 1):
+    for lags in itertools.product(_lag_set(n), repeat=n - 1):
         h = {"lags": tuple(lags), **hold_chain(lags, start_gap, steps)}
         chains += 1
         if best is None or h["ratio"] * h["steps"] > best["ratio"] * best["steps"]:

@@ -478,15 +478,13 @@ def _check_existing(run_dir: Path, cfg: TrainConfig) -> None:
     import dataclasses
 
     from marl.run_folder import read_config
-    from marl.train_config import RESUMABLE
+    from marl.train_config import changed_settings
 
     if not (run_dir / "config.json").is_file():
         return
-    saved = dataclasses.asdict(read_config(run_dir))
-    wanted = dataclasses.asdict(cfg)
-    bad = sorted(k for k in wanted if k not in RESUMABLE and saved.get(k) != wanted[k])
+    bad = changed_settings(dataclasses.asdict(read_config(run_dir)), dataclasses.asdict(cfg), ("here", "asked"))
     if bad:
-        raise ValueError(f"{run_dir} holds a run with other settings ({', '.join(f'{k}: {saved.get(k)!r} here, {wanted[k]!r} asked' for k in bad)}); use another --out")
+        raise ValueError(f"{run_dir} holds a run with other settings ({', '.join(bad)}); use another --out")
 
 
 def main(argv: list[str] | None = None) -> int:
