@@ -165,11 +165,12 @@ def plot(rows: list[dict], path: Path, floor: float = 0.9) -> Path:
         if not by_m:
             continue
         ms = sorted(by_m)
-        med = [float(np.median(by_m[m])) for m in ms]
+        # A median below the axis (most runs collided) sits at the floor, as the replays do.
+        med = [max(float(np.median(by_m[m])), floor) for m in ms]
         several = max(len(v) for v in by_m.values()) > 1
         ax.plot(ms, med, label=labels[source] + (" (median)" if several else ""), color=colors[source], zorder=3, **style)
         if several and source == "trained at M":
-            lo, hi = [max(min(by_m[m]), floor) for m in ms], [max(by_m[m]) for m in ms]
+            lo, hi = [max(min(by_m[m]), floor) for m in ms], [max(max(by_m[m]), floor) for m in ms]
             ax.errorbar(ms, med, yerr=[np.subtract(med, lo), np.subtract(hi, med)], fmt="none", color=colors[source], capsize=3, zorder=3)
         low += [(m, r, colors[source]) for m in ms for r in by_m[m] if r < floor]
     runs = sorted({r["run"] for r in rows if r["source"] == "one policy"})
@@ -181,7 +182,7 @@ def plot(rows: list[dict], path: Path, floor: float = 0.9) -> Path:
     held = _by_m([r for r in rows if not r["terminated"]], "one policy", "last_quarter")
     if held:
         ms = sorted(held)
-        ax.plot(ms, [np.median(held[m]) for m in ms], marker="^", markerfacecolor="none", linestyle=":", color="C1",
+        ax.plot(ms, [max(float(np.median(held[m])), floor) for m in ms], marker="^", markerfacecolor="none", linestyle=":", color="C1",
                 label="(b) held: the last quarter" + (" (median)" if max(len(v) for v in held.values()) > 1 else ""))
     for m in sorted({m for m, _, _ in low}):
         below = sorted((r, color) for x, r, color in low if x == m)

@@ -166,17 +166,17 @@ def rank(paths: list, n: int, steps: int = 16384, progress: bool = False) -> lis
     return sorted(rows, key=lambda r: (-r["score"], r["body"] != r["head"]))
 
 
-def _held_pair(d: Path, pc) -> tuple[list[str], int] | None:
+def _held_pair(d: Path, pc) -> tuple[list[str], int, int] | None:
     """What the pair folder `d` holds against the candidate settings `pc`: None where it has
-    no last.pt, else (the settings in which its run differs, `changed_settings`; the frames
-    its last.pt reached)."""
+    no last.pt, else (the settings in which its run differs, `changed_settings`, which leaves
+    out the budget; the frames its last.pt reached; the budget it was trained to)."""
     from marl.run_folder import load_checkpoint
     from marl.train_config import changed_settings, config_from_dict
 
     if not (d / "last.pt").is_file():
         return None
     saved = dataclasses.asdict(config_from_dict(json.loads((d / "config.json").read_text())))
-    return changed_settings(saved, dataclasses.asdict(pc)), load_checkpoint(d / "last.pt")["frames"]
+    return changed_settings(saved, dataclasses.asdict(pc)), load_checkpoint(d / "last.pt")["frames"], saved["total_steps"]
 
 
 def _pending_pairs(configs: list, run_dirs: list) -> list[tuple[list, list, bool]]:
@@ -191,7 +191,7 @@ def _pending_pairs(configs: list, run_dirs: list) -> list[tuple[list, list, bool
                 fresh[0].append(pc)
                 fresh[1].append(d)
                 continue
-            differ, frames = held
+            differ, frames, _ = held
             if differ:
                 raise ValueError(f"{d} holds a pair of other settings than this run's candidate {k} ({'; '.join(differ)})")
             if frames < pc.total_steps:
@@ -210,7 +210,12 @@ def adopt_pairs(cfg, run_dir: Path, sources: list) -> Path | None:
     writes the run's config.json and copies the pairs into its curriculum folder, so that
     ``marl.train --resume`` goes on to the ranking. Returns the source used, or None (nothing
     copied) where no source holds them all."""
+    if not cfg.pair_candidates:
+        raise ValueError(f"adopt_pairs: the run trains no pair candidates (pair_candidates = {cfg.pair_candidates!r}; "
+                         "expected a chain curriculum's run, pair_candidates >= 1)")
     run_dir = Path(run_dir)
+    staging = run_dir.with_name(run_dir.name + ".adopting")
+    shutil.rmtree(staging, ignore_errors=True)  # what a copy cut short left
     if run_dir.exists() and any(run_dir.iterdir()):
         return None  # begun: its own pairs (or `_pending_pairs`' check of them) decide
     wanted = pair_configs(cfg)
@@ -218,7 +223,8 @@ def adopt_pairs(cfg, run_dir: Path, sources: list) -> Path | None:
     def holds(src: Path) -> bool:
         for k, pc in enumerate(wanted):
             held = _held_pair(folder(src) / f"pair-{k}", pc)
-            if held is None or held[0] or held[1] < pc.total_steps:
+            # The same settings, trained to this run's budget exactly (not past it).
+            if held is None or held[0] or held[2] != pc.total_steps or held[1] < pc.total_steps:
                 return False
         return True
 
@@ -226,8 +232,6 @@ def adopt_pairs(cfg, run_dir: Path, sources: list) -> Path | None:
         src = Path(src)
         if src.resolve() == run_dir.resolve() or not holds(src):
             continue
-        staging = run_dir.with_name(run_dir.name + ".adopting")
-        shutil.rmtree(staging, ignore_errors=True)
         for k in range(len(wanted)):
             shutil.copytree(folder(src) / f"pair-{k}", folder(staging) / f"pair-{k}")
         atomic_write_text(staging / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")

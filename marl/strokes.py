@@ -98,7 +98,11 @@ def run_chain(lags: tuple[int, ...], gap0: float, steps: int) -> tuple[np.ndarra
 def swimmer_ratios(lags: tuple[int, ...], gap0: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Each swimmer's own mean displacement per step over `steps` steps of `run_chain`'s chain,
     to a lone swimmer's, rear first (N,), and the gaps at the end (N - 1,), the rearmost first.
-    Their mean is the chain's ratio; where they differ the chain is not holding its gaps."""
+    Their mean is the chain's ratio (`prescribed_chains`' over a whole number of strokes,
+    `steps` a multiple of 4: the lone swimmer's speed here is its mean over a stroke); where
+    they differ the chain is not holding its gaps."""
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
     sw, actions = _prescribed_chain(lags, gap0)
     start = sw.centroids()[0].copy()
     for t in range(steps):

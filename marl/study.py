@@ -14,9 +14,11 @@ core measured faster than one process on every core: docs/RESULTS.md, "Replicate
 training"), each cell's seeds are shared out over as many groups as the study has CPUs (5
 seeds on 2 CPUs: groups of 3 and 2, so that no core waits idle at the end), and the costliest
 groups start first (more swimmers, then the decentralized modes, then larger groups).
-ctde's chain runs (N >= 3) of one seed train their four pair candidates once: a run not
-begun takes the finished pairs of the study's run of its seed at another N (they depend on
-the seed, not on N). Trials run on a local Ray instance
+ctde's chain runs (N >= 3) of one seed share their four pair candidates: a run not begun
+takes the pairs of the study's run of its seed at another N (they depend on the seed, not on
+N) where those are finished when its group starts (the costliest groups start first, so on
+two CPUs the N = 4 runs train them and the N = 3 runs take them; groups that start side by
+side each train their own). Trials run on a local Ray instance
 with ``--cpus`` CPUs (default: the machine's), or on the cluster at ``--address`` (whose nodes
 need this package installed at the same commit); Tune's dashboard and progress table show
 them. A trial that fails or whose process dies is retried (``--retries``, Tune's
@@ -179,21 +181,32 @@ def _frames(run_dir: Path) -> int:
     return int(metrics[-1]["frames"]) if metrics else 0
 
 
+def _saved_frames(run_dir: Path) -> int:
+    """The steps a run resumes from: its last.pt's (metrics.csv's last row where there is no
+    last.pt yet, a chain run inside its curriculum). metrics.csv alone can run one update
+    ahead of last.pt in a run killed (SIGKILL) between the two writes."""
+    from marl.run_folder import load_checkpoint
+
+    last = run_dir / "last.pt"
+    return int(load_checkpoint(last)["frames"]) if last.is_file() else _frames(run_dir)
+
+
 def train_commands(group: dict, cfgs: list, dirs: list[Path], train_flags: list[str], runs: Path) -> list[list[str]]:
     """The marl.train command lines that finish a group's runs: each run trains to its own
     config's total_steps (the cells of a study differ in it where a preset sets it: ctde's
     chain curriculum runs 1e6 PPO steps, the pair's defaults 6e6); the runs that stopped at
-    one step and budget resume together (a chain run stopped in its curriculum, before last.pt,
-    too), the ones not begun start as replicas."""
+    one step (last.pt's) and budget resume together (a chain run stopped in its curriculum,
+    before last.pt, too), the ones not begun start as replicas."""
     from marl.train import resumable
 
-    todo = [(c, d) for c, d in zip(cfgs, dirs) if _frames(d) < c.total_steps]
+    saved = [_saved_frames(d) for d in dirs]
+    todo = [(c, d, f) for c, d, f in zip(cfgs, dirs, saved) if f < c.total_steps]
     by_stop: dict[tuple[int, int], list] = {}
-    for c, d in todo:
+    for c, d, f in todo:
         if resumable(c, d):
-            by_stop.setdefault((_frames(d), c.total_steps), []).append(d)
+            by_stop.setdefault((f, c.total_steps), []).append(d)
     commands = [["--resume", *map(str, ds), "--total-steps", str(total)] for (_, total), ds in by_stop.items()]
-    fresh = [c for c, d in todo if not resumable(c, d)]
+    fresh = [c for c, d, _ in todo if not resumable(c, d)]
     if fresh:
         commands.append([*train_flags, "--mode", group["mode"], "--n-swimmers", str(group["n_swimmers"]),
                          "--seeds", ",".join(str(c.seed) for c in fresh), "--out", str(runs)])
@@ -204,8 +217,8 @@ def adopt_sibling_pairs(cfgs: list, dirs: list[Path], runs: Path, log: Path | No
     """The study's chain runs that have not begun take the finished pair candidates of its run
     of the same mode and seed at another swimmer count (`marl.curriculum.adopt_pairs`: the
     chain curriculum's pairs depend on the seed, not on N, so ctde at N = 3 and 4 would train
-    the same four): the pairs are trained once per seed. Returns {run: the run whose pairs it
-    took}; a line in `log` for each."""
+    the same four), where that run's pairs are finished already. Returns {run: the run whose
+    pairs it took}; a line in `log` for each."""
     from marl import curriculum
 
     taken = {}

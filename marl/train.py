@@ -32,6 +32,7 @@ replays from the paper's start).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -280,66 +281,69 @@ def _train(configs: list[TrainConfig], run_dirs: list[Path], resume: bool, progr
             due = frames // cfg.eval_every > prev_evals or frames >= cfg.total_steps
             # Every replica's evaluation in one batched replay (per length).
             new_evals = evaluate_lengths(replicas, len(evals[0]), lengths) if due else None
-            for r in range(K):
-                mean = lambda k: float(s[k][:, r].float().mean()) if k in s.keys() else float("nan")
-                with replicas.replica(r):
-                    logged = algos[r].logs(samplers[r], flat[r])
-                row = {
-                    "frames": frames,
-                    "updates": updates,
-                    "time_s": round(elapsed, 3),
-                    "perf/env_steps_per_s": K * n_steps / (t_collect + t_train),
-                    "perf/collect_steps_per_s": K * n_steps / max(t_collect, 1e-9),
-                    "charts/episodic_reward_ma100": trackers[own][r].moving_average(),
-                    "charts/learning_rate": lr,
-                    "charts/episodes": trackers[own][r].count,
-                    "charts/terminations": trackers[own][r].terminations,
-                    **{f"charts/episodic_reward_ma100_n{m}": trackers[i][r].moving_average() for i, m in enumerate(lengths) if pooled},
-                    "losses/policy": mean("loss_objective"),
-                    "losses/value": mean("loss_critic"),
-                    **logged,
-                    "losses/approx_kl": mean("kl_approx"),
-                    "losses/clip_fraction": mean("clip_fraction"),
-                    "losses/explained_variance": mean("explained_variance"),
-                    **({"losses/kickstart": mean("loss_kickstart"), "charts/kickstart_agreement": mean("kickstart_agreement"),
-                        "charts/kickstart_coef": kick} if teachers else {}),
-                }
-                if due:
-                    record(r, {"frames": frames, **new_evals[r]})
-                for k, v in row.items():
-                    if "/" in k:
-                        writers[r].add_scalar(k, v, frames)
-                metrics[r].append(row)
-                last_rows[r] = row
-                write_csv(run_dirs[r] / "metrics.csv", metrics[r])
-            env_states = [e.kernel_state() for e in base_envs]
-            others = [i for i in range(len(lengths)) if i != own]
-            for r in range(K):
-                mine = lambda state: {k: v[r * E : (r + 1) * E] for k, v in state.items()}
-                # The own length's env and tracker where a single length's run keeps them, the others' by length.
-                per_length = {"env_lengths": {str(lengths[i]): mine(env_states[i]) for i in others},
-                              "tracker_lengths": {str(lengths[i]): trackers[i][r].state_dict() for i in others}} if pooled else {}
-                actor_state, critic_state = replicas.module_states(r)
-                save_checkpoint(
-                    run_dirs[r] / "last.pt",
-                    {
-                        "config": dataclasses.asdict(configs[r]),
-                        "actor": actor_state,
-                        "critic": critic_state,
-                        "optim": replicas.optimizer_state(optim, r),
-                        "tracker": trackers[own][r].state_dict(),
-                        "env": mine(env_states[own]),
-                        **per_length,
-                        "torch_rng": replicas.generators[r].get_state(),
+            # A stop waits until every replica's outputs of this update are written: the runs of
+            # a group stay at one update, and metrics.csv never runs ahead of last.pt.
+            with signals_deferred():
+                for r in range(K):
+                    mean = lambda k: float(s[k][:, r].float().mean()) if k in s.keys() else float("nan")
+                    with replicas.replica(r):
+                        logged = algos[r].logs(samplers[r], flat[r])
+                    row = {
                         "frames": frames,
                         "updates": updates,
-                        "best": best[r],
-                        "elapsed": elapsed,
-                        "metrics": metrics[r],
-                        "evals": evals[r],
-                    },
-                )
-                writers[r].flush()
+                        "time_s": round(elapsed, 3),
+                        "perf/env_steps_per_s": K * n_steps / (t_collect + t_train),
+                        "perf/collect_steps_per_s": K * n_steps / max(t_collect, 1e-9),
+                        "charts/episodic_reward_ma100": trackers[own][r].moving_average(),
+                        "charts/learning_rate": lr,
+                        "charts/episodes": trackers[own][r].count,
+                        "charts/terminations": trackers[own][r].terminations,
+                        **{f"charts/episodic_reward_ma100_n{m}": trackers[i][r].moving_average() for i, m in enumerate(lengths) if pooled},
+                        "losses/policy": mean("loss_objective"),
+                        "losses/value": mean("loss_critic"),
+                        **logged,
+                        "losses/approx_kl": mean("kl_approx"),
+                        "losses/clip_fraction": mean("clip_fraction"),
+                        "losses/explained_variance": mean("explained_variance"),
+                        **({"losses/kickstart": mean("loss_kickstart"), "charts/kickstart_agreement": mean("kickstart_agreement"),
+                            "charts/kickstart_coef": kick} if teachers else {}),
+                    }
+                    if due:
+                        record(r, {"frames": frames, **new_evals[r]})
+                    for k, v in row.items():
+                        if "/" in k:
+                            writers[r].add_scalar(k, v, frames)
+                    metrics[r].append(row)
+                    last_rows[r] = row
+                    write_csv(run_dirs[r] / "metrics.csv", metrics[r])
+                env_states = [e.kernel_state() for e in base_envs]
+                others = [i for i in range(len(lengths)) if i != own]
+                for r in range(K):
+                    mine = lambda state: {k: v[r * E : (r + 1) * E] for k, v in state.items()}
+                    # The own length's env and tracker where a single length's run keeps them, the others' by length.
+                    per_length = {"env_lengths": {str(lengths[i]): mine(env_states[i]) for i in others},
+                                  "tracker_lengths": {str(lengths[i]): trackers[i][r].state_dict() for i in others}} if pooled else {}
+                    actor_state, critic_state = replicas.module_states(r)
+                    save_checkpoint(
+                        run_dirs[r] / "last.pt",
+                        {
+                            "config": dataclasses.asdict(configs[r]),
+                            "actor": actor_state,
+                            "critic": critic_state,
+                            "optim": replicas.optimizer_state(optim, r),
+                            "tracker": trackers[own][r].state_dict(),
+                            "env": mine(env_states[own]),
+                            **per_length,
+                            "torch_rng": replicas.generators[r].get_state(),
+                            "frames": frames,
+                            "updates": updates,
+                            "best": best[r],
+                            "elapsed": elapsed,
+                            "metrics": metrics[r],
+                            "evals": evals[r],
+                        },
+                    )
+                    writers[r].flush()
             bar.update(n_steps)
             bar.set_description(f"{cfg.mode} {'' if K == 1 else f'x{K} '}update {updates}/{n_updates}")
             if frames >= cfg.total_steps:
@@ -505,6 +509,29 @@ class Stopped(KeyboardInterrupt):
 
 def _interrupt(signum, frame):
     raise Stopped(signum)
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """SIGINT and SIGTERM wait while the block runs: one that arrives meanwhile is raised again
+    once it is done, to the handlers there were before (in the main thread, where Python
+    handles signals; elsewhere the block runs as it is). An update's outputs are written
+    inside it, so that a Ctrl-C or a scheduler's SIGTERM never leaves one replica of a group
+    at the new update and another at the last."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending = []
+    previous = {s: signal.signal(s, lambda signum, frame: pending.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+        if pending:
+            signal.raise_signal(pending[0])
 
 
 def _quiet_profiler_notes() -> None:

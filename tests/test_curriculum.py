@@ -1,5 +1,6 @@
 """The chain curriculum (`marl.curriculum`, ``--pair-candidates``): ctde's default start at N >= 3."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -194,6 +195,14 @@ def test_a_studys_chain_runs_of_one_seed_train_their_pairs_once(tmp_path, run_ma
 
     other = parse_args([*flags, "--pair-steps", "2048", "--n-swimmers", "5"]).configs[0]  # its pairs train for 2048 steps
     assert adopt_sibling_pairs([other], [runs / "ctde-n5-s0"], runs) == {} and not (runs / "ctde-n5-s0").exists()
+    shorter = parse_args([*flags, "--pair-steps", "512", "--n-swimmers", "5"]).configs[0]  # the pairs there went past its budget
+    assert adopt_sibling_pairs([shorter], [runs / "ctde-n5-s0"], runs) == {} and not (runs / "ctde-n5-s0").exists()
+    wider = parse_args([*flags, "--hidden", "32", "--n-swimmers", "5"]).configs[0]  # the same budget, other networks
+    assert adopt_sibling_pairs([wider], [runs / "ctde-n5-s0"], runs) == {} and not (runs / "ctde-n5-s0").exists()
+    from marl.curriculum import adopt_pairs
+
+    with pytest.raises(ValueError, match="pair_candidates = 0"):
+        adopt_pairs(dataclasses.replace(other, pair_candidates=0), runs / "ctde-n5-s0", [runs / "ctde-n3-s0"])
 
     four = parse_args([*flags, "--n-swimmers", "4"]).configs[0]
     d4 = runs / "ctde-n4-s0"
@@ -205,7 +214,9 @@ def test_a_studys_chain_runs_of_one_seed_train_their_pairs_once(tmp_path, run_ma
     assert json.loads((d4 / "config.json").read_text())["n_swimmers"] == 4
     assert train_commands({"mode": "ctde", "n_swimmers": 4, "seeds": [0]}, [four], [d4], flags, runs) == [
         ["--resume", str(d4), "--total-steps", "1024"]]
+    (runs / "ctde-n4-s0.adopting" / "curriculum").mkdir(parents=True)  # a copy cut short
     assert adopt_sibling_pairs([four], [d4], runs) == {}, "a run begun keeps what it has"
+    assert not (runs / "ctde-n4-s0.adopting").exists()
     run_main("marl.train", "--resume", d4)
     assert (copied / "last.pt").read_bytes() == before["last.pt"], "the pair was not trained again"
     assert json.loads((d4 / "curriculum" / "ranking.json").read_text())["n_swimmers"] == 4

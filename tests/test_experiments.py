@@ -218,6 +218,38 @@ def test_pair_views_act_on_the_product_of_a_pair_swimmers_two_distributions():
     assert torch.equal(action, logits.argmax(-1))
 
 
+def test_the_transfer_figure_keeps_runs_that_collided_on_its_axis(tmp_path):
+    """Where most of the runs at one M collided, the median of (a) lies under the axis: it is
+    drawn at the floor with the replays, its range never negative (matplotlib refuses that)."""
+    import importlib.util
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    spec = importlib.util.spec_from_file_location("chain_transfer", ROOT / "experiments" / "chain_transfer.py")
+    ct = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ct)
+    row = lambda source, m, ratio, run: {"source": source, "n_swimmers": m, "ratio": ratio, "run": run, "terminated": ratio < 1.0,
+                                         "last_quarter": ratio}
+    rows = [row("trained at M", 8, r, f"a{i}") for i, r in enumerate((0.4, 0.6, 1.2))]
+    rows += [row("trained at M", 6, r, f"a{i}") for i, r in enumerate((1.1, 1.2, 1.25))]
+    rows += [row("one policy", m, r, f"b{i}") for m in (6, 8) for i, r in enumerate((0.3, 0.5, 1.1))]
+    drawn = []
+    real_plot = matplotlib.axes.Axes.plot
+    matplotlib.axes.Axes.plot = lambda ax, *a, **k: drawn.append((k.get("label"), list(a[1]) if len(a) > 1 else None)) or real_plot(ax, *a, **k)
+    try:
+        path = ct.plot(rows, tmp_path / "transfer.png", floor=0.9)
+    finally:
+        matplotlib.axes.Axes.plot = real_plot
+        plt.close("all")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    medians = dict((label, ys) for label, ys in drawn if label and "median" in label)
+    assert medians["(a) trained at M (median)"] == [pytest.approx(1.2), pytest.approx(0.9)]
+    assert medians["(b) one policy, run unchanged (median)"] == [pytest.approx(0.9), pytest.approx(0.9)]
+
+
 @pytest.mark.slow
 def test_chain_transfer_replays_one_policy_at_every_length(tmp_path, run_main):
     """chain_transfer.py's learned ratios are marl.evaluate's (deterministic, from the

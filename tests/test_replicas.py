@@ -138,6 +138,38 @@ def test_a_replicated_group_resumes_together_and_its_folders_alone(tmp_path, run
     assert r.returncode == 2 and "stand at different steps" in r.stderr, r.stderr
 
 
+def test_a_stop_while_a_group_saves_leaves_every_replica_at_one_update(tmp_path, run_main, monkeypatch):
+    """SIGTERM arriving after the first replica's last.pt of an update is written (a
+    scheduler's preemption between two saves) waits for the others: the group stops at one
+    update, metrics.csv at last.pt's, and resumes together."""
+    import os
+    import signal
+
+    from marl import run_folder
+
+    real, sent = run_folder.save_checkpoint, []
+
+    def save_then_stop(path, obj):
+        real(path, obj)
+        if path.name == "last.pt" and obj["updates"] == 2 and not sent:
+            sent.append(path.parent.name)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(run_folder, "save_checkpoint", save_then_stop)
+    common = ["--mode", "ctde", "--steps-per-update", "1024", "--n-envs", "16", "--epochs", "1", "--eval-every", "1024",
+              "--eval-steps", "32", "--eval-episodes", "1", "--compile", "false"]
+    r = run_main("marl.train", "--seeds", "3,4,5", "--total-steps", "4096", "--out", tmp_path, *common, check=False)
+    assert sent == ["ctde-n2-s3"] and r.returncode == 143, r.stderr
+    dirs = [tmp_path / f"ctde-n2-s{s}" for s in (3, 4, 5)]
+    from marl.io import read_csv
+
+    assert [_last(d)["frames"] for d in dirs] == [2048] * 3
+    assert [int(read_csv(d / "metrics.csv")[-1]["frames"]) for d in dirs] == [2048] * 3
+    monkeypatch.setattr(run_folder, "save_checkpoint", real)
+    run_main("marl.train", "--resume", *dirs)
+    assert [_last(d)["frames"] for d in dirs] == [4096] * 3
+
+
 def test_the_device_option_runs_the_networks_on_a_gpu_where_there_is_one(tmp_path, run_main):
     if not torch.cuda.is_available():
         pytest.skip("no CUDA device on this machine: --device cuda is refused here (test_bad_arguments_are_refused_clearly)")

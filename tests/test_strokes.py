@@ -183,3 +183,6 @@ def test_each_swimmers_ratio_of_a_prescribed_chain():
     assert (own[1] - own[0]) * 400 * single_swimmer_speed() == pytest.approx(gaps[0] - g0, abs=1e-6)
     assert gaps[0] > g0 + 4
 
+    for bad in (0, -4, 4.0, True):
+        with pytest.raises(ValueError, match="steps must be a positive integer"):
+            swimmer_ratios((3,), g0, bad)

@@ -1,6 +1,7 @@
 """`marl.study`: a tiny grid on a local Ray instance, its folder, resumption and failures."""
 
 import csv
+import dataclasses
 import json
 
 import pytest
@@ -134,6 +135,7 @@ def test_each_run_of_a_study_trains_to_its_own_budget_and_a_run_stopped_in_its_c
     last.pt, a curriculum folder) resumes rather than starting afresh, which marl.train refuses."""
     from marl import curriculum
     from marl.io import write_csv
+    from marl.run_folder import save_checkpoint
     from marl.study import parse_study_args, train_commands
 
     _, flags, grid, _ = parse_study_args(["--modes", "centralized", "ctde", "--seeds", "0-2", "--n-swimmers", "2", "3"])
@@ -141,11 +143,12 @@ def test_each_run_of_a_study_trains_to_its_own_budget_and_a_run_stopped_in_its_c
     assert (cfgs["centralized-n2-s0"].total_steps, cfgs["ctde-n3-s0"].total_steps) == (6_000_000, 1_000_000)
     runs = tmp_path / "runs"
 
-    def stopped(name, frames):
+    def stopped(name, frames, saved=None):
+        """A run stopped at `frames` steps by metrics.csv, at `saved` by last.pt."""
         d = runs / name
         d.mkdir(parents=True)
         write_csv(d / "metrics.csv", [{"frames": frames, "time_s": 1.0}])
-        (d / "last.pt").write_bytes(b"")
+        save_checkpoint(d / "last.pt", {"config": dataclasses.asdict(cfgs[name]), "actor": {}, "frames": frames if saved is None else saved})
         return d
 
     group = {"mode": "ctde", "n_swimmers": 3, "seeds": [0, 1, 2]}
@@ -161,6 +164,14 @@ def test_each_run_of_a_study_trains_to_its_own_budget_and_a_run_stopped_in_its_c
     commands = train_commands(group, [cfgs[n] for n in names], dirs, flags, runs)
     assert commands == [["--resume", str(dirs[0]), str(dirs[1]), "--total-steps", "6000000"],
                         [*flags, "--mode", "centralized", "--n-swimmers", "2", "--seeds", "2", "--out", str(runs)]]
+
+    # Killed between two writes, metrics.csv stands an update ahead of last.pt: the run
+    # resumes from last.pt's step, apart from one whose last.pt is at the new update.
+    group = {"mode": "ctde", "n_swimmers": 2, "seeds": [0, 1, 2]}
+    names = [f"ctde-n2-s{s}" for s in group["seeds"]]
+    dirs = [stopped(names[0], 524_288), stopped(names[1], 524_288, saved=507_904), stopped(names[2], 507_904)]
+    commands = train_commands(group, [cfgs[n] for n in names], dirs, flags, runs)
+    assert commands == [["--resume", str(dirs[0]), "--total-steps", "6000000"], ["--resume", str(dirs[1]), str(dirs[2]), "--total-steps", "6000000"]]
 
 
 def test_the_plot_by_n_puts_both_prescribed_yardsticks_beside_the_modes(tmp_path):
