@@ -25,7 +25,9 @@ them. A trial that fails or whose process dies is retried (``--retries``, Tune's
 FailureConfig), resuming its runs from their last.pt. Run the same command again to resume a
 study: finished runs are kept, the groups with a run left to finish run again and resume it.
 (Tune's own ``Tuner.restore`` re-runs only the trials it did not finish, not a finished one
-whose runs are to go on: a larger ``--total-steps``, a run repaired by hand.)
+whose runs are to go on: a larger ``--total-steps``, a run repaired by hand.) The same
+command with ``--report`` writes the tables and figures below from the runs finished so far
+and trains nothing (while the study runs, or after it was stopped).
 
 The study folder (``--out``, default ``studies/<timestamp>``):
 
@@ -95,6 +97,9 @@ def parse_study_args(argv: list[str] | None):
                     help="seeds trained together as replicas (default: a cell's seeds shared out over --cpus groups)")
     ap.add_argument("--retries", type=int, default=1, help="retries of a failed group (default 1)")
     ap.add_argument("--final-eval-steps", type=int, default=16384, help="steps of the final replays (default a whole episode)")
+    ap.add_argument("--report", action="store_true",
+                    help="write study.csv, summary.md and the figures of the runs finished so far and exit, training nothing "
+                         "(a study still running or stopped; the same arguments as the study's)")
     args, train_flags = ap.parse_known_args(argv)
     own = [f for f in train_flags if f.split("=")[0] in OWN_FLAGS]
     if own:
@@ -340,21 +345,23 @@ def run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str 
 
 
 def summarize(rows: list[dict]) -> list[dict]:
-    """Per (mode, N): runs, finished, median / min / max of the best ratio, seeds >= 1.2, the
-    median of the gait held after the approach, lags, replays that ended early."""
+    """Per (mode, N): runs, finished, and over the finished runs the median / min / max of the
+    best ratio, seeds >= 1.2, the median of the gait held after the approach, lags, replays
+    that ended early."""
     out = []
     for key in dict.fromkeys((r["mode"], r["n_swimmers"]) for r in rows):
         group = [r for r in rows if (r["mode"], r["n_swimmers"]) == key]
-        ratios = [r["best_ratio"] for r in group if r["best_ratio"] is not None]
-        held = [r["best_held"] for r in group if r.get("best_held") is not None]
-        firsts = [r["first_1.05"] for r in group if r["first_1.05"] is not None]
+        done = [r for r in group if r["status"] == "done"]
+        ratios = [r["best_ratio"] for r in done if r["best_ratio"] is not None]
+        held = [r["best_held"] for r in done if r.get("best_held") is not None]
+        firsts = [r["first_1.05"] for r in done if r["first_1.05"] is not None]
         out.append({
             "mode": key[0], "n_swimmers": key[1], "runs": len(group), "done": sum(r["status"] == "done" for r in group),
             "ratio_median": statistics.median(ratios) if ratios else None, "ratio_min": min(ratios, default=None),
             "ratio_max": max(ratios, default=None), "seeds_at_1.2": sum(x >= 1.2 for x in ratios),
             "held_median": statistics.median(held) if held else None,
-            "ended_early": sum(bool(r["best_terminated"]) for r in group if r["best_terminated"] is not None),
-            "lags": " ".join(f"{lag}:{n}" for lag, n in sorted(Counter(str(r["best_lag"]) for r in group).items())),
+            "ended_early": sum(bool(r["best_terminated"]) for r in done if r["best_terminated"] is not None),
+            "lags": " ".join(f"{lag}:{n}" for lag, n in sorted(Counter(str(r["best_lag"]) for r in done).items())),
             "first_1.05_median": statistics.median(firsts) if firsts else None,
         })
     return out
@@ -399,7 +406,7 @@ def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]
 
     paths = []
     for n in sorted({cfg.n_swimmers for _, cfg in names}):
-        fig, ax = plt.subplots(figsize=(7, 4))
+        by_mode = {}
         for mode in dict.fromkeys(cfg.mode for _, cfg in names if cfg.n_swimmers == n):
             curves = []
             for name, cfg in names:
@@ -408,8 +415,12 @@ def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]
                     if ev:
                         curves.append({int(e["frames"]): float(e["det_ratio_to_single"]) for e in ev})
             frames = sorted(set.intersection(*(set(c) for c in curves))) if curves else []
-            if not frames:
-                continue
+            if frames:
+                by_mode[mode] = (curves, frames)
+        if not by_mode:
+            continue  # no run of this N has evaluated yet (a study in progress)
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for mode, (curves, frames) in by_mode.items():
             y = np.array([[c[f] for f in frames] for c in curves])
             x = np.array(frames, float)
             (line,) = ax.plot(x, np.median(y, 0), marker="o" if len(x) < 20 else None, label=f"{mode} ({len(curves)} seeds)")
@@ -451,6 +462,7 @@ def plot_by_n(folder: Path, rows: list[dict], steps: int = 16384) -> Path | None
     """ratio_by_n.png: each mode's best ratio against N (median, range across seeds) beside the
     prescribed chains of each N (`prescribed_best`: the 400-step figure, and the one that goes
     furthest from the paper's start in a replay of `steps`)."""
+    rows = [r for r in rows if r["status"] == "done"]
     counts = sorted({r["n_swimmers"] for r in rows})
     if len(counts) < 2:
         return None
@@ -509,6 +521,14 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             print(f"{PROG}: error: {e}", file=sys.stderr)
             return 2
+    complete = lambda name, cfg: (folder / "runs" / name / "evaluation.json").is_file() and _frames(folder / "runs" / name) >= cfg.total_steps
+    if args.report:
+        if not (folder / "runs").is_dir():
+            print(f"{PROG}: error: {folder} holds no study (no runs folder) to report on", file=sys.stderr)
+            return 2
+        rows = [run_row(name, cfg, folder / "runs" / name, "done" if complete(name, cfg) else "not finished") for name, cfg in grid]
+        report(folder, grid, rows, args.final_eval_steps)
+        return 0
     import ray
     from ray import tune
 
@@ -531,7 +551,6 @@ def main(argv: list[str] | None = None) -> int:
                              eval_steps=args.final_eval_steps, threads=args.cpus_per_group),
         {"cpu": args.cpus_per_group},
     )
-    complete = lambda name, cfg: (folder / "runs" / name / "evaluation.json").is_file() and _frames(folder / "runs" / name) >= cfg.total_steps
     done = {(cfg.mode, cfg.n_swimmers, cfg.seed) for name, cfg in grid if complete(name, cfg)}
     todo = [g for g in groups if any((g["mode"], g["n_swimmers"], s) not in done for s in g["seeds"])]
     print(f"{len(done)} runs already done, {len(grid) - len(done)} to run in {len(todo)} groups", file=sys.stderr)
@@ -567,12 +586,18 @@ def main(argv: list[str] | None = None) -> int:
         r = rows[-1]
         print(f"{r['status']:6} {name}: ratio {fmt(r['best_ratio'])}, lag {r['best_lag']}" + (f" ({r['error']})" if r["error"] else ""),
               file=sys.stderr)
+    report(folder, grid, rows, args.final_eval_steps)
+    return 0 if all(r["status"] == "done" for r in rows) else 1
+
+
+def report(folder: Path, grid: list, rows: list[dict], eval_steps: int) -> None:
+    """study.csv (every run's row), summary.md / summary.csv (the finished runs of each cell),
+    the band plots and ratio_by_n.png; prints the summary."""
     write_csv(folder / "study.csv", rows)
     write_summary(folder, rows)
     plot_bands(folder, grid)
-    plot_by_n(folder, rows, args.final_eval_steps)
+    plot_by_n(folder, rows, eval_steps)
     print((folder / "summary.md").read_text())
-    return 0 if all(r["status"] == "done" for r in rows) else 1
 
 
 def _stop(signum, frame):

@@ -69,6 +69,18 @@ def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, r
         if name != "ctde-n2-s1":
             assert again[name]["status"] == "done"
             assert (out / "runs" / name / "last.pt").stat().st_mtime_ns == mtime, f"{name} was trained again"
+    # --report: the tables of what is finished, nothing trained (the broken run stays broken).
+    (out / "summary.csv").unlink()
+    r = run_main("marl.study", *args, "--report")
+    assert (broken / "last.pt").read_bytes() == b"not a checkpoint"
+    report = {x["run"]: x for x in _rows(out / "study.csv")}
+    assert report["ctde-n2-s1"]["status"] == "not finished" and report["ctde-n2-s0"]["status"] == "done"
+    summary = {s["mode"]: s for s in _rows(out / "summary.csv")}
+    assert [(s["runs"], s["done"]) for s in summary.values()] == [("2", "2"), ("2", "1")]
+    assert float(summary["ctde"]["ratio_median"]) == pytest.approx(float(report["ctde-n2-s0"]["best_ratio"]))
+    assert "ctde" in r.stdout
+    r = run_main("marl.study", "--modes", "ctde", "--out", tmp_path / "none", "--report", check=False)
+    assert r.returncode == 2 and "no study" in r.stderr and not (tmp_path / "none").exists()
     # A larger budget continues every run from its last.pt (a finished Tune trial would not).
     r = run_main("marl.study", "--modes", "centralized", "--seeds", "0-1", "--cpus", "2", "--out", out, *TINY[:0],
                  "--total-steps", "3072", *TINY[2:])
@@ -182,9 +194,11 @@ def test_the_plot_by_n_puts_both_prescribed_yardsticks_beside_the_modes(tmp_path
     from marl.strokes import best_prescribed, best_prescribed_held
     from marl.study import plot_by_n
 
-    rows = [{"mode": m, "n_swimmers": n, "best_ratio": 1.0 + 0.01 * s} for m in ("centralized", "ctde") for n in (2, 3) for s in range(3)]
-    assert plot_by_n(tmp_path, rows, 200).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = [{"mode": m, "n_swimmers": n, "best_ratio": 1.0 + 0.01 * s, "status": "done"} for m in ("centralized", "ctde") for n in (2, 3) for s in range(3)]
+    unfinished = {"mode": "ctde", "n_swimmers": 4, "best_ratio": 1.1, "status": "not finished"}  # a study in progress: left out
+    assert plot_by_n(tmp_path, [*rows, unfinished], 200).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     kept = json.loads((tmp_path / "prescribed.json").read_text())
+    assert sorted(kept) == ["2", "3"]
     for n in (2, 3):
         lags, ratio = best_prescribed(n)
         h = best_prescribed_held(n, 20.0, 200)
