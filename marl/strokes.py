@@ -95,14 +95,18 @@ def run_chain(lags: tuple[int, ...], gap0: float, steps: int) -> tuple[np.ndarra
     return travelled, gaps
 
 
+def _check_steps(steps) -> None:
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+
+
 def swimmer_ratios(lags: tuple[int, ...], gap0: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Each swimmer's own mean displacement per step over `steps` steps of `run_chain`'s chain,
     to a lone swimmer's, rear first (N,), and the gaps at the end (N - 1,), the rearmost first.
     Their mean is the chain's ratio (`prescribed_chains`' over a whole number of strokes,
     `steps` a multiple of 4: the lone swimmer's speed here is its mean over a stroke); where
     they differ the chain is not holding its gaps."""
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    _check_steps(steps)
     sw, actions = _prescribed_chain(lags, gap0)
     start = sw.centroids()[0].copy()
     for t in range(steps):
@@ -127,8 +131,7 @@ def hold_chain(lags: tuple[int, ...], gap0: float, steps: int, d_lower: float | 
     d_upper = sc.d_upper if d_upper is None else float(d_upper)
     if not 2.0 < d_lower < gap0 < d_upper:
         raise ValueError(f"hold_chain needs 2 < d_lower < gap0 < d_upper, got d_lower {d_lower}, gap0 {gap0}, d_upper {d_upper}")
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    _check_steps(steps)
     sw, actions = _prescribed_chain(lags, gap0)
     start = sw.centroids()[0].mean()
     lo = hi = gap0
