@@ -201,7 +201,7 @@ def profile_gradient_steps(mode: str, n: int, k: int) -> None:
     """torch.profiler's view of 60 of K replicas' gradient steps in a real run (the second
     update's, after the compilation), and the median step over the second update."""
     import marl.ppo as ppo
-    import marl.train as train
+    import marl.train.__main__ as train
 
     from marl.train_config import TrainConfig
 

@@ -38,7 +38,7 @@ from marl import algorithms, joint  # noqa: E402
 from marl.joint import arm_config, config_arms  # noqa: E402
 from marl.config import SwimmerConfig  # noqa: E402
 from marl.evaluate import detect_stages, paper_start  # noqa: E402
-from marl.torchrl_env import GROUP, SwimmerEnv, restart_history, stack_observations  # noqa: E402
+from marl.torchrl_env import GROUP, SwimmerEnv  # noqa: E402
 from marl.run_folder import load_checkpoint, load_module_state  # noqa: E402
 from marl.train_config import config_from_dict, swimmer_config  # noqa: E402
 
@@ -97,10 +97,9 @@ def replay(actor, mode: str, sc, steps: int):
     critic reads, the joint state and the swimmers' observations), actions (rows of
     `action_codes(mode)`), rewards (T)."""
     joint_action = algorithms.get(mode).joint_action
-    base = SwimmerEnv(batch_size=1, seed=0, joint_action=joint_action, **dataclasses.asdict(sc))
-    env = stack_observations(base, actor.obs_frames)
+    env = base = SwimmerEnv(batch_size=1, seed=0, joint_action=joint_action, **dataclasses.asdict(sc))
     rows = {tuple(c): i for i, c in enumerate(action_codes(mode))}
-    td = restart_history(env, base.reset_to(**paper_start(2)), None)
+    td = base.reset_to(**paper_start(2))
     keep = lambda td: td.select("state", (GROUP, "observation"))[0].clone()
     states, actions, rewards, gaps = [keep(td)], [], [], [float(base.gaps()[0, 0])]
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -207,7 +206,6 @@ def main(argv=None) -> int:
         base = SwimmerEnv(batch_size=len(PROFILE_GAPS), seed=0, joint_action=True, **dataclasses.asdict(sc))
         for i, d in enumerate(PROFILE_GAPS):
             td = base.reset_to(gaps=[d], extended=[[True, True], [True, True]], indices=[i])  # every system's state
-        td = restart_history(stack_observations(base, actor.obs_frames), td, None)
         vp = state_value(critic, td.select("state", (GROUP, "observation"))) / cfg.reward_scale
         vs = interp_v(V, grid, np.full(len(PROFILE_GAPS), 15), np.array(PROFILE_GAPS))
         out["profile_all_extended"] = [

@@ -71,9 +71,8 @@ class ExactTeacher:
                                  f"give --task a run of {name} {theirs:g}")
         joint_mode = next(m for m in algorithms.MODES if algorithms.get(m).joint_action)
         # The task, as a centralized run's (what only ctde's and ippo's actors and critics take, reset).
-        self.cfg = dataclasses.replace(task, mode=joint_mode, n_swimmers=self.n, share_actor=False, obs_frames=1, critic_input="state",
-                                       own_credit=0.0, idle_cost=0.0, train_lengths=[], init_actor="", critic_warmup_steps=0,
-                                       kickstart="")
+        self.cfg = dataclasses.replace(task, mode=joint_mode, n_swimmers=self.n, share_actor=False, critic_input="state",
+                                       train_lengths=[], init_actor="", critic_warmup_steps=0)
         validate(self.cfg)
         self.sc = swimmer_config(self.cfg)
         self.path = npz

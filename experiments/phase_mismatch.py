@@ -40,7 +40,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from marl.io import atomic_write_text, save_figure  # noqa: E402
-from marl.strokes import hold_chain, prescribed_chains, run_chain, run_pair, single_swimmer_travel, start_gap_for_min, swimmer_ratios  # noqa: E402
+from marl.strokes import hold_chain, prescribed_chains, run_pair, single_swimmer_travel, start_gap_for_min, swimmer_ratios  # noqa: E402
 
 
 def _plot(curves: dict, steps: int, title: str, path: Path) -> None:

@@ -76,8 +76,6 @@ class SB3Actor:
     """An SB3 policy as the actor `marl.evaluate.rollout` replays: reads the joint state,
     writes the joint action."""
 
-    obs_frames = 1
-
     def __init__(self, model, deterministic: bool = True):
         self.model, self.deterministic = model, deterministic
 

@@ -23,7 +23,7 @@ its partner, waits for it. So the curriculum trains several pairs and keeps the 
    training lengths: ``RUN/curriculum/student``, a run folder; its best.pt the round whose
    replay at N scored best (``best_by="own"``: the ranked chain is the chain of N, and where
    head and body come from two agents their pair, the chain of two, may not swim at all).
-4. The run itself: its PPO from that student (`marl.train`'s ``--init-actor``, here implied).
+4. The run itself: `marl.train.train_replicas` from that student (`run` below calls it).
 
 Every stage is resumable: ``python -m marl.train --resume RUN`` continues the pairs where they
 stopped, and redoes a ranking or a distillation that did not finish (minutes each). The stages'
@@ -42,9 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from marl.io import atomic_write_text
-
-FOLDER = "curriculum"
-"""The curriculum's folder inside a run folder."""
+from marl.run_folder import CURRICULUM as FOLDER
 
 RANK_STEPS = 16384
 """Steps of each chain's replay in the ranking (a whole episode)."""
@@ -241,6 +239,33 @@ def adopt_pairs(cfg, run_dir: Path, sources: list) -> Path | None:
         staging.rename(run_dir)  # whole, or not there
         return src
     return None
+
+
+def in_curriculum(cfg, run_dir: Path) -> bool:
+    """The run makes its start (--pair-candidates) and has not begun its own PPO (no last.pt)."""
+    return bool(cfg.pair_candidates) and not (Path(run_dir) / "last.pt").is_file()
+
+
+def run(configs: list, run_dirs: list, resume: bool, progress: bool = True) -> list[dict]:
+    """The runs of `configs` (replicas, one folder each) through the chain curriculum: where
+    they have not begun their PPO, config.json first (so that --resume finds the run), the
+    stages not done yet (`prepare`), then `marl.train.train_replicas` from each run's student;
+    runs past the curriculum are resumed where they stand. A group with runs on both sides is
+    refused, naming them (resume them separately)."""
+    from marl.train import train_replicas
+
+    pending = [in_curriculum(c, d) for c, d in zip(configs, run_dirs)]
+    if not any(pending):
+        return train_replicas(configs, run_dirs, resume, progress)
+    if not all(pending):
+        inside = [str(d) for d, p in zip(run_dirs, pending) if p]
+        past = [str(d) for d, p in zip(run_dirs, pending) if not p]
+        raise ValueError(f"{', '.join(inside)} still in the chain curriculum, {', '.join(past)} past it (in PPO): "
+                         "a group resumes together only where its runs stand at one stage; resume them separately")
+    for c, run_dir in zip(configs, run_dirs):
+        atomic_write_text(Path(run_dir) / "config.json", json.dumps(dataclasses.asdict(c), indent=2) + "\n")
+    prepare(configs, run_dirs, progress)
+    return train_replicas(configs, run_dirs, False, progress, starts=[student_dir(d) for d in run_dirs])
 
 
 def prepare(configs: list, run_dirs: list, progress: bool = True) -> None:

@@ -58,15 +58,11 @@ def student_config(teacher, seed: int, n_swimmers: int | None = None):
     """The student's `TrainConfig`: the teacher's task and networks' sizes, ctde's actor for any
     chain length (shared, no swimmer index, sensing its neighbours' arms and the chain's ends),
     at `n_swimmers` (default the teacher's)."""
-    from marl import algorithms
     from marl.algorithms.mappo import Mappo  # ctde: per-swimmer actors, a centralized critic
     from marl.train_config import STUDENT_ACTOR, validate
 
-    # A centralized teacher reads the joint state: the student senses every neighbour behind.
-    behind = "all" if algorithms.get(teacher.mode).joint_action else teacher.sense_behind
     cfg = dataclasses.replace(teacher, mode=Mappo.name, seed=seed, n_swimmers=teacher.n_swimmers if n_swimmers is None else n_swimmers,
-                              **{**STUDENT_ACTOR, "sense_behind": behind}, init_actor="", critic_warmup_steps=0, critic_input="state",
-                              train_lengths=[], own_credit=0.0, idle_cost=0.0, kickstart="", kickstart_coef=1.0, kickstart_decay_steps=0,
+                              **STUDENT_ACTOR, init_actor="", critic_warmup_steps=0, critic_input="state", train_lengths=[],
                               pair_candidates=0)
     validate(cfg)
     return cfg
@@ -93,7 +89,7 @@ class Teacher:
         naming what it senses otherwise."""
         if self.joint:
             return
-        senses = ("sense_neighbour_arms", "sense_chain_ends", "sense_behind", "obs_frames")
+        senses = ("sense_neighbour_arms", "sense_chain_ends")
         differ = [f"{k}: {getattr(self.cfg, k)!r}, the student's {getattr(student, k)!r}" for k in senses
                   if getattr(self.cfg, k) != getattr(student, k)]
         if differ:
@@ -205,21 +201,11 @@ def distill(teacher_dir, out: Path, seed: int = 0, rounds: int = 8, steps: int =
     from marl.evaluate import rollout, summarize
     from marl.io import atomic_write_text, write_csv
     from marl.run_folder import RunLock, module_state, record_provenance, save_checkpoint
-    from marl.torchrl_env import GROUP, SwimmerEnv
-    from marl.train_config import check_lengths, swimmer_config
+    from marl.torchrl_env import SwimmerEnv
+    from marl.train_config import swimmer_config
 
-    for name, value, lo in (("rounds", rounds, 1), ("steps", steps, 1), ("n_envs", n_envs, 1), ("episode_steps", episode_steps, 1),
-                            ("epochs", epochs, 1), ("minibatch", minibatch, 1), ("eval_steps", eval_steps, 8)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
-            raise ValueError(f"--{name.replace('_', '-')} must be an integer >= {lo}, got {value!r}")
-    if not 0.0 <= start_share <= 1.0:  # NaN fails too
-        raise ValueError(f"--start-share must lie in [0, 1], got {start_share}")
-    if not 0.0 < learning_rate < 1.0:
-        raise ValueError(f"--learning-rate must lie in (0, 1), got {learning_rate}")
-    if lengths is not None:
-        check_lengths(lengths, "--lengths")
-    if best_by not in ("mean", "own"):
-        raise ValueError(f"--best-by must be 'mean' or 'own', got {best_by!r}")
+    _check_arguments(dict(rounds=rounds, steps=steps, n_envs=n_envs, episode_steps=episode_steps, epochs=epochs, minibatch=minibatch,
+                          eval_steps=eval_steps), start_share, learning_rate, lengths, best_by)
     out = Path(out)
     if (out / "best.pt").exists() or (out / "last.pt").exists():
         raise ValueError(f"--out {out} already holds a run (best.pt or last.pt): choose another folder")
@@ -244,40 +230,17 @@ def distill(teacher_dir, out: Path, seed: int = 0, rounds: int = 8, steps: int =
         atomic_write_text(out / "teacher.json", json.dumps({"teacher": str(teacher.path), "teacher_mode": teacher.cfg.mode,
                                                             "teacher_seed": teacher.cfg.seed, **head, "lengths": list(lengths)}, indent=2) + "\n")
         record_provenance(out, 0)
-        t_step = 0
-        tds = {m: _restart(envs[m], starts, m) for m in lengths}
+        collect = _Collection(teacher, net, envs, starts, gen, episode_steps)
         for r in range(rounds):
             beta = 0.5**r
-            obs_r, lab_r = [], []
-            for _ in range(steps):
-                t_step += 1
-                for m in lengths:
-                    td = tds[m]
-                    obs = td[(GROUP, "observation")]
-                    label = teacher.act(td)
-                    follow = gen.random(n_envs) < beta
-                    act = label
-                    if not follow.all():  # round 0 follows the teacher alone
-                        with torch.no_grad():
-                            own = torch.distributions.Categorical(logits=net(obs)).sample().numpy()
-                        act = np.where(follow[:, None], label, own)
-                    obs_r.append(obs.reshape(-1, obs.shape[-1]).clone())
-                    lab_r.append(torch.from_numpy(label.reshape(-1)))
-                    td["swimmer", "action"] = torch.from_numpy(act)
-                    nxt = envs[m].step(td)["next"]
-                    done = nxt["done"][:, 0].numpy()
-                    if t_step % episode_steps == 0:
-                        tds[m] = _restart(envs[m], starts, m)
-                    elif done.any():
-                        tds[m] = _restart(envs[m], starts, m, np.flatnonzero(done))
-                    else:
-                        tds[m] = nxt
+            obs_r, lab_r = collect.round(steps, beta)
             xs.append(torch.cat(obs_r))
             ys.append(torch.cat(lab_r))
             with torch.no_grad():
                 agree = float((net(xs[-1]).argmax(-1) == ys[-1]).float().mean())  # before fitting: the student as it acted
             loss = _fit(net, opt, torch.cat(xs), torch.cat(ys), epochs, minibatch)
-            round_rows, samples = [], int(sum(len(y) for y in ys))
+            samples = int(sum(len(y) for y in ys))
+            round_rows = []
             for m in lengths:
                 ev = summarize(rollout(actor, cfg.mode, scs[m], eval_steps, True), scs[m])
                 round_rows.append({"round": r, "length": m, "beta": beta, "samples": samples,
@@ -296,6 +259,68 @@ def distill(teacher_dir, out: Path, seed: int = 0, rounds: int = 8, steps: int =
                 save_checkpoint(out / "best.pt", {"config": dataclasses.asdict(cfg), "actor": module_state(actor), "frames": 0,
                                                   "eval": {**eval_row, "mean_ratio_over_lengths": mean}})
     return rows
+
+
+def _check_arguments(counts: dict, start_share: float, learning_rate: float, lengths, best_by: str) -> None:
+    """`distill`'s arguments: ValueError naming the first bad one as its flag."""
+    from marl.train_config import check_lengths
+
+    for name, value in counts.items():
+        lo = 8 if name == "eval_steps" else 1
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+            raise ValueError(f"--{name.replace('_', '-')} must be an integer >= {lo}, got {value!r}")
+    if not 0.0 <= start_share <= 1.0:  # NaN fails too
+        raise ValueError(f"--start-share must lie in [0, 1], got {start_share}")
+    if not 0.0 < learning_rate < 1.0:
+        raise ValueError(f"--learning-rate must lie in (0, 1), got {learning_rate}")
+    if lengths is not None:
+        check_lengths(lengths, "--lengths")
+    if best_by not in ("mean", "own"):
+        raise ValueError(f"--best-by must be 'mean' or 'own', got {best_by!r}")
+
+
+class _Collection:
+    """DAgger's collection: each step every length's systems act as the teacher labels them
+    (with probability beta, per system) or as the student draws, and every swimmer's
+    observation is kept with the teacher's label; a system restarts where it ended and every
+    `episode_steps` steps."""
+
+    def __init__(self, teacher, net, envs: dict, starts: np.ndarray, gen: np.random.Generator, episode_steps: int):
+        self.teacher, self.net, self.envs, self.starts, self.gen, self.episode_steps = teacher, net, envs, starts, gen, episode_steps
+        self.t_step = 0
+        self.tds = {m: _restart(env, starts, m) for m, env in envs.items()}
+
+    def round(self, steps: int, beta: float) -> tuple[list, list]:
+        """One round's (observations, labels): `steps` steps of every length."""
+        import torch
+
+        from marl.torchrl_env import GROUP
+
+        obs_r, lab_r = [], []
+        for _ in range(steps):
+            self.t_step += 1
+            for m, env in self.envs.items():
+                td = self.tds[m]
+                obs = td[(GROUP, "observation")]
+                label = self.teacher.act(td)
+                follow = self.gen.random(len(self.starts)) < beta
+                act = label
+                if not follow.all():  # round 0 follows the teacher alone
+                    with torch.no_grad():
+                        own = torch.distributions.Categorical(logits=self.net(obs)).sample().numpy()
+                    act = np.where(follow[:, None], label, own)
+                obs_r.append(obs.reshape(-1, obs.shape[-1]).clone())
+                lab_r.append(torch.from_numpy(label.reshape(-1)))
+                td["swimmer", "action"] = torch.from_numpy(act)
+                nxt = env.step(td)["next"]
+                done = nxt["done"][:, 0].numpy()
+                if self.t_step % self.episode_steps == 0:
+                    self.tds[m] = _restart(env, self.starts, m)
+                elif done.any():
+                    self.tds[m] = _restart(env, self.starts, m, np.flatnonzero(done))
+                else:
+                    self.tds[m] = nxt
+        return obs_r, lab_r
 
 
 def _restart(env, starts: np.ndarray, n: int, idx=None):

@@ -67,16 +67,14 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
     from torchrl.modules import ProbabilisticActor
 
     from marl import algorithms, models
-    from marl.torchrl_env import SwimmerEnv, restart_history, stack_observations
+    from marl.torchrl_env import SwimmerEnv
 
-    base = SwimmerEnv(batch_size=batch, seed=seed, joint_action=algorithms.get(mode).joint_action, **dataclasses.asdict(config))
-    # An actor with memory reads its swimmers' last observations (`marl.algorithms`).
-    env = stack_observations(base, getattr(actor, "obs_frames", 1))
+    env = base = SwimmerEnv(batch_size=batch, seed=seed, joint_action=algorithms.get(mode).joint_action, **dataclasses.asdict(config))
     if isinstance(actor, ProbabilisticActor):
         actor = models.sampler(actor, deterministic=deterministic)
     n = config.n_swimmers
     start = paper_start(n, start_gap)
-    td = restart_history(env, base.reset_to(**start), None)
+    td = base.reset_to(**start)
     rewards, disps, alive = [], [], []
     gaps, arms = [base.gaps().copy()], [_arms(td, n)]
     live = np.ones(batch, bool)
@@ -104,7 +102,7 @@ def rollout(actor, mode: str, config: SwimmerConfig, steps: int, deterministic: 
             if done.any():
                 # Finished systems start over so the others can go on; `alive` masks them.
                 idx = np.flatnonzero(done)
-                out = restart_history(env, base.reset_to(**start, indices=idx), idx)
+                out = base.reset_to(**start, indices=idx)
             td = out
     return {
         "reward": np.array(rewards),
@@ -256,6 +254,31 @@ def evaluate_lengths(replicas, index: int, lengths: tuple) -> list[dict]:
                                                       for m in lengths]))
         out.append(ev)
     return out
+
+
+def score(ev: dict, best_by: str = "mean") -> float:
+    """What picks best.pt among a run's evaluations: the deterministic replay's return (with
+    several training lengths and `best_by` "own", the run's own length's), or with several
+    training lengths the mean of their ratios (returns grow with the length), each counted for
+    the share of the replay it lasted (``det_reach_lengths_mean``: a snapshot whose chain loses
+    a swimmer early is not picked for its speed until then). Evaluations written before that
+    key existed are scored by their mean ratio."""
+    if best_by == "own":
+        return ev["det_return"]
+    if "det_reach_lengths_mean" in ev:
+        return ev["det_reach_lengths_mean"]
+    return ev.get("det_ratio_lengths_mean", ev["det_return"])
+
+
+def closing_summary(metrics: list, evals: list, last_row: dict | None = None, best_by: str = "mean") -> dict:
+    """A run's closing summary: its last metrics row and its best deterministic evaluation
+    (``best_ratio_to_single``, ``best_frames``, as `score` picks best.pt)."""
+    row = dict(last_row if last_row is not None else (metrics[-1] if metrics else {}))
+    if evals:
+        top = max(evals, key=lambda ev: score(ev, best_by))
+        row["best_ratio_to_single"] = top["det_ratio_to_single"]
+        row["best_frames"] = top["frames"]
+    return row
 
 
 def _systems(trace: dict, first: int, count: int) -> dict:

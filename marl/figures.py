@@ -181,7 +181,6 @@ def gait_gif(actor, cfg, config, switch: int | None, steps: int, out: Path) -> P
     policy = Policy(actor, cfg, config, deterministic=True)
     env = parallel_env(**policy.env_config(), render_mode="rgb_array")
     obs, infos = env.reset(options=paper_start(policy.n_swimmers))
-    policy.reset()
     first = max(0, (switch or 0) - steps // 2)
     frames = []
     for t in range(first + steps):

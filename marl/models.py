@@ -6,9 +6,8 @@ from TorchRL modules, and the collection sampler.
 - `joint_mlp`: an encoder and an MLP (on the joint state, or applied to each swimmer's row
   alike); `per_swimmer`: an encoder and TorchRL's decentralized `MultiAgentMLP` (one parameter
   set per swimmer, or one shared reading a one-hot `SwimmerIndex`);
-- `SharedValue` (a joint-state value handed to every swimmer), `AgentSpecificState` (MAPPO's
-  critic input), `NeighbourhoodValue` (a swimmer's own and its neighbours' observations),
-  `ValueNorm` (MAPPO's value normalization, `normalized`);
+- `SharedValue` (a joint-state value handed to every swimmer), `NeighbourhoodValue` (a
+  swimmer's own and its neighbours' observations);
 - `sampler`: the actor as the collector's policy, its network unrolled.
 
 Hidden layers are the paper's 128, 128, 64 with tanh unless the config says otherwise.
@@ -61,56 +60,6 @@ class SwimmerIndex(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.cat([x, self.eye.expand(*x.shape[:-1], self.eye.shape[0])], dim=-1)
-
-
-class ValueNorm(nn.Module):
-    """MAPPO's value normalization (Yu et al. 2022, their ``ValueNorm``): the wrapped network
-    predicts returns in units of their running standard deviation about their running mean,
-    and this module hands out ``mean + std * net(x)``, the value in the reward's units, to
-    the advantage estimates and the loss. `update` moves the statistics toward a batch of
-    value targets (a debiased exponential average, beta = 0.99999 per update as theirs);
-    the trainer then weighs the critic loss by 1 / var, so that the loss is theirs: the
-    squared error of the normalized prediction against the normalized target."""
-
-    def __init__(self, net: nn.Module, beta: float = 0.99999, var_floor: float = 1e-2):
-        super().__init__()
-        self.net, self.beta, self.var_floor = net, beta, var_floor
-        self.register_buffer("running_mean", torch.zeros(()))
-        self.register_buffer("running_mean_sq", torch.zeros(()))
-        self.register_buffer("debiasing", torch.zeros(()))
-        self.register_buffer("mean", torch.zeros(()))
-        self.register_buffer("std", torch.ones(()))
-
-    @torch.no_grad()
-    def update(self, targets: torch.Tensor) -> None:
-        t = targets.detach().double()
-        b = self.beta
-        self.running_mean.mul_(b).add_((1 - b) * t.mean().float())
-        self.running_mean_sq.mul_(b).add_((1 - b) * (t * t).mean().float())
-        self.debiasing.mul_(b).add_(1 - b)
-        mean = self.running_mean / self.debiasing
-        var = (self.running_mean_sq / self.debiasing - mean * mean).clamp(min=self.var_floor)
-        self.mean.copy_(mean)
-        self.std.copy_(var.sqrt())
-
-    def forward(self, *x: torch.Tensor) -> torch.Tensor:
-        return self.mean + self.std * self.net(*x)
-
-
-class AgentSpecificState(nn.Module):
-    """The critic input of MAPPO's agent-specific global state: swimmer k's row is the joint
-    state, k's own observation and k's one-hot index, (state (..., S), obs (..., N, D)) ->
-    (..., N, S + D + N), read by one network shared by the swimmers."""
-
-    def __init__(self, state_enc: nn.Module, obs_enc: nn.Module, net: nn.Module, n_agents: int):
-        super().__init__()
-        self.state_enc, self.obs_enc, self.index, self.net = state_enc, obs_enc, SwimmerIndex(n_agents), net
-        self.n_agents = n_agents
-
-    def forward(self, state: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
-        s = self.state_enc(state)
-        s = s.unsqueeze(-2).expand(*s.shape[:-1], self.n_agents, s.shape[-1])
-        return self.net(self.index(torch.cat([s, self.obs_enc(obs)], dim=-1)))
 
 
 class NeighbourhoodValue(nn.Module):
@@ -181,11 +130,6 @@ def joint_mlp(encoder: nn.Module, n_in: int, n_out: int, cells) -> nn.Module:
     """An encoder and an MLP on the last dimension: on the joint state, or on each swimmer's
     row alike (one network for every swimmer, at any chain length)."""
     return nn.Sequential(encoder, MLP(in_features=n_in, out_features=n_out, num_cells=list(cells), activation_class=nn.Tanh))
-
-
-def normalized(net: nn.Module, value_norm: bool) -> nn.Module:
-    """The value network as it is, or wrapped in `ValueNorm`."""
-    return ValueNorm(net) if value_norm else net
 
 
 class _Draw(nn.Module):
@@ -283,10 +227,4 @@ def sampler(actor: ProbabilisticActor, deterministic: bool = False) -> TensorDic
     key = lambda name: next(k for k in keys if (k[-1] if isinstance(k, tuple) else k) == name)
     out_keys = [logits_key, key("action"), key("action_log_prob")]
     policy = TensorDictModule(_Draw(logits_module.module, deterministic), in_keys=list(logits_module.in_keys), out_keys=out_keys)
-    policy.obs_frames = getattr(actor, "obs_frames", 1)
     return policy
-
-
-def value_norm_of(critic: nn.Module) -> ValueNorm | None:
-    """The critic's `ValueNorm`, or None when it predicts returns as they are."""
-    return next((m for m in critic.modules() if isinstance(m, ValueNorm)), None)

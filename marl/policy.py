@@ -7,17 +7,14 @@
     policy = load("runs/ctde-...", deterministic=True)
     env = parallel_env(**policy.env_config())
     observations, infos = env.reset(options=paper_start(policy.n_swimmers))
-    policy.reset()                                   # at each episode start
     while env.agents:
         actions = policy.act(observations, state=env.state())   # the state: centralized runs only
         observations, rewards, terminations, truncations, infos = env.step(actions)
 
 In the decentralized modes (ctde, ippo) swimmer k's action is computed from swimmer k's own
 observation only; the centralized mode (the paper's agent) needs the joint state and picks a
-joint action, which `act` splits into the swimmers' codes. ``reset()`` clears whatever the
-policy remembers of the episode (an actor trained with ``--obs-frames k`` reads each swimmer's
-last k observations, which the policy keeps per swimmer; at an episode's start they are its
-first observation repeated, as TorchRL's `CatFrames` pads them in training).
+joint action, which `act` splits into the swimmers' codes. The policies are memoryless: each
+action is a function of the current observation (or state) alone.
 
 Chains of another length: a run whose actor acts at any length (``--share-actor true
 --swimmer-index false``: one network reading only the swimmer's own observation) acts in a
@@ -50,9 +47,13 @@ def load_policy(path: Path, n_swimmers: int | None = None, sense_behind: str | N
     m = cfg.n_swimmers if n_swimmers is None else n_swimmers
     if m != cfg.n_swimmers:
         check_length(cfg, m)
-    cfg_m = dataclasses.replace(cfg, n_swimmers=m, sense_behind=cfg.sense_behind if sense_behind is None else sense_behind)
+    cfg_m = dataclasses.replace(cfg, n_swimmers=m)
     sc = swimmer_config(cfg_m)
     if sense_behind is not None:
+        if not algorithm.decentralized:
+            raise ValueError(f"sense_behind {sense_behind!r} sets what each swimmer's own actor senses; a {cfg.mode} run's actor "
+                             "reads the joint state, which holds every swimmer whatever the option")
+        sc = dataclasses.replace(sc, sense_behind=sense_behind)
         _kernel.check_settings(m, **sc.kernel_kwargs())  # a bad name: ValueError naming it
     actor, _ = algorithm(cfg_m, sc).networks()
     load_module_state(actor, ck["actor"])
@@ -86,8 +87,6 @@ class Policy:
         # tenth of the TensorDict-wrapped actor's, and a network shared by the swimmers reads
         # any number of rows.
         self._logits = models.sampler(actor).module.logits
-        self.frames = int(getattr(actor, "obs_frames", 1))
-        self._history: np.ndarray | None = None  # (N, frames, obs), the newest last
 
     @property
     def agents(self) -> list[str]:
@@ -97,10 +96,6 @@ class Policy:
         """Keyword arguments of `marl.env.parallel_env` for the task the policy acts in (the
         run's, at the policy's chain length)."""
         return dataclasses.asdict(self.config)
-
-    def reset(self) -> None:
-        """Starts a new episode: forgets what the policy remembers of the last one."""
-        self._history = None
 
     def act(self, observations: dict, state=None) -> dict:
         """Each swimmer's action code (0 idle, 1 / 2 toggle arm 1 / 2) from the env's
@@ -117,7 +112,7 @@ class Policy:
         else:
             # (N, obs): row k goes through swimmer k's own network (or the shared one) only.
             obs = np.stack([_vector(observations[a], (self.config.agent_obs_dim,), a) for a in agents])
-            codes = self._choose(self._remember(obs))
+            codes = self._choose(obs)
         return {a: int(codes[k]) for k, a in enumerate(agents)}
 
     def _agents_of(self, observations: dict) -> list[str]:
@@ -133,19 +128,7 @@ class Policy:
             raise ValueError(f"observations lack {missing}: expected the keys {self.agents}, got {given}" if missing
                              else f"observations must name swimmer_0 ... swimmer_{{N-1}} of one chain, got {given}")
         check_length(self.train_config, n)  # a chain of another length: only an actor for any length acts in it
-        if self._history is not None and self._history.shape[0] != n:
-            raise ValueError(f"observations of {n} swimmers in an episode of {self._history.shape[0]}: call reset() first")
         return chain
-
-    def _remember(self, obs: np.ndarray) -> np.ndarray:
-        """(N, obs) -> (N, frames x obs): each swimmer's own last observations, oldest first."""
-        if self.frames == 1:
-            return obs
-        if self._history is None:
-            self._history = np.repeat(obs[:, None], self.frames, axis=1)
-        else:
-            self._history = np.concatenate([self._history[:, 1:], obs[:, None]], axis=1)
-        return self._history.reshape(len(obs), -1)
 
     @torch.no_grad()
     def _choose(self, x: np.ndarray) -> np.ndarray:

@@ -5,20 +5,16 @@ training episodes. Each mode's loss itself is its `marl.algorithms` class's."""
 from __future__ import annotations
 
 from collections import deque
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from torch.optim.lr_scheduler import LambdaLR
 from torchrl.objectives import ValueEstimators
 
-if TYPE_CHECKING:
-    from marl.train_config import TrainConfig
 
-
-def loss_settings(cfg: TrainConfig) -> dict:
+def loss_settings(cfg) -> dict:
     """Keyword arguments of TorchRL's PPO losses (ClipPPOLoss and its multi-agent
-    subclasses) for a run's settings."""
+    subclasses) for a run's settings (`cfg`: a `marl.train_config.TrainConfig`)."""
     # functional=False: the networks are used as they are (no parameter swapping), which
     # halves the cost of a minibatch of these small networks.
     return dict(
@@ -35,7 +31,7 @@ def loss_settings(cfg: TrainConfig) -> dict:
     )
 
 
-def make_estimator(loss, cfg: TrainConfig):
+def make_estimator(loss, cfg):
     """The loss's GAE (advantages with gae_lambda) and, when value_lambda differs, a second
     TorchRL GAE on the same keys whose value targets replace the first's. Returns a function
     that writes advantages and value targets into a batch that already holds the critic's
@@ -64,7 +60,7 @@ def make_estimator(loss, cfg: TrainConfig):
     return estimate
 
 
-def make_schedule(optim: torch.optim.Optimizer, cfg: TrainConfig, frames: int, update_frames: int | None = None) -> LambdaLR:
+def make_schedule(optim: torch.optim.Optimizer, cfg, frames: int, update_frames: int | None = None) -> LambdaLR:
     """Adam's step size over the run as torch's `LambdaLR`, stepped once after each update:
     `cfg.learning_rate` held (constant) or falling linearly to 0 at `cfg.total_steps`
     (linear), the update after `f` environment steps using ``learning_rate * (1 - f /
@@ -162,9 +158,6 @@ class EpisodeTracker:
 
     def update(self, data) -> None:
         reward = data["next", "reward"][..., 0].double() / self.scale  # [B, T], the paper's units
-        shaping = data.get(("next", "shaping"), None)
-        if shaping is not None:
-            reward = reward - shaping[..., 0].double()
         done = data["next", "done"][..., 0].cpu().numpy()
         # Each system's running return at every step: what it carried in plus the rewards so far.
         total = self.running.cpu().numpy()[:, None] + np.cumsum(reward.cpu().numpy(), axis=1)

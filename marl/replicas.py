@@ -26,14 +26,6 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from marl.torchrl_env import GROUP
-
-KICKSTART_KEY = (GROUP, "kickstart_action")
-"""Where a training batch holds the kickstarting teacher's action of each swimmer (--kickstart):
-an entry of the swimmer group (`marl.torchrl_env.GROUP`)."""
-JOINT_KICKSTART_KEY = "kickstart_action"
-"""Where it holds the teacher's joint action (`marl.joint`'s index) for a joint-action mode."""
-
 # TorchRL's Categorical validates its input with a data-dependent check that vmap cannot
 # batch; the logits come from the networks, finite by construction.
 torch.distributions.Distribution.set_default_validate_args(False)
@@ -79,12 +71,6 @@ class Replicas:
         # learns (--critic-warmup-steps). A tensor, set in place: a compiled step reads it.
         self.actor_weight = torch.ones((), device=device)
         self.actor_leaves = [t for (name, _), t in zip(self.base.named_parameters(), self.trainable) if name.startswith("actor_network.")]
-        # Kickstarting (--kickstart): the weight of the cross-entropy from the teacher's labels
-        # (`kickstart_key` in each minibatch: the joint action's for a joint-action mode) to the
-        # actor's distribution; a tensor, as above.
-        self.kickstart = bool(self.algorithm.cfg.kickstart)
-        self.kickstart_key = JOINT_KICKSTART_KEY if self.algorithm.joint_action else KICKSTART_KEY
-        self.kickstart_weight = torch.zeros((), device=device)
 
     # -- running the base module with each replica's parameters ------------------------------
     def vmap(self, fn, *batched):
@@ -105,7 +91,7 @@ class Replicas:
 
     def replica(self, r: int):
         """A context in which the base module holds replica r's parameters (for the per-replica
-        work outside vmap: evaluations, the value normalization's statistics)."""
+        work outside vmap: evaluations, the logs)."""
         return _swapped(self.params[r], self.base)
 
     # -- the pieces of a training step --------------------------------------------------------
@@ -130,7 +116,6 @@ class Replicas:
         sum is each replica's own: the replicas share no parameter."""
         loss = self.base
         w = self.actor_weight
-        logits_module = self.actor.module[0]  # the actor's network: observations to logits
 
         def one(mb):
             out = loss(mb)
@@ -138,13 +123,6 @@ class Replicas:
             if "loss_entropy" in out.keys():
                 actor = actor + out["loss_entropy"].mean()
             terms = {k: (out[k].mean() if k.startswith("loss_") else out[k].float().mean()) for k in out.keys() if not isinstance(out[k], TensorDictBase)}
-            if self.kickstart:
-                logits = logits_module.module(*(mb.get(k) for k in logits_module.in_keys))
-                label = mb.get(self.kickstart_key).unsqueeze(-1)
-                ce = -torch.log_softmax(logits, -1).gather(-1, label).mean()
-                actor = actor + self.kickstart_weight * ce
-                terms["loss_kickstart"] = ce
-                terms["kickstart_agreement"] = (logits.argmax(-1, keepdim=True) == label).float().mean()
             total = w * actor + out["loss_critic"].mean()
             return total, TensorDict(terms, []).detach()
 
@@ -278,6 +256,4 @@ class ReplicaSampler(nn.Module):
 def replica_policy(replicas: Replicas, sampler: TensorDictModule, generators: list | None = None) -> TensorDictModule:
     """`ReplicaSampler` as a TensorDict module with the sampler's keys (drawing from
     `generators`, one per replica; default the replicas' own streams)."""
-    policy = TensorDictModule(ReplicaSampler(replicas, sampler, generators), in_keys=list(sampler.in_keys), out_keys=list(sampler.out_keys))
-    policy.obs_frames = getattr(sampler, "obs_frames", 1)
-    return policy
+    return TensorDictModule(ReplicaSampler(replicas, sampler, generators), in_keys=list(sampler.in_keys), out_keys=list(sampler.out_keys))

@@ -17,6 +17,7 @@ that is not a valid one, or weights that are not finite are ValueErrors of one l
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -127,16 +128,25 @@ def read_config(run_dir: Path):
 class RunLock:
     """The one writer of a run folder: an exclusive lock (``flock``) on ``<folder>/.lock``,
     which the system releases when its process ends however it ends (a crashed or killed run
-    leaves nothing stuck). A second writer is refused with the holder's pid."""
+    leaves nothing stuck). A second writer is refused with the holder's pid. Within one
+    process the lock is re-entrant (the command line holds a folder's lock while the trainer
+    it calls takes it again): the file is locked once and released with its last holder."""
+
+    _held: dict = {}  # resolved path -> [descriptor, holders] of this process
 
     def __init__(self, run_dir: Path):
         self.path = Path(run_dir) / ".lock"
-        self._fd: int | None = None
+        self._key: str | None = None
 
     def acquire(self) -> "RunLock":
         import fcntl
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        key = str(self.path.resolve())
+        if key in RunLock._held:
+            RunLock._held[key][1] += 1
+            self._key = key
+            return self
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -147,13 +157,19 @@ class RunLock:
                                 "wait for it to finish, stop it, or use another --out") from None
         os.ftruncate(fd, 0)
         os.write(fd, f"pid {os.getpid()}, since {time.strftime('%Y-%m-%dT%H:%M:%S%z')}".encode())
-        self._fd = fd
+        RunLock._held[key] = [fd, 1]
+        self._key = key
         return self
 
     def release(self) -> None:
-        if self._fd is not None:
-            os.close(self._fd)  # closing the descriptor releases the flock
-            self._fd = None
+        if self._key is None:
+            return
+        held = RunLock._held[self._key]
+        held[1] -= 1
+        if held[1] == 0:
+            os.close(held[0])  # closing the descriptor releases the flock
+            del RunLock._held[self._key]
+        self._key = None
 
     def __enter__(self) -> "RunLock":
         return self.acquire()
@@ -196,3 +212,80 @@ def record_provenance(run_dir: Path, frames: int) -> dict:
                                 "from_frames": int(frames), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
     atomic_write_text(path, json.dumps(record, indent=2) + "\n")
     return record
+
+
+CURRICULUM = "curriculum"
+"""The folder inside a run folder where the chain curriculum (`marl.curriculum`) keeps its stages."""
+
+
+def resumable(cfg, run_dir: Path) -> bool:
+    """--resume has something to continue in `run_dir`: last.pt, or the run's chain curriculum
+    (``cfg.pair_candidates``)."""
+    run_dir = Path(run_dir)
+    return (run_dir / "last.pt").is_file() or bool(cfg.pair_candidates and (run_dir / CURRICULUM).is_dir())
+
+
+def save_best(run_dir: Path, config: dict, actor: dict, ev: dict) -> None:
+    """best.pt: the run's `config`, the `actor` state of the evaluation `ev` that scored best,
+    and its step (``frames``)."""
+    save_checkpoint(Path(run_dir) / "best.pt", {"config": config, "actor": actor, "frames": ev["frames"], "eval": ev})
+
+
+LAST_KEYS = ("config", "actor", "critic", "optim", "tracker", "env", "torch_rng", "frames", "updates", "best", "elapsed", "metrics", "evals")
+"""What last.pt holds (the module docstring says what each is); a run trained on several chain
+lengths adds ``env_lengths`` and ``tracker_lengths``, the other lengths' states by length."""
+
+
+def save_last(run_dir: Path, state: dict) -> None:
+    """last.pt: everything a resumed run needs (`LAST_KEYS`), checked to be all there."""
+    missing = [k for k in LAST_KEYS if k not in state]
+    unknown = sorted(set(state) - set(LAST_KEYS) - {"env_lengths", "tracker_lengths"})
+    if missing or unknown:
+        raise ValueError(f"last.pt: missing {missing}, unknown {unknown}")
+    save_checkpoint(Path(run_dir) / "last.pt", state)
+
+
+def length_state(ck: dict, key: str, m: int) -> dict:
+    """A last.pt's `key` ("env" or "tracker") state at chain length `m`: the run's own
+    length's under `key`, another training length's under ``key + "_lengths"``."""
+    own = ck["config"]["n_swimmers"]
+    return ck[key] if m == own else ck[f"{key}_lengths"][str(m)]
+
+
+class Stopped(KeyboardInterrupt):
+    """A run stopped by a signal other than SIGINT (SIGTERM): handled like Ctrl-C."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def stop_on_sigterm(signum, frame):
+    """A SIGTERM handler: raises `Stopped`, so that a scheduler's preemption stops a run as Ctrl-C does."""
+    raise Stopped(signum)
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """SIGINT and SIGTERM wait while the block runs: one that arrives meanwhile is raised again
+    once it is done, to the handlers there were before (in the main thread, where Python
+    handles signals; elsewhere the block runs as it is). An update's outputs are written
+    inside it, so that a Ctrl-C or a scheduler's SIGTERM never leaves one replica of a group
+    at the new update and another at the last."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending = []
+    previous = {s: signal.signal(s, lambda signum, frame: pending.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+        if pending:
+            signal.raise_signal(pending[0])

@@ -100,7 +100,11 @@ def parse_study_args(argv: list[str] | None):
     ap.add_argument("--report", action="store_true",
                     help="write study.csv, summary.md and the figures of the runs finished so far and exit, training nothing "
                          "(a study still running or stopped; the same arguments as the study's)")
+    ap.add_argument("--markdown", action="store_true",
+                    help="with --report: print the headline table (one row per N and mode, every seed; README's) instead of the summary")
     args, train_flags = ap.parse_known_args(argv)
+    if args.markdown and not args.report:
+        ap.error("--markdown prints the report's headline table: add --report")
     own = [f for f in train_flags if f.split("=")[0] in OWN_FLAGS]
     if own:
         ap.error(f"{own[0]} is set by the study (use --modes, --seeds, --n-swimmers, --out, --cpus-per-group)")
@@ -202,7 +206,7 @@ def train_commands(group: dict, cfgs: list, dirs: list[Path], train_flags: list[
     chain curriculum runs 1e6 PPO steps, the pair's defaults 6e6); the runs that stopped at
     one step (last.pt's) and budget resume together (a chain run stopped in its curriculum,
     before last.pt, too), the ones not begun start as replicas."""
-    from marl.train import resumable
+    from marl.run_folder import resumable
 
     saved = [_saved_frames(d) for d in dirs]
     todo = [(c, d, f) for c, d, f in zip(cfgs, dirs, saved) if f < c.total_steps]
@@ -394,6 +398,28 @@ def write_summary(folder: Path, rows: list[dict]) -> None:
     atomic_write_text(folder / "summary.md", "\n".join(lines) + "\n\n" + provenance_note(rows) + "\n")
 
 
+def headline_markdown(rows: list[dict]) -> str:
+    """The headline table of a study (README's): one row per (N, mode) of its finished runs,
+    N first: every seed's ratio (with the step a replay ended at, where it ended early), the
+    median, the lags, the median of the gait held after the approach, and the commit(s) the
+    runs were trained at."""
+    lines = ["| N | mode | ratio, seed by seed | median | lag | held (median) | commit |", "|---|---|---|---|---|---|---|"]
+    cells = sorted(dict.fromkeys((r["n_swimmers"], r["mode"]) for r in rows), key=lambda k: (int(k[0]), str(k[1])))
+    for n, mode in cells:
+        done = sorted((r for r in rows if (r["n_swimmers"], r["mode"]) == (n, mode) and r["status"] == "done"), key=lambda r: int(r["seed"]))
+        if not done:
+            continue
+        ratios = [r["best_ratio"] for r in done if r["best_ratio"] is not None]
+        held = [r["best_held"] for r in done if r.get("best_held") is not None]
+        seeds = " / ".join(fmt(r["best_ratio"]) + (f" (ends at {r['best_steps']})" if r.get("best_terminated") else "") for r in done)
+        lags = ", ".join(f"{lag} ({k})" if len(set(str(r["best_lag"]) for r in done)) > 1 else str(lag)
+                         for lag, k in sorted(Counter(str(r["best_lag"]) for r in done).items()))
+        commits = ", ".join(dict.fromkeys(c[:7] for r in done for c in str(r["commit"]).split(";") if c))
+        lines.append(f"| {n} | {mode} | {seeds} | {fmt(statistics.median(ratios)) if ratios else '-'} | {lags} | "
+                     f"{fmt(statistics.median(held)) if held else '-'} | {commits} |")
+    return "\n".join(lines) + "\n"
+
+
 def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]:
     """ratio_n<N>.png per swimmer count: each mode's evaluation ratio over steps, the median
     across seeds and the band from the lowest to the highest (markers where there are few
@@ -527,7 +553,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{PROG}: error: {folder} holds no study (no runs folder) to report on", file=sys.stderr)
             return 2
         rows = [run_row(name, cfg, folder / "runs" / name, "done" if complete(name, cfg) else "not finished") for name, cfg in grid]
-        report(folder, grid, rows, args.final_eval_steps)
+        report(folder, grid, rows, args.final_eval_steps, quiet=args.markdown)
+        if args.markdown:
+            print(headline_markdown(rows), end="")
         return 0
     import ray
     from ray import tune
@@ -590,14 +618,15 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if all(r["status"] == "done" for r in rows) else 1
 
 
-def report(folder: Path, grid: list, rows: list[dict], eval_steps: int) -> None:
+def report(folder: Path, grid: list, rows: list[dict], eval_steps: int, quiet: bool = False) -> None:
     """study.csv (every run's row), summary.md / summary.csv (the finished runs of each cell),
-    the band plots and ratio_by_n.png; prints the summary."""
+    the band plots and ratio_by_n.png; prints the summary (unless `quiet`)."""
     write_csv(folder / "study.csv", rows)
     write_summary(folder, rows)
     plot_bands(folder, grid)
     plot_by_n(folder, rows, eval_steps)
-    print((folder / "summary.md").read_text())
+    if not quiet:
+        print((folder / "summary.md").read_text())
 
 
 def _stop(signum, frame):

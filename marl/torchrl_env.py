@@ -28,16 +28,18 @@ use ``SwimmerEnv.reset_to(gaps, extended)`` for explicit starts of every system.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import CatFrames, Compose, EnvBase, Transform, TransformedEnv
+from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
 
 from marl import joint, torchrl_private
 from marl.config import SwimmerConfig
 from marl.env import check_seed, parse_reset_options
-from marl.layout import state_dim
+from marl.layout import state_dim, state_gap_columns
 
 GROUP = "swimmer"
 
@@ -236,16 +238,31 @@ class SwimmerEnv(EnvBase):
         return self._kernel.positions()
 
 
-def stack_observations(env: EnvBase, frames: int) -> EnvBase:
-    """The env with each swimmer's observation replaced by its last `frames` observations
-    concatenated, oldest first (TorchRL's `CatFrames`; at an episode's start the history is
-    its first observation repeated): ``("swimmer", "observation")`` becomes [B, N, frames x
-    obs]. One frame returns `env` itself."""
-    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
-        raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
-    if frames == 1:
-        return env
-    return with_transforms(env, [CatFrames(N=frames, dim=-1, in_keys=[(GROUP, "observation")], reset_key="_reset")])
+class TrainingBound(Transform):
+    """Terminates a step whose largest gap reaches `bound` (in the paper's lengths): sets the
+    root and per-swimmer ``terminated`` and ``done`` and replaces that step's reward by
+    `r_terminate`, as the core does at d_upper. Place it before any reward scaling."""
+
+    def __init__(self, bound: float, n_swimmers: int, d_lower: float, d_upper: float, r_terminate: float):
+        super().__init__(in_keys=[], out_keys=[])
+        if not d_lower < bound < d_upper:
+            raise ValueError(f"the training bound must lie in (d_lower = {d_lower:g}, d_upper = {d_upper:g}), got {bound!r}")
+        self.n, self.r_terminate = n_swimmers, float(r_terminate)
+        self._columns = state_gap_columns(n_swimmers)
+        self._scaled = (bound - d_lower) / (d_upper - d_lower)  # the state's gaps are scaled so
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        hit = (next_tensordict.get("state")[..., self._columns] >= self._scaled).any(-1, keepdim=True)
+        hit &= ~next_tensordict.get("terminated")
+        if not hit.any():
+            return next_tensordict
+        # The root's entries are [B, 1], the swimmers' [B, N, 1]: every swimmer shares the end.
+        for prefix, mask in (((), hit), ((GROUP,), hit.unsqueeze(-2).expand(*hit.shape[:-1], self.n, 1))):
+            reward = (*prefix, "reward")
+            next_tensordict.set(reward, next_tensordict.get(reward).masked_fill(mask, self.r_terminate))
+            for flag in ((*prefix, "terminated"), (*prefix, "done")):
+                next_tensordict.set(flag, next_tensordict.get(flag) | mask)
+        return next_tensordict
 
 
 class NeighbourObservations(Transform):
@@ -253,8 +270,7 @@ class NeighbourObservations(Transform):
     of swimmers k - R .. k - 1 and k + 1 .. k + R (each row's D entries, zeros past the chain's
     ends) and after each a flag, 1 where that neighbour exists. What a critic reads of a
     swimmer's neighbourhood (ctde's ``--critic-input neighbours``): its size depends on the
-    reach R, not on the chain's length. It reads the observation as the transforms before it
-    leave it (after `stack_observations`, the stacked frames)."""
+    reach R, not on the chain's length."""
 
     def __init__(self, reach: int):
         if isinstance(reach, bool) or not isinstance(reach, int) or reach < 1:
@@ -298,23 +314,6 @@ def with_transforms(env: EnvBase, transforms: list) -> EnvBase:
     return TransformedEnv(env, Compose(*transforms))
 
 
-def restart_history(env: EnvBase, td: TensorDictBase, indices) -> TensorDictBase:
-    """After `SwimmerEnv.reset_to` on the base of a `stack_observations` env, which bypasses
-    its transforms: restarts the observation history of the systems `indices` from their new
-    observation and returns `td` with the stacked observations."""
-    if not isinstance(env, TransformedEnv):
-        return td
-    B = env.batch_size[0]
-    mask = torch.zeros(B, 1, dtype=torch.bool)
-    mask[torch.as_tensor(env.base_env._indices(indices), dtype=torch.long)] = True
-    reset = TensorDict({"_reset": mask}, batch_size=env.batch_size)
-    transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]
-    for t in transforms:
-        if isinstance(t, CatFrames):
-            td = torchrl_private.restart_frames(t, reset, td)
-    return td
-
-
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 _FLOAT32_TINY = float(np.finfo(np.float32).tiny)
 
@@ -355,3 +354,28 @@ def fold_swimmers(batch: TensorDictBase) -> TensorDictBase:
         folded[key] = value.reshape(*lead[:-1], lead[-1] * n, 1, *value.shape[d + 1 :])
     folded[GROUP] = group.reshape(*lead[:-1], lead[-1] * n).unsqueeze(-1)
     return TensorDict(folded, batch_size=(*lead[:-1], lead[-1] * n), device=batch.device)
+
+
+def training_env(configs: list, m: int, algorithm) -> tuple:
+    """(the kernel's env, the transformed env a collector steps) of the replicas of `configs`
+    (`marl.train_config.TrainConfig`s, the same settings but the seed) in chains of `m`
+    swimmers, with the training task's transforms (`TrainingBound` at ``train_gap_bound``,
+    TorchRL's `RewardScaling` at ``reward_scale``) and those of the networks of `algorithm`
+    (its `env_transforms`): replica r steps systems r*E .. (r+1)*E - 1, drawing its resets
+    from its own seed (at another length than the run's own, a stream of its own derived from
+    that seed). Training episodes last ``train_episode_steps``; evaluation keeps the paper's."""
+    from torchrl.envs import RewardScaling
+
+    from marl.train_config import swimmer_config
+
+    cfg = configs[0]
+    sc = swimmer_config(cfg, m)
+    seeds = [c.seed if m == cfg.n_swimmers else int(np.random.SeedSequence([c.seed, m]).generate_state(1, np.uint64)[0] >> 1) for c in configs]
+    env_kwargs = {**dataclasses.asdict(sc), "max_steps": cfg.train_episode_steps}
+    base_env = SwimmerEnv(batch_size=len(configs) * cfg.n_envs, seed=seeds, joint_action=algorithm.joint_action, **env_kwargs)
+    transforms = []  # one TransformedEnv over the base, its transforms in turn
+    if cfg.train_gap_bound:  # before the scaling: the bound's reward is the paper's r_terminate
+        transforms.append(TrainingBound(cfg.train_gap_bound, m, sc.d_lower, sc.d_upper, sc.r_terminate))
+    if cfg.reward_scale != 1.0:
+        transforms.append(RewardScaling(0.0, cfg.reward_scale, in_keys=list(base_env.reward_keys)))
+    return base_env, with_transforms(with_transforms(base_env, transforms), algorithm.env_transforms())

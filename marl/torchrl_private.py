@@ -15,8 +15,6 @@ changed. The versions the code is tested with are pinned in pyproject.toml.
   tensors, already of the right shape, dtype and device: a fifth of a step at B = 1024).
 - `EnvBase._complete_done`: TorchRL fills in missing done keys after each step; an env that
   emits all of them skips it (as TorchRL's own TransformedEnv does).
-- `CatFrames._reset`: restarts the observation history of some systems after a reset that
-  bypassed the transform (`marl.torchrl_env.restart_history`).
 """
 
 from __future__ import annotations
@@ -59,8 +57,3 @@ def no_done_completion(cls, done_spec, data):
     """An env's `_complete_done` for an env that emits every done key of its spec itself."""
     return data
 
-
-def restart_frames(cat_frames, reset, td):
-    """`CatFrames` restarting the history of the systems flagged in `reset` ("_reset") from
-    their observation in `td`; returns `td` with the stacked observations."""
-    return cat_frames._reset(reset, td)

@@ -1,8 +1,9 @@
 """A training run's settings: `TrainConfig` (every field a flag of ``python -m marl.train``), the
 presets, their validation, and the command line that builds them.
 
-Each field's docstring is its ``--help`` text. `swimmer_config` gives the environment a run
-trains on (the paper's task with the run's reset range and sensing). Reading and checking
+Each field's docstring says what it does; `SUMMARY` is its ``--help`` line, by group (`GROUPS`).
+`swimmer_config` gives the environment a run trains on (the paper's task with the run's reset
+range and sensing). Reading and checking
 settings needs neither torch nor the trainer: a run folder's config.json is data.
 """
 
@@ -93,29 +94,15 @@ class TrainConfig:
     reward_scale: float = 0.05
     """Training rewards are multiplied by this (TorchRL's RewardScaling); returns of ~300 in
     the paper's units otherwise swamp the critic. Evaluation always uses the paper's reward."""
-    shaping_coef: float = 0.0
-    """Potential-based shaping toward small gaps (`marl.shaping`), in the paper's reward units
-    per unit of scaled gap; 0 turns it off. Leaves the optimal policy unchanged."""
     train_episode_steps: int = 1024
     """Training episodes are truncated (bootstrapped, not terminated) after this many steps
     so that the random resets keep visiting every gap; the task and its evaluation keep the
     paper's 16,384. A truncation that bootstraps leaves the optimal policy unchanged."""
     train_gap_bound: float = 0.0
     """Training episodes also end, terminated with r_terminate as at d_upper, once a gap
-    reaches this bound (`marl.shaping.TrainingBound`), so that losing a swimmer costs its
+    reaches this bound (`marl.torchrl_env.TrainingBound`), so that losing a swimmer costs its
     future within a training episode; 0 keeps the paper's d_upper alone. Must lie in
     (reset_gap_high, d_upper). Evaluation always keeps the paper's task."""
-    own_credit: float = 0.0
-    """Each swimmer's training reward gets w * (N * d_i - sum_j d_j) added, its own centroid
-    displacement d_i against the chain's mean (`marl.shaping.OwnCredit`): a share w of credit
-    of its own, the team's sum unchanged; in [0, 1], 0 off. For ctde with --critic-input
-    state+obs and ippo (per-swimmer values). Evaluation always scores the team reward."""
-    idle_cost: float = 0.0
-    """A training step on which every swimmer idles costs the team this much (the paper's
-    reward units; `marl.shaping.IdleCost`): the joint action the centralized agent has no
-    index for, which leaves the chain as it was and loses a step. Against the mutual wait of
-    decentralized swimmers at the paper's start. 0 off; ctde and ippo only. Evaluation always
-    scores the paper's reward."""
     reset_gap_low: float = SwimmerConfig.reset_gap_low
     """Random resets draw gaps from [reset_gap_low, reset_gap_high)."""
     reset_gap_high: float = SwimmerConfig.reset_gap_high
@@ -138,14 +125,6 @@ class TrainConfig:
     sense_chain_ends: bool = SwimmerConfig.sense_chain_ends
     """ctde / ippo: each swimmer also senses whether it has a neighbour behind and ahead
     (`SwimmerConfig.sense_chain_ends`): its place in the chain at any chain length."""
-    sense_behind: str = SwimmerConfig.sense_behind
-    """ctde / ippo: which swimmers sense their neighbour behind (`SwimmerConfig.sense_behind`):
-    all, head (followers sense their leader only, the head its follower: a pair senses as
-    with all, and its policy meets in a chain only inputs it was trained on) or none."""
-    obs_frames: int = 1
-    """ctde / ippo: each swimmer's actor (and ippo critic) reads its last k observations,
-    stacked by TorchRL's CatFrames (padded at an episode's start with its first one); 1 is
-    memoryless. A resumed run restarts the histories at the resume."""
     share_actor: bool = False
     """ctde / ippo: one actor network for every swimmer, which also reads a one-hot swimmer
     index (MAPPO's parameter sharing); off: each swimmer its own network."""
@@ -168,24 +147,10 @@ class TrainConfig:
     (`marl.distill`, on the run's training lengths) and start the run's PPO from it. In
     RUN/curriculum; --resume continues it. For ctde and ippo with the student's actor
     (--share-actor true --swimmer-index false --sense-chain-ends true --sense-neighbour-arms
-    true --sense-behind all --obs-frames 1) and no --init-actor. 0: off."""
+    true) and no --init-actor. 0: off."""
     pair_steps: int = 6_000_000
     """Steps of each pair candidate of --pair-candidates (the centralized agent's default run;
     the candidates also take this run's --n-envs, --steps-per-update and --minibatch-size)."""
-    kickstart: str = ""
-    """A teacher run folder (its best.pt) or checkpoint: kickstarting (Schmitt et al. 2018,
-    arXiv 1803.03835). Every training step is labelled with the teacher's most likely action
-    for each swimmer (`marl.distill.Teacher`: a centralized pair labels a chain of any length
-    pairwise, a decentralized run reads each swimmer's observation), and the actor's loss gets
-    --kickstart-coef times the cross-entropy from those labels to its own distribution: PPO
-    improves on the teacher without drifting far from it. "{seed}" in it is the run's seed.
-    For --mode centralized the label is the joint action the swimmers' labels make, and the
-    teacher must be a centralized run (one that reads the joint state). Empty: off."""
-    kickstart_coef: float = 1.0
-    """Weight of the kickstarting term (--kickstart) in the actor's loss at the run's start."""
-    kickstart_decay_steps: int = 0
-    """The kickstarting weight falls linearly from --kickstart-coef to 0 at this many steps
-    (Schmitt et al. anneal it so that the student can leave its teacher); 0: held."""
     critic_warmup_steps: int = 0
     """Steps at the run's start in which only the critic learns: the actor acts (its samples
     are the batches) but its loss terms are left out of every gradient step, so it stays
@@ -193,17 +158,13 @@ class TrainConfig:
     that continues an actor (--init-actor) with a fresh critic, whose first advantages would
     otherwise be noise. 0: off; less than --total-steps."""
     critic_input: str = "state"
-    """ctde's critic: state (the joint state, one value for the team), state+obs (MAPPO's
-    agent-specific global state: the joint state, the swimmer's own observation and index,
-    one network shared by the swimmers) or neighbours (the swimmer's own observation and
-    those of its --critic-reach neighbours on each side, one network shared by the swimmers:
-    defined at any chain length, so that ctde trains with --train-lengths)."""
+    """ctde's critic: state (the joint state, one value for the team) or neighbours (the
+    swimmer's own observation and those of its --critic-reach neighbours on each side, one
+    network shared by the swimmers: defined at any chain length, so that ctde trains with
+    --train-lengths)."""
     critic_reach: int = 2
     """ctde with --critic-input neighbours: how many swimmers on each side of a swimmer its
     critic reads (`marl.torchrl_env.NeighbourObservations`)."""
-    value_norm: bool = False
-    """The critic predicts returns normalized by their running mean and standard deviation
-    (MAPPO's ValueNorm, `marl.models.ValueNorm`)."""
     eval_every: int = 200_000
     """Environment steps between evaluations (the paper: 2e5)."""
     eval_steps: int = 4096
@@ -241,7 +202,7 @@ def chain_preset(n_swimmers: int) -> dict:
     return {
         "pair_candidates": 4, "train_lengths": tuple(sorted({m for m in (2, 3, 4) if m < n_swimmers} | {n_swimmers})),
         "best_by": "own", "share_actor": True, "swimmer_index": False, "sense_chain_ends": True, "sense_neighbour_arms": True,
-        "sense_behind": "all", "critic_input": "neighbours", "critic_warmup_steps": 300_000, "epochs": 2, "reset_gap_high": 21.0,
+        "critic_input": "neighbours", "critic_warmup_steps": 300_000, "epochs": 2, "reset_gap_high": 21.0,
         "train_gap_bound": 26.0, "reset_start_share": 0.05, "d_soft": 5.0, "total_steps": 1_000_000, "eval_every": 300_000,
         "eval_steps": 16384, "eval_episodes": 1,
     }
@@ -250,10 +211,8 @@ def chain_preset(n_swimmers: int) -> dict:
 def preset_values(preset: str, mode: str, n_swimmers: int) -> dict:
     """The base values of `preset` for a run of `mode` at `n_swimmers` ("auto": chain for
     ctde at N >= 3, default otherwise); ValueError for chain at fewer than three."""
-    from marl.algorithms.mappo import Mappo
-
     if preset == "auto":
-        preset = "chain" if mode == Mappo.name and n_swimmers >= 3 else "default"
+        preset = "chain" if algorithms.get(mode).chain_default and n_swimmers >= 3 else "default"
     if preset not in PRESETS:
         raise ValueError(f"--preset must be one of {sorted(PRESETS)}, got {preset!r}")
     if preset != "chain":
@@ -273,21 +232,57 @@ def changed_settings(saved: dict, now: dict, where: tuple = ("there", "here")) -
 
 
 ADDED_FIELDS = {"value_lambda": None, "sense_neighbour_arms": False, "d_soft": SwimmerConfig.d_soft, "sense_chain_ends": False,
-                "swimmer_index": True, "init_actor": "",
-                "train_gap_bound": 0.0, "own_credit": 0.0, "train_lengths": (), "critic_reach": 2,
-                "sense_behind": "all", "critic_warmup_steps": 0, "reset_start_share": 0.0,
-                "idle_cost": 0.0, "best_by": "mean", "kickstart": "", "kickstart_coef": 1.0, "kickstart_decay_steps": 0, "pair_candidates": 0,
-                "pair_steps": 6_000_000}
+                "swimmer_index": True, "init_actor": "", "train_gap_bound": 0.0, "train_lengths": (), "critic_reach": 2,
+                "critic_warmup_steps": 0, "reset_start_share": 0.0, "best_by": "mean", "pair_candidates": 0, "pair_steps": 6_000_000}
 """Fields added after the first runs, with the value that runs saved before them had (None:
 the run's gae_lambda)."""
 
+REMOVED_AT = "a6b0d81"
+"""The last commit whose trainer has the settings of `REMOVED` (levers measured and not kept,
+docs/RESULTS.md "Levers tried"): a run that used one is continued there."""
 
-def config_from_dict(saved) -> TrainConfig:
+REMOVED = {"own_credit": 0.0, "idle_cost": 0.0, "shaping_coef": 0.0, "obs_frames": 1, "value_norm": False, "kickstart": "",
+           "kickstart_coef": 1.0, "kickstart_decay_steps": 0, "sense_behind": "all"}
+"""Settings removed from TrainConfig, with their neutral value (the one that changed nothing).
+A saved run's config may still name them; `config_from_dict` drops them."""
+
+REMOVED_VALUES = {"critic_input": ("state+obs", "state")}
+"""Values of kept settings that were removed (value, the neutral value a saved run loads with)."""
+
+ACTOR_SETTINGS = {"obs_frames", "sense_behind"}
+"""Removed settings that change what the actor reads: at another value its policy cannot be
+replayed by this code (sense_behind only in chains: a pair senses the same with any)."""
+
+
+def removed_settings(saved: dict) -> list[str]:
+    """The removed settings (`REMOVED`, `REMOVED_VALUES`) that a saved config sets away from
+    their neutral value, each as "--flag value"."""
+    out = [f"{_flag(k)} {saved[k]!r}" for k, v in REMOVED.items() if k in saved and saved[k] != v]
+    out += [f"{_flag(k)} {saved[k]!r}" for k, (v, _) in REMOVED_VALUES.items() if saved.get(k) == v]
+    return out
+
+
+def config_from_dict(saved, resume: bool = False) -> TrainConfig:
     """The TrainConfig of a saved run (config.json or a checkpoint's "config"), checked as
-    input: a non-dict, an unknown key or a value of the wrong type is a ValueError naming it."""
+    input: a non-dict, an unknown key or a value of the wrong type is a ValueError naming it.
+    Settings removed since (`REMOVED`) load at their neutral value for evaluating and
+    replaying; a run that used one is refused for `resume`, and for anything where it changed
+    what the actor reads, with a line naming it and the commit to use."""
     if not isinstance(saved, dict):
         raise ValueError(f"a run's config must be a dict of settings, got {type(saved).__name__}")
     saved = dict(saved)
+    used = removed_settings(saved)
+    actor = [f"{_flag(k)} {saved[k]!r}" for k in ACTOR_SETTINGS if k in saved and saved[k] != REMOVED[k]
+             and not (k == "sense_behind" and saved.get("n_swimmers") == 2 and not saved.get("train_lengths") and saved[k] == "head")]
+    if used and resume or actor:
+        raise ValueError(f"the run was trained with {', '.join(used if resume else actor)}, a setting removed from the trainer "
+                         f"after commit {REMOVED_AT} (docs/RESULTS.md, Levers tried): "
+                         f"{'continue' if resume else 'replay'} it with the code at {REMOVED_AT}")
+    for k in REMOVED:
+        saved.pop(k, None)
+    for k, (value, neutral) in REMOVED_VALUES.items():
+        if saved.get(k) == value:
+            saved[k] = neutral
     fields = _fields()
     unknown = sorted(set(saved) - set(fields))
     if unknown:
@@ -318,6 +313,79 @@ def _typed(name: str, value):
 
 def _fields():
     return {f.name: f for f in dataclasses.fields(TrainConfig)}
+
+
+GROUPS = {
+    "task": ("the swimmers and the training env (evaluation always replays the paper's task)",
+             ("n_swimmers", "train_lengths", "reset_gap_low", "reset_gap_high", "reset_start_share", "d_soft", "train_episode_steps",
+              "train_gap_bound", "reward_scale", "sense_neighbour_arms", "sense_chain_ends")),
+    "algorithm": ("PPO and the networks of the mode",
+                  ("mode", "learning_rate", "lr_schedule", "steps_per_update", "minibatch_size", "epochs", "gamma", "clip_coef",
+                   "hidden", "gae_lambda", "value_lambda", "ent_coef", "vf_coef", "max_grad_norm", "obs_encoding", "share_actor",
+                   "swimmer_index", "critic_input", "critic_reach")),
+    "experiment": ("how long, how often evaluated, on what", ("preset", "total_steps", "seed", "n_envs", "eval_every", "eval_steps",
+                                                             "eval_episodes", "best_by", "device", "threads", "compile")),
+    "start": ("where the actor starts", ("init_actor", "critic_warmup_steps", "pair_candidates", "pair_steps")),
+}
+"""The settings by concern (BenchMARL's task / algorithm / experiment), as --help shows them."""
+
+
+SUMMARY = {
+    "mode": "centralized (the paper's agent), ctde (MAPPO) or ippo",
+    "preset": "base values that flags override (left out: chain for ctde at N >= 3)",
+    "total_steps": "environment steps of the run",
+    "seed": "seeds torch and the environments",
+    "device": "cpu or cuda[:N] for the networks (the physics runs on the CPU)",
+    "n_swimmers": "swimmers per system (the run's own length)",
+    "train_lengths": "chain lengths trained on together by one any-length actor, e.g. 2,3,4",
+    "best_by": "with several lengths, what picks best.pt: mean over lengths, or own length",
+    "learning_rate": "Adam step size (the start of the linear schedule)",
+    "lr_schedule": "constant or linear (falling to 0 at total_steps)",
+    "steps_per_update": "environment steps collected per PPO update",
+    "minibatch_size": "samples per gradient step",
+    "epochs": "passes over each batch",
+    "gamma": "discount",
+    "clip_coef": "PPO ratio clip",
+    "hidden": "hidden layers of the actor and the critic, e.g. 128,128,64",
+    "gae_lambda": "GAE lambda of the advantages",
+    "value_lambda": "TD(lambda) of the critic's targets",
+    "ent_coef": "entropy bonus weight",
+    "vf_coef": "critic loss weight",
+    "max_grad_norm": "gradient norm clip",
+    "n_envs": "systems stepped in parallel",
+    "obs_encoding": "raw, or rbf (radial-basis features of the gaps)",
+    "reward_scale": "training rewards times this (evaluation keeps the paper's)",
+    "train_episode_steps": "training episodes truncated (bootstrapped) after this many steps",
+    "train_gap_bound": "training episodes end once a gap reaches this bound (0: off)",
+    "reset_gap_low": "random resets draw gaps from [low, high)",
+    "reset_gap_high": "upper end of the reset gaps",
+    "reset_start_share": "share of training resets at the paper's start",
+    "d_soft": "the task's soft bound (5 = d_lower removes it)",
+    "sense_neighbour_arms": "ctde / ippo: each swimmer senses its neighbours' arms",
+    "sense_chain_ends": "ctde / ippo: each swimmer senses whether it has a neighbour behind / ahead",
+    "share_actor": "ctde / ippo: one actor network for every swimmer",
+    "swimmer_index": "a shared actor also reads a one-hot swimmer index (false: any chain length)",
+    "init_actor": "a run folder or checkpoint whose actor starts this run's ({seed}: each seed's own)",
+    "pair_candidates": "the chain curriculum: K centralized pairs, the best chain they make, distilled",
+    "pair_steps": "steps of each pair candidate",
+    "critic_warmup_steps": "steps at the start in which only the critic learns",
+    "critic_input": "ctde's critic: state (the joint state) or neighbours (any chain length)",
+    "critic_reach": "with --critic-input neighbours: swimmers read on each side",
+    "eval_every": "steps between evaluations from the paper's start",
+    "eval_steps": "steps of each evaluation replay",
+    "eval_episodes": "stochastic evaluation replays",
+    "threads": "CPU threads of torch and of the kernel (one each for runs side by side)",
+    "compile": "compile each gradient step with torch.compile",
+}
+"""Each setting's --help line (its docstring in `TrainConfig` says more)."""
+
+
+def _help_line(name: str, default) -> str:
+    """A flag's --help line: what it is, its default, and the presets that set it."""
+    chain = chain_preset(3)
+    by = [f"paper {PRESETS['paper'][name]!r}"] if name in PRESETS["paper"] else []
+    by += [f"chain {chain[name]!r}"] if name in chain else []
+    return f"{SUMMARY[name]} [{default!r}{'; ' + ', '.join(by) if by else ''}]"
 
 
 DESCRIPTION = """\
@@ -375,18 +443,20 @@ def parse_args(argv: list[str] | None, prog: str = "python -m marl.train") -> Co
     """The `Command` of a command line; errors exit with status 2 and one line naming the bad
     value, under `prog`'s name (marl.study passes its training flags through here). Imports
     neither torch nor TorchRL."""
-    ap = ArgumentParser(prog=prog, description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(prog=prog, description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter,
+                        usage=f"{prog} [--mode M] [--seed S | --seeds 0-4] [--out DIR] [--resume RUN ...] [--SETTING V ...]")
     ap.add_argument("--out", type=Path, default=None,
                     help="run folder (default runs/<mode>-<timestamp>); with --seeds the folder of the seeds' run folders")
     ap.add_argument("--resume", type=Path, nargs="+", default=None, help="continue the run(s) in these folders (several: as replicas)")
     ap.add_argument("--seeds", nargs="+", default=None, help="several seeds trained at once as replicas (0-4, 0,2,7): one run folder each")
     ap.add_argument("--accept-config-changes", action="store_true",
                     help="with --resume: continue although config.json was edited since last.pt (the edit wins)")
-    docs = _docs()
+    groups = {title: ap.add_argument_group(title, about) for title, (about, _) in GROUPS.items()}
     for name, f in _fields().items():
-        flag = "--" + name.replace("_", "-")
         extra = {"choices": list(algorithms.MODES)} if name == "mode" else {"choices": sorted(PRESETS)} if name == "preset" else {}
-        ap.add_argument(flag, dest=name, default=None, help=f"{docs.get(name, '')} (default {f.default!r})".replace("%", "%%"), **extra)
+        group = groups[next(t for t, (_, names) in GROUPS.items() if name in names)]
+        group.add_argument(_flag(name), dest=name, default=None, metavar="V", help=_help_line(name, f.default).replace("%", "%%"), **extra)
+    _refuse_removed(ap, argv)
     args = ap.parse_args(argv)
     given = {k: v for k, v in vars(args).items() if k in _fields() and v is not None}
     if args.accept_config_changes and args.resume is None:
@@ -402,7 +472,7 @@ def parse_args(argv: list[str] | None, prog: str = "python -m marl.train") -> Co
                     saved = json.loads(path.read_text())
                 except json.JSONDecodeError as e:
                     raise ValueError(f"{path} is not valid JSON ({e})") from None
-                cfg = config_from_dict(saved)
+                cfg = config_from_dict(saved, resume=True)
                 bad = sorted(set(given) - RESUMABLE)
                 if bad:
                     raise ValueError(f"a resumed run keeps its settings; only {sorted(RESUMABLE)} may change, got {bad}")
@@ -425,8 +495,7 @@ def parse_args(argv: list[str] | None, prog: str = "python -m marl.train") -> Co
                 configs = [TrainConfig(**{**base, "seed": s}) for s in seeds]
             else:
                 configs = [TrainConfig(**base)]
-            configs = [dataclasses.replace(c, init_actor=c.init_actor.replace("{seed}", str(c.seed)),
-                                           kickstart=c.kickstart.replace("{seed}", str(c.seed))) for c in configs]
+            configs = [dataclasses.replace(c, init_actor=c.init_actor.replace("{seed}", str(c.seed))) for c in configs]
             run_dirs = None
         for cfg in configs:
             validate(cfg)
@@ -443,32 +512,37 @@ def parse_args(argv: list[str] | None, prog: str = "python -m marl.train") -> Co
     return Command(configs, run_dirs, args.resume is not None, args.accept_config_changes)
 
 
+def _refuse_removed(ap: argparse.ArgumentParser, argv: list[str] | None) -> None:
+    """A flag (or value) of a setting removed from the trainer (`REMOVED`, `REMOVED_VALUES`) is
+    refused with one line that says so and where its code can be read, not as an unknown flag."""
+    import sys
+
+    tokens = list(sys.argv[1:] if argv is None else argv)
+    for i, tok in enumerate(tokens):
+        flag, _, value = str(tok).partition("=")
+        name = flag[2:].replace("-", "_") if flag.startswith("--") else None
+        if name in REMOVED:
+            ap.error(f"{flag} was removed from the trainer after commit {REMOVED_AT}: measured and not kept "
+                     "(docs/RESULTS.md, Levers tried); its code can be read and run there")
+        if name in REMOVED_VALUES:
+            value = value or (str(tokens[i + 1]) if i + 1 < len(tokens) else "")
+            if value == REMOVED_VALUES[name][0]:
+                ap.error(f"{flag} {value} was removed from the trainer after commit {REMOVED_AT}: measured and not kept "
+                         "(docs/RESULTS.md, Levers tried); its code can be read and run there")
+
+
 def _check_replicas(configs: list, run_dirs: list) -> None:
     """Replicas share every setting but the seed and the start (--init-actor "{seed}"), and their
     folders are distinct."""
     first = dataclasses.asdict(configs[0])
     for cfg, run_dir in zip(configs[1:], run_dirs[1:]):
-        # init_actor and kickstart may name each seed's own start and teacher ("{seed}").
-        differ = sorted(k for k, v in dataclasses.asdict(cfg).items() if k not in ("seed", "init_actor", "kickstart") and v != first[k])
+        # init_actor may name each seed's own start ("{seed}").
+        differ = sorted(k for k, v in dataclasses.asdict(cfg).items() if k not in ("seed", "init_actor") and v != first[k])
         if differ:
             raise ValueError(f"{run_dir} differs from {run_dirs[0]} in {differ}: only runs that differ in their seed (and start) resume together")
     seeds = [c.seed for c in configs]
     if len(set(seeds)) != len(seeds) or len({Path(d).resolve() for d in run_dirs}) != len(run_dirs):
         raise ValueError(f"the runs resumed together must be distinct folders of distinct seeds, got seeds {seeds}")
-
-
-def _docs() -> dict:
-    """Field docstrings (the string literal under each field) for --help."""
-    import ast
-    import inspect
-
-    tree = ast.parse(inspect.getsource(TrainConfig))
-    body = tree.body[0].body
-    docs = {}
-    for a, b in zip(body, body[1:]):
-        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
-            docs[a.target.id] = b.value.value
-    return docs
 
 
 def _convert(name: str, value):
@@ -505,9 +579,9 @@ def _convert(name: str, value):
 COUNTS = {
     # name: (low, high): sizes whose cost is absurd are refused up front.
     "total_steps": (1, 10**12), "steps_per_update": (1, 2**24), "minibatch_size": (1, 2**24), "epochs": (1, 1000),
-    "n_envs": (1, 2**16), "n_swimmers": (2, 64), "obs_frames": (1, 64), "eval_every": (1, 10**12),
+    "n_envs": (1, 2**16), "n_swimmers": (2, 64), "eval_every": (1, 10**12),
     "eval_steps": (1, 2**20), "eval_episodes": (1, 1024), "train_episode_steps": (1, 2**40), "threads": (1, 256),
-    "critic_reach": (1, 63), "critic_warmup_steps": (0, 10**12), "kickstart_decay_steps": (0, 10**12),
+    "critic_reach": (1, 63), "critic_warmup_steps": (0, 10**12),
     "pair_candidates": (0, 64), "pair_steps": (1, 10**12),
 }
 MAX_LAYER = 4096
@@ -542,7 +616,7 @@ def validate(cfg: TrainConfig) -> None:
         v = getattr(cfg, name)
         if not (lo < v <= hi) or not math.isfinite(v):
             raise ValueError(f"{_flag(name)} must lie in ({lo}, {hi}], got {v!r}")
-    for name, hi in (("shaping_coef", 1e6), ("ent_coef", 1e3), ("vf_coef", 1e3)):
+    for name, hi in (("ent_coef", 1e3), ("vf_coef", 1e3)):
         v = getattr(cfg, name)
         if not (math.isfinite(v) and 0 <= v <= hi):
             raise ValueError(f"{_flag(name)} must be a number in [0, {hi:g}], got {v!r}")
@@ -554,14 +628,6 @@ def validate(cfg: TrainConfig) -> None:
     if cfg.train_gap_bound and cfg.reset_start_share and not cfg.train_gap_bound > SwimmerConfig.reset_start_gap:
         raise ValueError(f"--train-gap-bound {cfg.train_gap_bound:g} must lie above the evaluation start's gap "
                          f"{SwimmerConfig.reset_start_gap:g} that --reset-start-share resets to")
-    if not (math.isfinite(cfg.idle_cost) and 0 <= cfg.idle_cost <= 1e3):
-        raise ValueError(f"--idle-cost must be a number in [0, 1000], got {cfg.idle_cost!r}")
-    if not (math.isfinite(cfg.kickstart_coef) and 0 < cfg.kickstart_coef <= 1e3):
-        raise ValueError(f"--kickstart-coef must be a number in (0, 1000], got {cfg.kickstart_coef!r}")
-    if not cfg.kickstart and (cfg.kickstart_coef != TrainConfig.kickstart_coef or cfg.kickstart_decay_steps):
-        raise ValueError("--kickstart-coef and --kickstart-decay-steps weigh the kickstarting term: name its teacher with --kickstart RUN")
-    if not (math.isfinite(cfg.own_credit) and 0 <= cfg.own_credit <= 1):
-        raise ValueError(f"--own-credit must be a number in [0, 1], got {cfg.own_credit!r}")
     if not (math.isfinite(cfg.reward_scale) and 1e-6 <= cfg.reward_scale <= 1e6):
         raise ValueError(f"--reward-scale must be a number in [1e-06, 1e+06], got {cfg.reward_scale!r}")
     if not cfg.hidden or len(cfg.hidden) > 8 or any(not 1 <= h <= MAX_LAYER for h in cfg.hidden):
@@ -598,8 +664,7 @@ def validate(cfg: TrainConfig) -> None:
         _kernel.check_settings(m, **swimmer_config(cfg, m).kernel_kwargs())
 
 
-STUDENT_ACTOR = {"share_actor": True, "swimmer_index": False, "sense_chain_ends": True, "sense_neighbour_arms": True,
-                 "sense_behind": "all", "obs_frames": 1}
+STUDENT_ACTOR = {"share_actor": True, "swimmer_index": False, "sense_chain_ends": True, "sense_neighbour_arms": True}
 """The actor settings of `marl.distill`'s student (the chain curriculum's start)."""
 
 
@@ -611,7 +676,7 @@ def check_curriculum(cfg: TrainConfig) -> None:
                          "another: give one of them (--pair-candidates 0 with --init-actor)")
     if not algorithms.get(cfg.mode).decentralized:
         raise ValueError(f"--pair-candidates {cfg.pair_candidates} starts the per-swimmer actors of ctde or ippo, not "
-                         f"--mode {cfg.mode} (its actor reads the joint state: --kickstart teaches it from a pair)")
+                         f"--mode {cfg.mode} (its actor reads the joint state)")
     if cfg.n_swimmers < 3:
         raise ValueError(f"--pair-candidates {cfg.pair_candidates} makes a start for chains of three or more, got --n-swimmers "
                          f"{cfg.n_swimmers} (a pair's own run is the start it would make)")
@@ -641,4 +706,4 @@ def swimmer_config(cfg: TrainConfig, n_swimmers: int | None = None) -> SwimmerCo
     sensing (at `n_swimmers`, default the run's)."""
     return SwimmerConfig(n_swimmers=cfg.n_swimmers if n_swimmers is None else n_swimmers, reset_gap_low=cfg.reset_gap_low,
                          reset_gap_high=cfg.reset_gap_high, reset_start_share=cfg.reset_start_share, d_soft=cfg.d_soft, sense_neighbour_arms=cfg.sense_neighbour_arms,
-                         sense_chain_ends=cfg.sense_chain_ends, sense_behind=cfg.sense_behind)
+                         sense_chain_ends=cfg.sense_chain_ends)

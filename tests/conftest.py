@@ -15,7 +15,10 @@ def _run_main(module: str, *args, check: bool = True):
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
-            code = importlib.import_module(module).main([str(a) for a in args])
+            mod = importlib.import_module(module)
+            if not hasattr(mod, "main"):  # a package's command line: its __main__ (marl.train)
+                mod = importlib.import_module(module + ".__main__")
+            code = mod.main([str(a) for a in args])
         except SystemExit as e:
             code = e.code
     r = types.SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())

@@ -151,7 +151,7 @@ def test_pair_candidates_resume_where_they_stopped_and_a_folder_of_other_setting
     [
         (["--mode", "ctde", "--n-swimmers", "3", "--pair-candidates", "2", "--init-actor", "x"], "give one of them"),
         (["--mode", "centralized", "--n-swimmers", "3", "--pair-candidates", "2"], "not --mode centralized"),
-        (["--mode", "ctde", "--n-swimmers", "3", "--obs-frames", "2"], "--obs-frames 2 (expected 1)"),
+        (["--mode", "ctde", "--n-swimmers", "3", "--sense-chain-ends", "false"], "--sense-chain-ends False (expected True)"),
         (["--mode", "ctde", "--pair-candidates", "2", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true"],
          "chains of three or more, got --n-swimmers 2"),
         (["--mode", "ctde", "--preset", "chain"], "--preset chain sets the defaults of chains of three or more"),

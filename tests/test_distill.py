@@ -114,8 +114,8 @@ def test_a_centralized_teachers_labels_are_its_actions_and_bad_input_is_refused(
         distill(run, tmp_path / "v", best_by="last")
     again = run_main("marl.distill", run, "--out", out, "--rounds", "1", check=False)
     assert again.returncode == 2 and f"--out {out} already holds a run" in again.stderr
-    other = dataclasses.replace(cfg, sense_behind="head")
-    with pytest.raises(ValueError, match="sense_behind: 'all', the student's 'head'"):
+    other = dataclasses.replace(cfg, sense_chain_ends=False)
+    with pytest.raises(ValueError, match="sense_chain_ends: True, the student's False"):
         Teacher(START).check_student(other)
     for flag, bad, say in (("--rounds", "0", "--rounds must be an integer >= 1, got 0"), ("--eval-steps", "4", "--eval-steps must be an integer >= 8, got 4"),
                            ("--start-share", "nan", "--start-share must lie in [0, 1], got nan"),

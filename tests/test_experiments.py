@@ -165,13 +165,6 @@ def test_compare_exact_looks_ahead_consistently_and_judges_a_run(tmp_path, run_m
     res = json.loads(run("experiments/compare_exact.py", str(ctde), "--exact", str(npz), "--steps", "200").stdout)
     assert res["mode"] == "ctde" and 0 < res["steps"] <= 200 and res["return_over_V_star"] < 1.02
     assert {"start", "relative_error_vs_own_return", "relative_error_vs_V_star"} <= set(res["critic"])
-    # Memory and MAPPO's critic (which reads the stacked observations too).
-    mem = tmp_path / "memory"
-    run_main("marl.train", "--mode", "ctde", "--obs-frames", "3", "--critic-input", "state+obs", "--value-norm", "true",
-             "--total-steps", "1024", "--gamma", gamma, "--out", mem, *tiny)
-    res = json.loads(run("experiments/compare_exact.py", str(mem), "--exact", str(npz), "--steps", "200").stdout)
-    assert 0 < res["steps"] <= 200 and res["return_over_V_star"] < 1.02
-    assert all(np.isfinite(p["critic"]) for p in res["profile_all_extended"])
 
     np.savez(tmp_path / "other.npz", grid=grid, V=V, policy=ex["policy"], gamma=0.5)
     bad = run("experiments/compare_exact.py", str(out), "--exact", str(tmp_path / "other.npz"), check=False)
@@ -453,8 +446,7 @@ STARTS = sorted((ROOT / "experiments" / "starts").glob("anyn-pair-s*"))
 STUDENTS = sorted((ROOT / "experiments" / "starts").glob("distilled-pair-s*"))  # marl.distill's
 CHAIN_STUDENTS = sorted((ROOT / "experiments" / "starts").glob("pairwise-chain-s*"))  # marl.distill --lengths 2,3,4
 TEACHERS = sorted((ROOT / "experiments" / "starts").glob("centralized-pair-s*"))  # the students' teachers
-TRIOS = sorted((ROOT / "experiments" / "starts").glob("centralized-trio-s*"))  # the centralized agent at N = 3, kickstarted
-TRIO_STUDENTS = sorted((ROOT / "experiments" / "starts").glob("trio-chain-s*"))  # marl.distill of the trios
+TRIO_STUDENTS = sorted((ROOT / "experiments" / "starts").glob("trio-chain-s*"))  # marl.distill of centralized agents at N = 3
 CURRICULUM = sorted((ROOT / "experiments" / "starts").glob("chain-curriculum-s*"))  # ctde's defaults at N = 4 (best.pt)
 
 
@@ -554,35 +546,18 @@ def test_the_committed_chain_students_replay_their_chains_of_four():
         assert (ev["gap_min"] > SwimmerConfig.d_lower) == whole
 
 
-def test_the_committed_trios_and_their_students_replay_their_chains_of_three():
-    """experiments/starts/centralized-trio-sS (the centralized agent at N = 3, 26 joint actions,
-    kickstarted from centralized-pair-sS) and trio-chain-sS (`marl.distill` of each: ctde's
-    any-length actor, distilled on chains of three): the trios are centralized runs of three
-    that label a chain of three (and no other length), kickstarted from their own seed's pair;
-    trio 1 replays its best.pt's whole-episode evaluation (16,384 steps, every gap above
-    d_lower: the chain its pair teacher's student collides in, at step 539, swum whole); its
-    student swims the same chain whole within 0.01, and student 4 collides at its recorded step
-    (docs/RESULTS.md; the other whole episodes cost ~10 s each and are left to that table)."""
+def test_the_committed_trio_students_replay_their_chains_of_three():
+    """experiments/starts/trio-chain-sS (`marl.distill` of five centralized agents at N = 3:
+    ctde's any-length actor, distilled on chains of three): student 1 swims the chain whole
+    (16,384 steps, every gap above d_lower) and replays its best round there, student 4 collides
+    at its recorded step (docs/RESULTS.md; the other whole episodes cost ~10 s each and are left
+    to that table)."""
     from marl.config import SwimmerConfig
-    from marl.distill import Teacher
     from marl.evaluate import rollout, summarize
     from marl.policy import load_policy
     from marl.run_folder import load_checkpoint
 
-    assert [p.name[-1] for p in TRIOS] == list("01234") == [p.name[-1] for p in TRIO_STUDENTS], (TRIOS, TRIO_STUDENTS)
-    for trio in TRIOS:
-        _, cfg, sc = load_policy(trio / "best.pt")
-        assert (cfg.mode, sc.n_swimmers) == ("centralized", 3)
-        assert cfg.kickstart == f"experiments/starts/centralized-pair-s{trio.name[-1]}"
-        teacher = Teacher(trio)
-        teacher.check_length(3)
-        with pytest.raises(ValueError, match="labels chains of 3 only"):
-            teacher.check_length(2)
-    saved = load_checkpoint(TRIOS[1] / "best.pt")["eval"]
-    actor, cfg, sc = load_policy(TRIOS[1] / "best.pt")
-    ev = summarize(rollout(actor, cfg.mode, sc, 16384, True), sc)
-    assert ev["ratio_to_single"] == pytest.approx(saved["det_ratio_to_single"], rel=1e-6)
-    assert ev["steps"] == 16384 and ev["gap_min"] > SwimmerConfig.d_lower and ev["ratio_to_single"] > 1.2
+    assert [p.name[-1] for p in TRIO_STUDENTS] == list("01234"), TRIO_STUDENTS
     for student, whole in ((TRIO_STUDENTS[1], True), (TRIO_STUDENTS[4], False)):
         saved = load_checkpoint(student / "best.pt")["eval"]
         actor, cfg, sc = load_policy(student / "best.pt")
@@ -590,8 +565,7 @@ def test_the_committed_trios_and_their_students_replay_their_chains_of_three():
         got = summarize(rollout(actor, cfg.mode, sc, 16384, True), sc)
         assert got["ratio_to_single"] == pytest.approx(saved["det_ratio_to_single"], rel=1e-6)
         assert got["steps"] == int(saved["det_steps"]) and (got["steps"] == 16384) == whole
-        if whole:
-            assert got["ratio_to_single"] == pytest.approx(ev["ratio_to_single"], abs=0.01)
+        assert (got["gap_min"] > SwimmerConfig.d_lower) == whole and (got["ratio_to_single"] > 1.2 or not whole)
 
 
 def test_a_learned_pair_holds_its_own_gap_from_any_start_at_the_prescribed_gaits_speed_there(capsys):
@@ -929,7 +903,7 @@ def test_exact_students_replay_the_solution_and_distil_it_into_an_any_length_act
     assert (taught.cfg.reset_gap_high, taught.cfg.train_gap_bound, taught.cfg.n_swimmers) == (trio.reset_gap_high, trio.train_gap_bound, 2)
     assert json.loads((out / "teacher.json").read_text())["teacher"] == str(npz)
     cfg = json.loads((out / "config.json").read_text())
-    assert (cfg["mode"], cfg["sense_behind"], cfg["share_actor"], cfg["swimmer_index"], cfg["gamma"]) == ("ctde", "all", True, False, 0.999)
+    assert (cfg["mode"], cfg["share_actor"], cfg["swimmer_index"], cfg["gamma"]) == ("ctde", True, False, 0.999)
     with open(out / "distill.csv") as f:
         assert [int(r["round"]) for r in csv.DictReader(f)] == [0, 1]
     from marl.env import parallel_env

@@ -44,58 +44,32 @@ def test_gap_features_are_gaussians_and_never_subnormal():
     assert torch.any((plain != 0) & (plain < tiny))
 
 
-def test_value_norm_is_mappos_debiased_running_statistics():
-    """`ValueNorm`'s mean and std are the debiased exponential averages of the targets' first
-    two moments (beta per update), its output mean + std * net(x), and the critic loss weighed
-    by 1 / var is the squared error in normalized units (MAPPO's)."""
-    net = torch.nn.Linear(3, 1)
-    vn = models.ValueNorm(net, beta=0.9)
-    gen = torch.Generator().manual_seed(0)
-    m1 = m2 = w = 0.0
-    for i in range(5):
-        t = 4.0 + 3.0 * torch.randn(1000, generator=gen) + i
-        vn.update(t)
-        m1, m2, w = 0.9 * m1 + 0.1 * float(t.double().mean()), 0.9 * m2 + 0.1 * float((t.double() ** 2).mean()), 0.9 * w + 0.1
-    mean, var = m1 / w, m2 / w - (m1 / w) ** 2
-    assert float(vn.mean) == pytest.approx(mean, rel=1e-5) and float(vn.std) == pytest.approx(var**0.5, rel=1e-5)
-    assert 5.0 < mean < 7.0 and 2.5 < var**0.5 < 4.0  # near the draws' own (mean 6, std ~3.2)
-    x = torch.randn(7, 3, generator=gen)
-    torch.testing.assert_close(vn(x), vn.mean + vn.std * net(x))
-    target = torch.randn(7, 1, generator=gen) * 3 + 6
-    weighed = ((vn(x) - target) ** 2) / vn.std**2
-    torch.testing.assert_close(weighed, (net(x) - (target - vn.mean) / vn.std) ** 2)
-    # A constant target cannot drive the std to 0: its variance is floored.
-    flat = models.ValueNorm(net)
-    flat.update(torch.full((10,), 2.0))
-    assert float(flat.std) == pytest.approx(0.1) and float(flat.mean) == pytest.approx(2.0)
-
-
-def test_mappo_options_share_the_actor_and_give_each_swimmer_its_own_value():
-    """share_actor: one parameter set for every swimmer, told apart by the swimmer index;
-    critic_input="state+obs": one network whose value differs between the swimmers; both
-    still decentralized in execution (a row's logits read only that swimmer's observation)."""
-    own, _ = build("ctde", obs_frames=3)
-    shared, critic = build("ctde", share_actor=True, critic_input="state+obs", value_norm=True, obs_frames=3)
+def test_mappo_options_share_the_actor_and_hand_the_teams_value_to_each_swimmer():
+    """share_actor: one parameter set for every swimmer, told apart by the swimmer index, still
+    decentralized in execution (a row's logits read only that swimmer's observation); the
+    critic on the joint state gives every swimmer the team's one value."""
+    own, _ = build("ctde")
+    shared, critic = build("ctde", share_actor=True)
     n_own = sum(p.numel() for p in own.parameters())
     n_shared = sum(p.numel() for p in shared.parameters())
     assert n_shared < 0.6 * n_own  # one MLP (with 2 more inputs, the index) instead of two
     net = shared.module[0].module
-    obs = torch.rand(5, 2, 12)
+    obs = torch.rand(5, 2, 4)
     same = obs.clone()
     same[:, 1] = obs[:, 0]  # both swimmers observe the same: the index still tells them apart
     logits = net(same)
     assert not torch.allclose(logits[:, 0], logits[:, 1])
     other = obs.clone()
-    other[:, 1] = torch.rand(5, 12)
+    other[:, 1] = torch.rand(5, 4)
     torch.testing.assert_close(net(other)[:, 0], net(obs)[:, 0])
     from tensordict import TensorDict
 
     td = TensorDict({"state": torch.rand(5, 5), ("swimmer", "observation"): obs}, batch_size=[5])
     v = critic(td)["swimmer", "state_value"]
-    assert v.shape == (5, 2, 1) and not torch.allclose(v[:, 0], v[:, 1])
-    assert models.value_norm_of(critic) is not None and models.value_norm_of(own) is None
-    with pytest.raises(ValueError, match="state\\+obs"):
-        build("ippo", critic_input="state+obs")
+    assert v.shape == (5, 2, 1)
+    torch.testing.assert_close(v[:, 0], v[:, 1])
+    with pytest.raises(ValueError, match="--critic-input must be one of \\['state', 'neighbours'\\], got 'state\\+obs'"):
+        build("ctde", critic_input="state+obs")
     with pytest.raises(ValueError, match="centralized"):
         build("centralized", share_actor=True)
 
@@ -137,19 +111,20 @@ def test_checkpoints_of_a_shared_network_load_after_a_compiled_call():
 
     from marl.run_folder import load_module_state, module_state
 
-    kw = dict(share_actor=True, critic_input="state+obs")
-    _, critic = build("ctde", **kw)
-    td = TensorDict({"state": torch.rand(5, 5), ("swimmer", "observation"): torch.rand(5, 2, 4)}, batch_size=[5])
-    before = len(critic.state_dict())
-    torch.compile(lambda td: critic(td))(td.clone())
-    grown = critic.state_dict()
+    kw = dict(share_actor=True)  # the actor: one MultiAgentMLP shared by the swimmers
+    actor, _ = build("ctde", **kw)
+    net = actor.module[0]
+    td = TensorDict({("swimmer", "observation"): torch.rand(5, 2, 4)}, batch_size=[5])
+    before = len(net.state_dict())
+    torch.compile(lambda td: net(td))(td.clone())
+    grown = net.state_dict()
     assert len(grown) > before, "the compiled call should leave the duplicates (else this test tests nothing)"
-    _, fresh = build("ctde", **kw)
+    fresh = build("ctde", **kw)[0].module[0]
     with pytest.raises(RuntimeError, match="_empty_net"):
         fresh.load_state_dict(grown)
-    assert len(module_state(critic)) == before
+    assert len(module_state(net)) == before
     load_module_state(fresh, grown)
-    torch.testing.assert_close(fresh(td.clone())["swimmer", "state_value"], critic(td.clone())["swimmer", "state_value"])
+    torch.testing.assert_close(fresh(td.clone())["swimmer", "logits"], net(td.clone())["swimmer", "logits"])
 
 
 @pytest.mark.parametrize("mode, encoding, share", [("centralized", "raw", False), ("centralized", "rbf", False), ("ctde", "raw", False),
@@ -205,8 +180,8 @@ def test_collection_sampler_draws_what_the_actor_draws(mode, encoding, share):
         assert torch.equal(got[keys[0]], want[keys[0]]) and torch.equal(got[keys[1]], want[keys[1]])
 
 
-@pytest.mark.parametrize("mode, frames", [("centralized", 1), ("ctde", 3)])
-def test_evaluations_replay_the_sampler_as_they_would_the_actor(mode, frames):
+@pytest.mark.parametrize("mode", ["centralized", "ctde"])
+def test_evaluations_replay_the_sampler_as_they_would_the_actor(mode):
     """A training run's evaluation (`evaluate_policy`, which acts with `models.sampler`) gives
     what the replays with the `ProbabilisticActor` itself give: the deterministic replay's
     actions (its most likely ones) and, from the same seed, the stochastic replays' draws."""
@@ -214,7 +189,7 @@ def test_evaluations_replay_the_sampler_as_they_would_the_actor(mode, frames):
 
     from marl.evaluate import evaluate_policy, rollout
 
-    cfg = dataclasses.replace(TrainConfig(), mode=mode, obs_frames=frames, eval_steps=400, eval_episodes=3, seed=2)
+    cfg = dataclasses.replace(TrainConfig(), mode=mode, eval_steps=400, eval_episodes=3, seed=2)
     sc = swimmer_config(cfg)
     torch.manual_seed(0)
     algorithm = algorithms.make(cfg, sc)
@@ -223,7 +198,6 @@ def test_evaluations_replay_the_sampler_as_they_would_the_actor(mode, frames):
     from tensordict.nn import TensorDictSequential
 
     itself = TensorDictSequential(actor)  # the ProbabilisticActor as it is (rollout passes it through)
-    itself.obs_frames = actor.obs_frames if hasattr(actor, "obs_frames") else 1
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed * 100_003 + 5)
         det = rollout(itself, mode, sc, cfg.eval_steps, True)

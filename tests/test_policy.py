@@ -21,21 +21,19 @@ TINY = dict(total_steps=2048, steps_per_update=1024, n_envs=16, minibatch_size=2
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """Three short runs trained in this process: ctde with the neighbours' arms sensed, the
-    paper's centralized agent, and ctde with memory (each swimmer's last 3 observations, the
-    paper's observation) and the MAPPO options (shared actor, agent-specific critic, value
-    normalization)."""
+    paper's centralized agent, and ctde with the paper's observation and MAPPO's shared actor
+    (one network, a one-hot swimmer index)."""
     root = tmp_path_factory.mktemp("runs")
     out = {}
-    mappo = dict(mode="ctde", sense_neighbour_arms=False, obs_frames=3, share_actor=True, critic_input="state+obs", value_norm=True)
-    for name, extra in (("ctde", dict(mode="ctde", sense_neighbour_arms=True)), ("centralized", dict(mode="centralized")), ("memory", mappo)):
+    mappo = dict(mode="ctde", sense_neighbour_arms=False, share_actor=True)
+    for name, extra in (("ctde", dict(mode="ctde", sense_neighbour_arms=True)), ("centralized", dict(mode="centralized")), ("shared", mappo)):
         cfg = dataclasses.replace(TrainConfig(), seed=5, **TINY, **extra)
         train(cfg, root / name, progress=False)
         out[name] = root / name
         # A two-update actor picks the same action almost everywhere. A copy of the run whose
         # actor is fitted to the N-G stroke (each swimmer toggles arm 1 when its arms agree,
-        # arm 2 when they differ; with memory, its arms of the oldest observation it holds)
-        # changes its actions every step, which the replay tests need to tell the execution
-        # paths apart (and, with memory, the histories' alignment).
+        # arm 2 when they differ) changes its actions every step, which the replay tests need
+        # to tell the execution paths apart.
         ck = load_checkpoint(root / name / "best.pt")
         save_checkpoint(root / f"{name}-stroke" / "best.pt", {**ck, "actor": _fit_stroke(load(root / name)).state_dict()})
         out[f"{name}-stroke"] = root / f"{name}-stroke"
@@ -54,7 +52,7 @@ def _fit_stroke(policy, steps=300):
             arms = x[:, : 2 * n].reshape(-1, n, 2)
             target = torch.from_numpy(joint.encode(np.where((arms[..., 0] == arms[..., 1]).numpy(), 1, 2)))
         else:
-            x = torch.rand(256, n, policy.frames * policy.config.agent_obs_dim, generator=gen)
+            x = torch.rand(256, n, policy.config.agent_obs_dim, generator=gen)
             x[..., :2] = (x[..., :2] > 0.5).float()
             target = torch.where(x[..., 0] == x[..., 1], 1, 2)
         loss = torch.nn.functional.cross_entropy(net(x).reshape(-1, net(x).shape[-1]), target.reshape(-1))
@@ -69,7 +67,6 @@ def _pettingzoo_replay(policy, steps):
     actions taken (T, N)."""
     env = parallel_env(**policy.env_config())
     obs, infos = env.reset(seed=0, options=paper_start(policy.n_swimmers))
-    policy.reset()
     gaps, actions = [infos["swimmer_0"]["gaps"]], []
     while env.agents and len(actions) < steps:
         state = env.state() if policy.mode == "centralized" else None
@@ -80,12 +77,12 @@ def _pettingzoo_replay(policy, steps):
     return np.array(gaps), np.array(actions)
 
 
-@pytest.mark.parametrize("name", ["ctde", "centralized", "ctde-stroke", "centralized-stroke", "memory-stroke"])
+@pytest.mark.parametrize("name", ["ctde", "centralized", "ctde-stroke", "centralized-stroke", "shared-stroke"])
 def test_a_pettingzoo_loop_replays_the_torchrl_trajectory(runs, name):
     """The same run's policy, stepped swimmer by swimmer through the PettingZoo env, follows
     the trajectory that `marl.evaluate` replays through the batched TorchRL env."""
     policy = load(runs[name], deterministic=True)
-    assert policy.mode == {"memory": "ctde"}.get(name.split("-")[0], name.split("-")[0])
+    assert policy.mode == {"shared": "ctde"}.get(name.split("-")[0], name.split("-")[0])
     steps = 300
     gaps, actions = _pettingzoo_replay(policy, steps)
     trace = rollout(policy.actor, policy.mode, policy.config, steps, deterministic=True)
@@ -100,11 +97,11 @@ def test_a_pettingzoo_loop_replays_the_torchrl_trajectory(runs, name):
         assert len(set(map(tuple, actions))) > 1, "the replay should change actions"
 
 
-@pytest.mark.parametrize("name", ["ctde-stroke", "memory-stroke"])
+@pytest.mark.parametrize("name", ["ctde-stroke", "shared-stroke"])
 def test_a_swimmers_action_depends_only_on_its_own_observation(runs, name):
     """ctde executes decentrally: changing what another swimmer observes never changes
     swimmer k's action, while changing swimmer k's own observation can (also for one actor
-    shared by the swimmers, and through the history a memory keeps per swimmer)."""
+    shared by the swimmers)."""
     policy = load(runs[name], deterministic=True)
     rng = np.random.default_rng(0)
     dim = policy.config.agent_obs_dim
@@ -112,41 +109,15 @@ def test_a_swimmers_action_depends_only_on_its_own_observation(runs, name):
     def draw():
         return rng.uniform(0, 1, dim).astype(np.float32)
 
-    def act(history):
-        """The actions after a fresh episode that saw these observation dicts in turn."""
-        policy.reset()
-        for obs in history:
-            out = policy.act(obs)
-        return out
-
     own_changes = 0
     for _ in range(200):
-        history = [{a: draw() for a in policy.agents} for _ in range(2)]
-        base = act(history)
+        obs = {a: draw() for a in policy.agents}
+        base = policy.act(obs)
         for k, a in enumerate(policy.agents):
             other = policy.agents[1 - k]
-            for t in range(len(history)):  # the latest observation, and one the memory holds
-                changed = lambda who: [h if s != t else {**h, who: draw()} for s, h in enumerate(history)]
-                assert act(changed(other))[a] == base[a]
-                own_changes += act(changed(a))[a] != base[a]
+            assert policy.act({**obs, other: draw()})[a] == base[a]
+            own_changes += policy.act({**obs, a: draw()})[a] != base[a]
     assert own_changes > 0, "a swimmer's own observation should matter"
-
-
-def test_a_memory_policy_remembers_its_own_observations_only(runs):
-    """With memory, a swimmer's action depends on what it observed before (the fitted actor
-    reads the oldest observation it holds), and `reset` forgets it."""
-    policy = load(runs["memory-stroke"], deterministic=True)
-    assert policy.frames == 3
-    extended, retracted = np.zeros(4, np.float32), np.zeros(4, np.float32)
-    extended[:2], retracted[2:] = 1.0, 0.5  # arms agree (both 1)
-    retracted[:2] = (1.0, 0.0)  # arms differ
-    policy.reset()
-    first = policy.act({a: extended for a in policy.agents})
-    later = [policy.act({a: retracted for a in policy.agents}) for _ in range(3)]
-    # The oldest frame is still `extended` for two more steps, then `retracted`.
-    assert [d["swimmer_0"] for d in [first, *later]] == [1, 1, 1, 2]
-    policy.reset()
-    assert policy.act({a: retracted for a in policy.agents})["swimmer_0"] == 2
 
 
 def test_stochastic_acting_samples_the_actors_distribution(runs):

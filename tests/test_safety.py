@@ -440,7 +440,7 @@ def test_an_empty_or_truncated_checkpoint_is_one_clear_line(finished_run, tmp_pa
     (lambda c: {**c, "hidden": "abc"}, "setting hidden = 'abc' is not a list of integers"),
     (lambda c: {**c, "learning_rate": "fast"}, "setting learning_rate = 'fast' is not a float"),
     (lambda c: {**c, "hidden": [10**7, 10**7]}, "--hidden must list 1 to 8 layer sizes in [1, 4096]"),
-    (lambda c: {**c, "obs_frames": 10**9}, "--obs-frames must be an integer in [1, 64]"),
+    (lambda c: {**c, "obs_frames": 3}, "trained with --obs-frames 3, a setting removed from the trainer after commit a6b0d81"),
     (lambda c: {**c, "threads": 10**6}, "--threads must be an integer in [1, 256]"),
     (lambda c: {**c, "n_envs": True}, "setting n_envs = True is not a int"),
 ])

@@ -78,6 +78,17 @@ def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, r
     summary = {s["mode"]: s for s in _rows(out / "summary.csv")}
     assert [(s["runs"], s["done"]) for s in summary.values()] == [("2", "2"), ("2", "1")]
     assert float(summary["ctde"]["ratio_median"]) == pytest.approx(float(report["ctde-n2-s0"]["best_ratio"]))
+    # --report --markdown: README's headline table, one row per (N, mode), every finished seed,
+    # from study.csv's numbers (the table is printed, the summary is not).
+    md = run_main("marl.study", *args, "--report", "--markdown").stdout.strip().splitlines()
+    assert md[0].startswith("| N | mode | ratio, seed by seed | median |") and len(md) == 4, md
+    cells = {line.split(" | ")[1]: line.split(" | ") for line in md[2:]}
+    seed = lambda x: f"{float(x['best_ratio']):.3f}" + (f" (ends at {x['best_steps']})" if x["best_terminated"] == "True" else "")
+    assert cells["centralized"][2] == " / ".join(seed(report[f"centralized-n2-s{s}"]) for s in (0, 1)), cells
+    assert cells["ctde"][2] == seed(report["ctde-n2-s0"]), cells  # the finished seed only
+    assert cells["ctde"][-1].strip(" |") == report["ctde-n2-s0"]["commit"][:7]
+    bad = run_main("marl.study", *args, "--markdown", check=False)
+    assert bad.returncode == 2 and "add --report" in bad.stderr
     assert "ctde" in r.stdout
     r = run_main("marl.study", "--modes", "ctde", "--out", tmp_path / "none", "--report", check=False)
     assert r.returncode == 2 and "no study" in r.stderr and not (tmp_path / "none").exists()

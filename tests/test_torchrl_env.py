@@ -10,7 +10,9 @@ from torchrl.envs.utils import check_env_specs
 
 from marl.config import SwimmerConfig
 from marl.env import parallel_env
-from marl.torchrl_env import NeighbourObservations, SwimmerEnv, restart_history, stack_observations, with_transforms
+from torchrl.envs import TransformedEnv
+
+from marl.torchrl_env import NeighbourObservations, SwimmerEnv, TrainingBound, with_transforms
 from test_env import closing_actions
 
 
@@ -19,21 +21,18 @@ def test_check_env_specs(joint_action):
     check_env_specs(SwimmerEnv(batch_size=4, joint_action=joint_action), seed=0)
 
 
-@pytest.mark.parametrize("frames", [1, 2])
-def test_neighbour_observations_are_each_swimmers_neighbours_within_reach(frames):
-    """`NeighbourObservations(R)`: swimmer k's entry holds the observations (the stacked frames,
-    when stacked) of swimmers k - R .. k - 1, k + 1 .. k + R in turn, each followed by a flag,
+def test_neighbour_observations_are_each_swimmers_neighbours_within_reach():
+    """`NeighbourObservations(R)`: swimmer k's entry holds the observations of swimmers k - R .. k - 1, k + 1 .. k + R in turn, each followed by a flag,
     1 where that swimmer exists and all zeros past the chain's ends, at resets and steps alike;
     its spec is what the env writes."""
     n, R = 4, 2
-    env = with_transforms(stack_observations(SwimmerEnv(batch_size=3, seed=5, n_swimmers=n, sense_chain_ends=True), frames),
-                          [NeighbourObservations(R)])
+    env = with_transforms(SwimmerEnv(batch_size=3, seed=5, n_swimmers=n, sense_chain_ends=True), [NeighbourObservations(R)])
     check_env_specs(env, seed=0)
     td = env.rollout(6, break_when_any_done=False)
     for t in (td, td["next"]):  # the reset's output and the steps'
         obs, nb = t["swimmer", "observation"], t["swimmer", "neighbours"]
         D = obs.shape[-1]
-        assert D == 6 * frames and nb.shape == (3, 6, n, 2 * R * (D + 1))  # (systems, steps, ...)
+        assert D == 6 and nb.shape == (3, 6, n, 2 * R * (D + 1))  # (systems, steps, ...)
         rows = nb.unflatten(-1, (2 * R, D + 1))
         for k in range(n):
             for j, o in enumerate((-2, -1, 1, 2)):
@@ -64,48 +63,58 @@ def test_keys_and_partial_resets():
     assert env.gaps()[0, 0] != gaps_before[0, 0]
 
 
-def test_stacked_observations_follow_each_system_through_partial_resets():
-    """stack_observations (TorchRL's CatFrames): each swimmer's last k observations, oldest
-    first, its first observation repeated after a reset, restarted only where a system was
-    reset, by the env's own reset or by `reset_to` with `restart_history`."""
-    k, B = 3, 3
-    base = SwimmerEnv(batch_size=B, seed=4)
-    env = stack_observations(base, k)
-    assert env.observation_spec["swimmer", "observation"].shape == (B, 2, 4 * k)
-    frames = lambda td: td["swimmer", "observation"].reshape(B, 2, k, 4)
-    f = frames(env.reset())
-    assert all(torch.equal(f[:, :, j], f[:, :, 0]) for j in range(k))
-    td = restart_history(env, base.reset_to(gaps=[20.0]), None)  # far from contact for the random strokes
-    f = frames(td)
-    assert all(torch.equal(f[:, :, j], f[:, :, 0]) for j in range(k))
-    seen = [f[:, :, -1]] * k  # the padding: the first observation
-    gen = torch.Generator().manual_seed(1)
-    for _ in range(4):
-        td["swimmer", "action"] = torch.randint(0, 3, (B, 2), generator=gen)
-        td = env.step(td)["next"]
-        seen.append(frames(td)[:, :, -1])
-        torch.testing.assert_close(frames(td), torch.stack(seen[-k:], dim=2))
-    # Systems 0 and 2 end in contact (as in test_keys_and_partial_resets), 1 goes on; the
-    # collector's step_and_maybe_reset resets the finished ones.
-    td = restart_history(env, base.reset_to(gaps=[5.2], extended=[[True, False], [True, True]]), None)
-    for _ in range(2):  # system 1 idles, its history still moves on
-        td["swimmer", "action"] = torch.zeros(B, 2, dtype=torch.long)
-        td = env.step(td)["next"]
-    before = frames(td).clone()
-    td["swimmer", "action"] = torch.tensor([[2, 0], [0, 0], [2, 0]])
-    td, after_td = env.step_and_maybe_reset(td)
-    assert td["next", "done"].squeeze(-1).tolist() == [True, False, True]
-    after = frames(after_td)
-    torch.testing.assert_close(after[1], torch.cat([before[1, :, 1:], frames(td["next"])[1, :, -1:]], dim=1))
-    for i in (0, 2):  # a new episode: its first observation, repeated
-        assert all(torch.equal(after[i, :, j], after[i, :, -1]) for j in range(k))
-        assert not torch.equal(after[i], frames(td["next"])[i])
-    out = restart_history(env, base.reset_to(gaps=[12.0], extended=[[True, True], [True, True]], indices=[1]), [1])
-    assert all(torch.equal(frames(out)[1, :, j], frames(out)[1, :, -1]) for j in range(k))
-    torch.testing.assert_close(frames(out)[0], after[0])  # untouched by the restart of system 1
-    assert stack_observations(base, 1) is base
-    with pytest.raises(ValueError, match="frames must be an integer >= 1, got 0"):
-        stack_observations(base, 0)
+START = dict(gaps=[9.0], extended=[[True, True], [True, True]])
+
+
+def _front_swims(t: int) -> torch.Tensor:
+    # Per-swimmer actions: the back swimmer (0) idles, the front one (1) swims the N-G stroke,
+    # so gap 1 opens step by step.
+    return torch.tensor([[0, 1 + t % 2]])
+
+
+def test_training_bound_ends_an_episode_where_the_paper_goes_on():
+    """Up to the bound the rewards are the task's; the step that takes the gap to the bound is
+    terminated with r_terminate (root and every swimmer), the task's own env is not."""
+    from marl.config import SwimmerConfig
+
+    sc, bound = SwimmerConfig(), 14.0  # gap 1 swings over ~4 radii in a stroke, from 9
+    plain = SwimmerEnv(batch_size=1, seed=2)
+    bounded = TransformedEnv(SwimmerEnv(batch_size=1, seed=2), TrainingBound(bound, 2, sc.d_lower, sc.d_upper, sc.r_terminate))
+    tp, tb = plain.reset_to(**START), bounded.reset_to(**START)
+    for t in range(2000):
+        tp[("swimmer", "action")], tb[("swimmer", "action")] = _front_swims(t), _front_swims(t)
+        op, ob = plain.step(tp)["next"], bounded.step(tb)["next"]
+        gap = sc.d_lower + op["state"][0, 4].item() * (sc.d_upper - sc.d_lower)
+        assert not op["terminated"].any(), "the paper's task goes on at these gaps"
+        if gap >= bound:
+            break
+        assert not ob["done"].any() and not ob[("swimmer", "done")].any()
+        assert ob["reward"].item() == op["reward"].item()
+        tp, tb = op, ob
+    else:
+        raise AssertionError("gap 1 should have opened past the bound")
+    assert t > 5, "the start is below the bound"
+    for key in ("terminated", "done"):
+        assert ob[key].all() and ob[("swimmer", key)].all(), key
+    assert not ob["truncated"].any()
+    assert ob["reward"].item() == sc.r_terminate and (ob[("swimmer", "reward")] == sc.r_terminate).all()
+
+
+def test_training_bound_episodes_restart_from_a_reset():
+    """A rollout that goes on through the bound's termination resets the system there (the
+    collectors' step_and_maybe_reset), into the reset range."""
+    from marl.config import SwimmerConfig
+
+    sc = SwimmerConfig()
+    env = TransformedEnv(SwimmerEnv(batch_size=1, seed=2), TrainingBound(31.0, 2, sc.d_lower, sc.d_upper, sc.r_terminate))
+    steps = iter(range(10**6))
+    policy = lambda td: td.set(("swimmer", "action"), _front_swims(next(steps)))
+    roll = env.rollout(400, policy, auto_reset=False, break_when_any_done=False, tensordict=env.reset_to(gaps=[30.9], extended=[[True, True], [True, True]]))
+    ends = roll[("next", "terminated")].reshape(-1).nonzero().reshape(-1)
+    assert len(ends) >= 1
+    first = ends[0].item()
+    gap_after = sc.d_lower + roll["state"][0, first + 1, 4].item() * (sc.d_upper - sc.d_lower)
+    assert sc.reset_gap_low <= gap_after < sc.reset_gap_high, gap_after
 
 
 def test_pettingzoo_wrapper_returns_a_changing_state():

@@ -7,7 +7,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torch import nn
-from torchrl.envs import CatFrames, EnvBase
+from torchrl.envs import EnvBase
 from torchrl.modules import MultiAgentMLP
 
 from marl import torchrl_private
@@ -70,20 +70,3 @@ def test_env_base_completes_done_keys_through_an_overridable_classmethod():
     finally:
         SwimmerEnv._complete_done = original
     assert calls, "TorchRL no longer calls _complete_done on a step: the override does nothing"
-
-
-def test_cat_frames_restarts_a_history_through_its_reset():
-    from marl.torchrl_env import SwimmerEnv, restart_history, stack_observations
-
-    assert list(inspect.signature(CatFrames._reset).parameters) == ["self", "tensordict", "tensordict_reset"], (
-        "CatFrames._reset(tensordict, tensordict_reset) changed its signature")
-    env = stack_observations(SwimmerEnv(batch_size=2), 3)
-    td = env.reset()
-    for _ in range(4):
-        td = env.rand_step(td)["next"]
-    moved = td["swimmer", "observation"]
-    assert not torch.equal(moved[:, :, :4], moved[:, :, 8:]), "the histories should have moved on"
-    fresh = restart_history(env, env.base_env.reset_to(gaps=[20.0], indices=[1]), [1])
-    obs = fresh["swimmer", "observation"]  # (B, N, 3 x 4): a restarted history repeats its first frame
-    torch.testing.assert_close(obs[1, :, :4], obs[1, :, 8:])
-    torch.testing.assert_close(obs[0], moved[0])

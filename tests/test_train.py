@@ -2,7 +2,6 @@
 through the same `main` functions (what needs a signal runs in its own process)."""
 
 import csv
-import dataclasses
 import json
 import subprocess
 import sys
@@ -50,28 +49,27 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, mode, run_main):
     assert ev["ratio_to_single"] == pytest.approx(ev["mean_displacement_per_step"] / ev["single_displacement_per_step"])
 
 
-def test_shaping_scaling_and_frames_make_one_transformed_env(tmp_path, run_main):
-    """The training bound, own credit, idle cost, shaping, reward scaling and stacked frames are one TransformedEnv over the kernel's env,
+def test_the_training_transforms_make_one_transformed_env(tmp_path, run_main):
+    """The training bound, the reward scaling and the neighbourhood critic's observations are one TransformedEnv over the kernel's env,
     their transforms in turn (TorchRL warns about, and unwraps, a TransformedEnv nested in one)."""
     import warnings
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         run_main("marl.train", "--total-steps", "1024", "--out", str(tmp_path / "r"), *TINY,
-                 "--mode", "ctde", "--shaping-coef", "10", "--reward-scale", "0.05", "--obs-frames", "2", "--train-gap-bound", "40",
-                 "--critic-input", "state+obs", "--own-credit", "0.5", "--idle-cost", "0.1")
+                 "--mode", "ctde", "--reward-scale", "0.05", "--train-gap-bound", "40", "--critic-input", "neighbours")
     nested = [str(w.message) for w in caught if "Nested TransformedEnvs" in str(w.message)]
     assert not nested, nested
     assert (tmp_path / "r" / "last.pt").is_file()
 
 
-@pytest.mark.parametrize("extra", [[], ["--mode", "ctde", "--share-actor", "true", "--critic-input", "state+obs", "--value-norm", "true"],
+@pytest.mark.parametrize("extra", [[], ["--mode", "ctde", "--share-actor", "true"],
                                    ["--mode", "ippo", "--share-actor", "true", "--swimmer-index", "false", "--train-lengths", "2,3"],
                                    ["--mode", "ctde", "--share-actor", "true", "--swimmer-index", "false", "--train-lengths", "2,3",
                                     "--critic-input", "neighbours", "--critic-reach", "1"]])
 def test_resume_gives_the_same_parameters_as_a_straight_run(tmp_path, run_main, extra):
-    """Also with MAPPO's options (the value normalization's statistics resume with the
-    critic) and over several chain lengths (each length's systems and episodes resume)."""
+    """Also with MAPPO's shared actor and over several chain lengths (each length's systems and
+    episodes resume)."""
     straight, split = tmp_path / "straight", tmp_path / "split"
     const = ["--lr-schedule", "constant", *extra]  # a changed --total-steps would move the linear one
     run_main("marl.train", "--total-steps", "4096", "--seed", "3", "--out", str(straight), *TINY, *const)
@@ -225,13 +223,13 @@ def test_compiled_gradient_steps_match_eager_ones():
 def test_the_paper_preset_is_table_1():
     """--preset paper resolves to the paper's Table 1 (Liu et al. 2023), written out here: step
     size 1e-4 held constant, 16,384 steps per update, minibatches of 256, 10 epochs, discount
-    0.9997, clip 0.2, hidden layers 128-128-64, no entropy bonus, no shaping; and one plain
+    0.9997, clip 0.2, hidden layers 128-128-64, no entropy bonus; and one plain
     environment (raw observations, unscaled rewards, whole 16,384-step episodes)."""
     from marl.train_config import parse_args
 
     cfg = parse_args(["--preset", "paper"]).configs[0]
     table1 = dict(learning_rate=1e-4, lr_schedule="constant", steps_per_update=16384, minibatch_size=256, epochs=10,
-                  gamma=0.9997, clip_coef=0.2, hidden=(128, 128, 64), ent_coef=0.0, shaping_coef=0.0)
+                  gamma=0.9997, clip_coef=0.2, hidden=(128, 128, 64), ent_coef=0.0)
     assert {k: getattr(cfg, k) for k in table1} == table1
     assert (cfg.n_envs, cfg.obs_encoding, cfg.reward_scale, cfg.train_episode_steps) == (1, "raw", 1.0, 16384)
     assert cfg.value_lambda == cfg.gae_lambda  # one GAE, as a plain PPO
@@ -374,7 +372,7 @@ def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main, mo
     assert best["eval"][key] == pytest.approx(max(float(e[key]) for e in evals))
     assert "charts/episodic_reward_ma100_n3" in open(out / "metrics.csv").readline()
     assert policy.load(out, n_swimmers=5).n_swimmers == 5
-    from marl.train import _closing
+    from marl.evaluate import closing_summary as _closing
 
     # The closing summary picks the same evaluation as best.pt: the mean ratio, not the own length's return.
     evs = [{"frames": 1, "det_return": 5.0, "det_ratio_to_single": 1.1, "det_ratio_lengths_mean": 1.0},
@@ -392,7 +390,7 @@ def test_one_run_trains_an_actor_on_several_chain_lengths(tmp_path, run_main, mo
 
 def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
     """--init-actor: a pair's any-length ctde actor starts an ippo run over chains of two and
-    three, its followers sensing only their leader (after one update at a negligible step size
+    three (after one update at a negligible step size
     the actor is still the pair's, not a fresh one); an actor of the centralized agent, of
     other layers, of other sensing, or one that acts at two swimmers only is refused before
     anything is written, naming why."""
@@ -401,9 +399,7 @@ def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
     run_main("marl.train", "--mode", "ctde", *any_length, "--total-steps", "1024", "--out", str(pair), *TINY)
     start = torch.load(pair / "best.pt", weights_only=False)["actor"]
     chain = ["--mode", "ippo", *any_length, "--train-lengths", "2,3", "--total-steps", "2048", "--learning-rate", "1e-9", *TINY]
-    # The pair's actor (sense_behind "all") fits a chain whose followers sense only their leader
-    # ("head"): a pair senses alike either way.
-    run_main("marl.train", *chain, "--sense-behind", "head", "--init-actor", str(pair), "--out", str(tmp_path / "a"))
+    run_main("marl.train", *chain, "--init-actor", str(pair), "--out", str(tmp_path / "a"))
     run_main("marl.train", *chain, "--out", str(tmp_path / "b"))
     a, b = (torch.load(tmp_path / d / "last.pt", weights_only=False)["actor"] for d in "ab")
     assert set(a) == set(start)
@@ -421,7 +417,7 @@ def test_an_actor_of_another_run_starts_a_run_where_it_fits(tmp_path, run_main):
     for source, args, needle in (
         (central, ["--mode", "ctde"], "mode: 'centralized' there, 'ctde' here"),
         (pair, ["--mode", "ctde", *any_length, "--hidden", "64,64"], "hidden: (128, 128, 64) there, (64, 64) here"),
-        (pair, ["--mode", "ctde", *any_length, "--sense-behind", "none"], "sense_behind: 'all' there, 'none' here"),
+        (pair, ["--mode", "ctde", "--share-actor", "true", "--swimmer-index", "false"], "sense_chain_ends: True there, False here"),
         (fixed, ["--mode", "ctde", "--n-swimmers", "3", "--preset", "default"], "trained with 2 swimmers"),
     ):
         r = run_main("marl.train", *args, "--init-actor", str(source), "--out", str(tmp_path / "x"), *TINY, check=False)
@@ -495,7 +491,7 @@ def test_a_critic_warmup_leaves_the_started_actor_exactly_as_it_was(tmp_path, ru
 
 
 def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
-    """Episode returns (in the paper's units: reward / scale, less the shaping term), their
+    """Episode returns (in the paper's units: reward / scale), their
     order, the carried partial returns and the termination count, against a plain loop over
     steps and systems; batches with several ends per system, none at all, episodes spanning
     batches and more than 100 episodes (the moving average's window)."""
@@ -509,18 +505,17 @@ def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
     running, ended, terminations = [0.0] * B, [], 0
     for T, p_end in ((40, 0.0), (300, 0.05), (7, 0.5), (200, 0.2)):
         reward = rng.normal(size=(B, T, 1)).astype(np.float32)
-        shaping = rng.normal(size=(B, T, 1)).astype(np.float32)
         done = rng.random((B, T, 1)) < p_end
         terminated = done & (rng.random((B, T, 1)) < 0.5)
         for t in range(T):
             for b in range(B):
-                running[b] += float(reward[b, t, 0]) / scale - float(shaping[b, t, 0])
+                running[b] += float(reward[b, t, 0]) / scale
             for b in range(B):
                 if done[b, t, 0]:
                     ended.append(running[b])
                     running[b] = 0.0
                     terminations += int(terminated[b, t, 0])
-        nxt = {"reward": reward, "shaping": shaping, "done": done, "terminated": terminated}
+        nxt = {"reward": reward, "done": done, "terminated": terminated}
         data = TensorDict({"next": TensorDict({k: torch.from_numpy(v) for k, v in nxt.items()}, [B, T])}, [B, T])
         tracker.update(data)
         assert tracker.count == len(ended) and tracker.terminations == terminations
@@ -544,22 +539,16 @@ def test_the_episode_tracker_counts_returns_as_a_step_by_step_loop_does():
         (["--compile", "maybe"], "maybe"),
         (["--lr-schedule", "cosine"], "cosine"),
         (["--value-lambda", "0"], "value-lambda"),
-        (["--obs-frames", "0"], "obs-frames"),
+        (["--obs-frames", "2"], "--obs-frames was removed from the trainer after commit a6b0d81"),
+        (["--kickstart", "RUN"], "--kickstart was removed from the trainer after commit a6b0d81"),
+        (["--mode", "ctde", "--critic-input", "state+obs"], "--critic-input state+obs was removed from the trainer after commit a6b0d81"),
         (["--mode", "ctde", "--critic-input", "obs"], "'obs'"),
-        (["--mode", "ippo", "--critic-input", "state+obs"], "--mode ippo"),
+        (["--mode", "ippo", "--critic-input", "neighbours"], "--mode ippo"),
         (["--share-actor", "true"], "--mode centralized"),
-        (["--obs-frames", "4"], "--mode centralized"),
-        (["--value-norm", "perhaps"], "perhaps"),
         (["--train-gap-bound", "25"], "--train-gap-bound must be 0 (off) or lie in (--reset-gap-high = 30"),
         (["--train-gap-bound", "70"], "got 70.0"),
         (["--train-gap-bound", "nan"], "got nan"),
-        (["--mode", "ctde", "--critic-input", "state+obs", "--own-credit", "1.5"], "--own-credit must be a number in [0, 1], got 1.5"),
-        (["--own-credit", "0.5"], "--mode centralized learns the team reward"),
-        (["--mode", "ctde", "--own-credit", "0.5"], "add --critic-input state+obs"),
-        (["--mode", "ctde", "--idle-cost", "-0.1"], "--idle-cost must be a number in [0, 1000], got -0.1"),
-        (["--mode", "ippo", "--idle-cost", "inf"], "got inf"),
         (["--best-by", "last"], "--best-by must be 'mean' or 'own', got 'last'"),
-        (["--idle-cost", "0.1"], "does not have (its 3^N - 1 joint actions exclude it)"),
         ([*ANY_LENGTH_IPPO, "--train-lengths", "2,x"], "--train-lengths expects integers like 2,3,4, got '2,x'"),
         ([*ANY_LENGTH_IPPO, "--train-lengths", "2,2"], "two or more different chain lengths in [2, 64], got 2,2"),
         ([*ANY_LENGTH_IPPO, "--train-lengths", "2,65"], "got 2,65"),
@@ -590,7 +579,7 @@ def test_evaluate_and_resume_refuse_missing_runs(tmp_path, run_main):
 
 
 def test_help_lists_every_setting(capsys):
-    """--help prints each TrainConfig field with its docstring (texts may hold a '%')."""
+    """--help prints each TrainConfig field, by group, in a line or two (texts may hold a '%')."""
     import dataclasses
 
     from marl.train_config import TrainConfig, parse_args
@@ -603,7 +592,10 @@ def test_help_lists_every_setting(capsys):
         assert "--" + f.name.replace("_", "-") in out, f.name
     assert "--mode {centralized,ctde,ippo}" in out.split("\n\n")[0], "the usage line names the modes"
     assert out.split("\n\n")[1].startswith("Trains the swimmers with PPO"), "--help opens with what the command does"
-    assert "Runs side by side should each get one" in out
+    assert "one each for runs side by side" in out
+    for group in ("task:", "algorithm:", "experiment:", "start:"):
+        assert f"\n{group}\n" in out, group
+    assert len(out.splitlines()) < 150, "one line or two a setting"
 
 
 def test_only_the_algorithms_name_the_modes():
@@ -652,112 +644,41 @@ def test_the_last_quarters_ratio_is_the_held_gait_without_the_approach():
     assert short["ratio_last_quarter"] == 0.0 and short["ratio_to_single"] == 0.0
 
 
-def test_kickstarting_pulls_each_replicas_actor_to_its_teacher(tmp_path, run_main):
-    """--kickstart "{seed}": each replica is labelled by its own seed's teacher (two committed
-    chain students that act differently); with a large weight a fresh actor comes to take its
-    teacher's most likely action on random chain states of three (and not the other teacher's
-    more than the teachers agree), while a run without the term stays far from both. The
-    weight falls as --kickstart-decay-steps says, and the agreement logged rises."""
-    from marl.distill import Teacher
-    from marl.io import read_csv
-    from marl.policy import load_policy
-    from marl.models import sampler
-    from marl.torchrl_env import GROUP, SwimmerEnv
-    from marl.train_config import swimmer_config
+def test_a_run_of_a_removed_setting_replays_at_its_neutral_value_and_is_not_resumed(tmp_path, run_main):
+    """Settings removed from the trainer (levers measured and not kept) still load from an old
+    run folder: at their neutral value they change nothing and the run resumes; a run that used
+    one replays where it left the actor as it is (a reward term), is refused for --resume with a
+    line naming the setting and the commit that has its code, and one that changed what the actor
+    reads (--obs-frames 3) is refused for replays too. The command line names a removed flag so."""
+    from marl.policy import load
+    from marl.run_folder import load_checkpoint, save_checkpoint
+    from marl.train_config import REMOVED_AT, config_from_dict
 
-    starts = ROOT / "experiments" / "starts"
-    chain = ["--mode", "ctde", "--n-swimmers", "3", "--preset", "default", "--share-actor", "true", "--swimmer-index", "false",
-             "--sense-chain-ends", "true", "--sense-behind", "all", "--learning-rate", "1e-3", "--total-steps", "8192", *TINY,
-             "--minibatch-size", "64", "--epochs", "4", "--max-grad-norm", "100"]  # 512 gradient steps
-    teach = ["--kickstart", str(starts / "pairwise-chain-s{seed}"), "--kickstart-coef", "20", "--kickstart-decay-steps", "32768"]
-    run_main("marl.train", *chain, *teach, "--seeds", "0,1", "--out", str(tmp_path / "k"))
-    run_main("marl.train", *chain, "--seed", "0", "--out", str(tmp_path / "plain"))
-    cfg = json.loads((tmp_path / "k" / "ctde-n3-s0" / "config.json").read_text())
-    assert cfg["kickstart"] == str(starts / "pairwise-chain-s0") and cfg["kickstart_coef"] == 20.0
+    run = tmp_path / "run"
+    run_main("marl.train", "--mode", "ctde", "--total-steps", "1024", "--out", run, *TINY)
 
-    teachers = [Teacher(starts / f"pairwise-chain-s{s}") for s in (0, 1)]
-    actor, run_cfg, _ = load_policy(tmp_path / "plain" / "last.pt")
-    env = SwimmerEnv(batch_size=512, seed=7, joint_action=False, **dataclasses.asdict(swimmer_config(run_cfg)))
-    td = env.reset()
-    labels = [t.act(td) for t in teachers]
+    def saved_with(**removed):
+        for name in ("config.json",):
+            cfg = json.loads((run / name).read_text())
+            (run / name).write_text(json.dumps({**cfg, **removed}))
+        for name in ("last.pt", "best.pt"):
+            ck = load_checkpoint(run / name)
+            save_checkpoint(run / name, {**ck, "config": {**ck["config"], **removed}})
 
-    def actions(run):
-        actor, _, _ = load_policy(run / "last.pt")
-        with torch.no_grad():
-            return sampler(actor).module.logits(td[GROUP, "observation"]).argmax(-1).numpy()
-
-    between = float((labels[0] == labels[1]).mean())
-    assert between < 0.9, "the two teachers act differently"
-    for s in (0, 1):
-        own = actions(tmp_path / "k" / f"ctde-n3-s{s}")
-        assert (own == labels[s]).mean() > 0.85
-        assert (own == labels[1 - s]).mean() < between + 0.1
-        rows = read_csv(tmp_path / "k" / f"ctde-n3-s{s}" / "metrics.csv")
-        assert [float(r["charts/kickstart_coef"]) for r in rows] == [20 * (1 - f / 32768) for f in range(0, 8192, 1024)]
-        assert float(rows[-1]["charts/kickstart_agreement"]) > float(rows[0]["charts/kickstart_agreement"]) + 0.2
-    plain = actions(tmp_path / "plain")
-    assert max((plain == lab).mean() for lab in labels) < 0.7
-    assert "losses/kickstart" not in read_csv(tmp_path / "plain" / "metrics.csv")[0]
-
-
-def test_kickstarting_the_centralized_agent_teaches_it_the_teachers_joint_action(tmp_path, run_main):
-    """--mode centralized --kickstart: the labels are the joint action (`marl.joint`'s index)
-    that the teacher's per-swimmer actions make (a centralized pair labelling a chain of three
-    pairwise). Each replica's joint actor comes to take its own seed's teacher's joint action on
-    random chain states well above the other teacher's (and above what the two teachers share),
-    and the agreement logged on the training states rises."""
-    from marl import joint
-    from marl.distill import Teacher
-    from marl.io import read_csv
-    from marl.models import sampler
-    from marl.policy import load_policy
-    from marl.torchrl_env import SwimmerEnv
-    from marl.train_config import swimmer_config
-
-    starts = ROOT / "experiments" / "starts"
-    run_main("marl.train", "--mode", "centralized", "--n-swimmers", "3", "--kickstart", str(starts / "centralized-pair-s{seed}"),
-             "--kickstart-coef", "20", "--seeds", "0,1", "--learning-rate", "1e-3", "--total-steps", "8192", *TINY,
-             "--minibatch-size", "64", "--epochs", "4", "--max-grad-norm", "100", "--out", str(tmp_path / "k"))
-    teachers = [Teacher(starts / f"centralized-pair-s{s}") for s in (0, 1)]
-    runs = [tmp_path / "k" / f"centralized-n3-s{s}" for s in (0, 1)]
-    _, cfg, _ = load_policy(runs[0] / "last.pt")
-    td = SwimmerEnv(batch_size=512, seed=7, joint_action=True, **dataclasses.asdict(swimmer_config(cfg))).reset()
-    labels = [joint.encode(t.act(td)) for t in teachers]  # (512,) joint indices in 0 .. 25
-    assert labels[0].min() >= 0 and labels[0].max() < 26
-    between = float((labels[0] == labels[1]).mean())
-    assert between < 0.5, "the two teachers act differently"
-    for s, run in enumerate(runs):
-        actor, _, _ = load_policy(run / "last.pt")
-        with torch.no_grad():
-            own = sampler(actor).module.logits(td["state"]).argmax(-1).numpy()
-        assert (own == labels[s]).mean() > between + 0.15
-        assert (own == labels[s]).mean() > (own == labels[1 - s]).mean() + 0.15
-        rows = read_csv(run / "metrics.csv")
-        agreement = [float(r["charts/kickstart_agreement"]) for r in rows]
-        assert agreement[0] < 0.4 and agreement[-1] > 0.6, agreement
-
-
-def test_kickstarting_refuses_a_teacher_that_cannot_label_the_run(tmp_path, run_main):
-    """--kickstart is refused before anything is written where its teacher is missing, senses
-    otherwise than a decentralized run, or cannot label one of the run's lengths (a centralized
-    trio for chains of two and three, or for a centralized pair), where a centralized run's
-    teacher reads each swimmer's observation rather than the joint state, and where
-    its weights are set without it or out of range; each error names the bad value."""
-    trio = tmp_path / "trio"
-    run_main("marl.train", "--mode", "centralized", "--n-swimmers", "3", "--total-steps", "1024", "--out", str(trio), *TINY)
-    student = ROOT / "experiments" / "starts" / "pairwise-chain-s0"
-    any_length = ["--mode", "ctde", "--share-actor", "true", "--swimmer-index", "false", "--sense-chain-ends", "true"]
-    for args, needle in (
-        ([*any_length, "--kickstart", str(tmp_path / "none")], f"--kickstart {tmp_path / 'none'}: no checkpoint at"),
-        ([*any_length, "--sense-behind", "none", "--kickstart", str(student)], "sense_behind: 'all', the student's 'none'"),
-        ([*any_length, "--n-swimmers", "3", "--preset", "default", "--train-lengths", "2,3", "--critic-input", "neighbours", "--kickstart", str(trio)],
-         "--n-swimmers / --train-lengths holds 2: a centralized teacher of 3 swimmers labels chains of 3 only"),
-        (["--mode", "centralized", "--kickstart", str(student)],
-         f"--kickstart {student}: a ctde run, whose actor reads each swimmer's observation; --mode centralized reads the joint state"),
-        (["--mode", "centralized", "--kickstart", str(trio)], "holds 2: a centralized teacher of 3 swimmers labels chains of 3 only"),
-        ([*any_length, "--kickstart-coef", "2"], "name its teacher with --kickstart RUN"),
-        ([*any_length, "--kickstart", str(student), "--kickstart-coef", "0"], "--kickstart-coef must be a number in (0, 1000], got 0.0"),
-    ):
-        r = run_main("marl.train", *args, "--total-steps", "1024", "--out", str(tmp_path / "x"), *TINY, check=False)
-        assert r.returncode == 2 and needle in r.stderr, (needle, r.stderr)
-        assert not (tmp_path / "x" / "config.json").exists()
+    neutral = dict(own_credit=0.0, idle_cost=0.0, shaping_coef=0.0, obs_frames=1, value_norm=False, kickstart="", kickstart_coef=1.0,
+                   kickstart_decay_steps=0, sense_behind="all")
+    saved_with(**neutral)
+    assert config_from_dict(json.loads((run / "config.json").read_text()), resume=True).mode == "ctde"
+    run_main("marl.train", "--resume", run, "--total-steps", "2048")  # neutral: resumed as it was
+    saved_with(own_credit=0.5)
+    assert load(run).act({a: np.full(8, 0.5, np.float32) for a in ("swimmer_0", "swimmer_1")}).keys() == {"swimmer_0", "swimmer_1"}
+    ev = json.loads(run_main("marl.evaluate", run, "--deterministic", "--steps", "64").stdout)
+    assert ev["mode"] == "ctde" and ev["steps"] == 64
+    r = run_main("marl.train", "--resume", run, "--total-steps", "4096", check=False)
+    assert r.returncode == 2 and f"trained with --own-credit 0.5, a setting removed from the trainer after commit {REMOVED_AT}" in r.stderr, r.stderr
+    saved_with(own_credit=0.0, obs_frames=3)
+    with pytest.raises(ValueError, match=f"--obs-frames 3, a setting removed from the trainer after commit {REMOVED_AT}.*replay it with"):
+        load(run)
+    for flags, needle in ((["--own-credit", "0.5"], "--own-credit was removed"), (["--mode", "ctde", "--critic-input=state+obs"], "--critic-input state+obs was removed")):
+        r = run_main("marl.train", *flags, "--out", tmp_path / "x", check=False)
+        assert r.returncode == 2 and needle in r.stderr and REMOVED_AT in r.stderr, r.stderr

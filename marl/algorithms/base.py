@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
-
-if TYPE_CHECKING:
-    from marl.config import SwimmerConfig
-    from marl.train_config import TrainConfig
+from typing import ClassVar
 
 
 class Algorithm:
@@ -26,23 +22,26 @@ class Algorithm:
     decentralized); otherwise the actor reads the joint state."""
     centralized_critic: ClassVar[bool] = True
     """The critic reads the joint state (BenchMARL's `has_centralized_critic`)."""
+    chain_default: ClassVar[bool] = False
+    """Left out, --preset is chain for this mode at three or more swimmers (the chain curriculum)."""
 
-    def __init__(self, cfg: TrainConfig, sc: SwimmerConfig):
+    def __init__(self, cfg, sc):
+        """`cfg`: the run's `marl.train_config.TrainConfig`; `sc`: its task's `marl.config.SwimmerConfig`."""
         self.cfg, self.sc = cfg, sc
 
     @classmethod
-    def check(cls, cfg: TrainConfig) -> None:
+    def check(cls, cfg) -> None:
         """Raises ValueError, naming the command-line flag, for settings this mode cannot
         train with. Light: no torch."""
 
     @classmethod
-    def any_length(cls, cfg: TrainConfig) -> bool:
+    def any_length(cls, cfg) -> bool:
         """Whether a trained actor acts in a chain of any length (its input and parameters do
         not depend on the number of swimmers), so that it can run at another N."""
         return False
 
     @classmethod
-    def trains_at_any_length(cls, cfg: TrainConfig) -> bool:
+    def trains_at_any_length(cls, cfg) -> bool:
         """Whether the actor and the critic are both defined at any length, so that one run
         can train them on chains of several lengths at once (``--train-lengths``) and pool
         the swimmers' samples: each sample is then one swimmer's step, whose loss reads that
@@ -51,7 +50,7 @@ class Algorithm:
 
     def env_transforms(self) -> list:
         """TorchRL transforms the training env appends for this mode's networks, after its
-        own (the reward's and the stacked observations): entries its critic reads that the
+        own (the reward's): entries its critic reads that the
         env does not write."""
         return []
 

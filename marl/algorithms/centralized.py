@@ -15,17 +15,10 @@ class Centralized(Algorithm):
 
     @classmethod
     def check(cls, cfg) -> None:
-        if cfg.own_credit:
-            raise ValueError(f"--own-credit {cfg.own_credit:g} gives each swimmer a reward of its own; --mode centralized "
-                             "learns the team reward (use ctde with --critic-input state+obs, or ippo)")
-        if cfg.idle_cost:
-            raise ValueError(f"--idle-cost {cfg.idle_cost:g} charges the joint action 'all idle', which --mode centralized "
-                             "does not have (its 3^N - 1 joint actions exclude it); use ctde or ippo")
         if cfg.critic_input != "state":
             raise ValueError(f"--critic-input {cfg.critic_input} sets ctde's critic; --mode centralized has its own")
-        for flag, off in (("--share-actor", not cfg.share_actor), (f"--obs-frames {cfg.obs_frames}", cfg.obs_frames == 1)):
-            if not off:
-                raise ValueError(f"{flag} applies to the per-swimmer actors of ctde and ippo; --mode centralized reads the joint state")
+        if cfg.share_actor:
+            raise ValueError("--share-actor applies to the per-swimmer actors of ctde and ippo; --mode centralized reads the joint state")
 
     def networks(self):
         import torch
@@ -50,8 +43,7 @@ class Centralized(Algorithm):
             distribution_class=torch.distributions.Categorical,
             return_log_prob=True,
         )
-        actor.obs_frames = 1  # it reads the current joint state only
-        critic = ValueOperator(models.normalized(models.joint_mlp(encoder()[0], n_in, 1, cfg.hidden), cfg.value_norm), in_keys=["state"])
+        critic = ValueOperator(models.joint_mlp(encoder()[0], n_in, 1, cfg.hidden), in_keys=["state"])
         return actor, critic
 
     def loss(self, actor, critic):

@@ -1,5 +1,5 @@
 """What the decentralized modes (ctde, ippo) share: per-swimmer actors on each swimmer's own
-observation (its last ``obs_frames`` of them), with their own parameters or one network for
+observation, with their own parameters or one network for
 every swimmer, and the multi-agent keys of their losses."""
 
 from __future__ import annotations
@@ -26,10 +26,9 @@ class Decentralized(Algorithm):
         return cfg.share_actor and not cfg.swimmer_index
 
     def observation_size(self) -> tuple[int, list[int]]:
-        """Length of an actor's input (the stacked frames) and where its newest gaps are
-        (`CatFrames` puts the newest observation last)."""
-        layout, frames = self.sc.layout, self.cfg.obs_frames
-        return layout.dim * frames, [c + (frames - 1) * layout.dim for c in layout.gap_columns]
+        """Length of an actor's input (a swimmer's observation) and where its gaps are."""
+        layout = self.sc.layout
+        return layout.dim, list(layout.gap_columns)
 
     def networks(self):
         import torch
@@ -55,7 +54,6 @@ class Decentralized(Algorithm):
             return_log_prob=True,
             log_prob_key=(GROUP, "action_log_prob"),
         )
-        actor.obs_frames = cfg.obs_frames  # what `marl.evaluate` and `marl.policy` stack for it
         return actor, self.critic(dim + extra)
 
     def observation_encoder(self):

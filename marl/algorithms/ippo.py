@@ -34,7 +34,7 @@ class Ippo(Decentralized):
             net = models.joint_mlp(enc, obs_size, 1, cfg.hidden)
         else:
             net = models.per_swimmer(enc, obs_size, 1, n, cfg.hidden)
-        return TensorDictModule(models.normalized(net, cfg.value_norm), in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")])
+        return TensorDictModule(net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")])
 
     def loss(self, actor, critic):
         from torchrl.objectives.multiagent import IPPOLoss

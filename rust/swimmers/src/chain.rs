@@ -7,28 +7,11 @@
 
 use crate::error::SwimmerError;
 use crate::integrate::{self, rear_velocity, Refusal, Workspace};
-use crate::joint;
+use crate::joint::{self, check_action, IDLE};
 use crate::linalg::{sphere_of_arm, try_vec};
 use crate::params::{SwimmerParams, MAX_SWIMMERS};
 use crate::table::{Lookup, StepTable};
 use std::sync::Arc;
-
-/// Action code: keep both arms as they are.
-pub const IDLE: i64 = 0;
-/// Action code: toggle arm 1 (the rear arm, spheres 1-2).
-pub const TOGGLE_ARM_1: i64 = 1;
-/// Action code: toggle arm 2 (the front arm, spheres 2-3).
-pub const TOGGLE_ARM_2: i64 = 2;
-
-/// Checks one swimmer's action code.
-#[inline]
-pub fn check_action(swimmer: usize, value: i64) -> Result<(), SwimmerError> {
-    if (IDLE..=TOGGLE_ARM_2).contains(&value) {
-        Ok(())
-    } else {
-        Err(SwimmerError::UnknownAction { swimmer, value })
-    }
-}
 
 /// The state of every sphere and arm of a chain, plus the buffers its step map reuses.
 ///

@@ -6,8 +6,24 @@
 //! two swimmers the 8 joint actions are, in order, (1,0) (2,0) (0,1) (1,1) (2,1) (0,2) (1,2)
 //! (2,2).
 
-use crate::chain::check_action;
 use crate::error::SwimmerError;
+
+/// Action code: keep both arms as they are.
+pub const IDLE: i64 = 0;
+/// Action code: toggle arm 1 (the rear arm, spheres 1-2).
+pub const TOGGLE_ARM_1: i64 = 1;
+/// Action code: toggle arm 2 (the front arm, spheres 2-3).
+pub const TOGGLE_ARM_2: i64 = 2;
+
+/// Checks one swimmer's action code.
+#[inline]
+pub fn check_action(swimmer: usize, value: i64) -> Result<(), SwimmerError> {
+    if (IDLE..=TOGGLE_ARM_2).contains(&value) {
+        Ok(())
+    } else {
+        Err(SwimmerError::UnknownAction { swimmer, value })
+    }
+}
 
 /// Most swimmers whose joint actions fit an `i64` (3^39 < 2^63).
 pub const MAX_JOINT_SWIMMERS: usize = 39;

@@ -25,9 +25,10 @@ pub mod settings;
 mod table;
 mod task;
 
-pub use chain::{chain_bytes, check_action, Chain, Evaluation, IDLE, TOGGLE_ARM_1, TOGGLE_ARM_2};
+pub use chain::{chain_bytes, Chain, Evaluation};
 pub use collocation::MAX_COLLOCATED_SWIMMERS;
 pub use error::SwimmerError;
+pub use joint::{check_action, IDLE, TOGGLE_ARM_1, TOGGLE_ARM_2};
 pub use params::{Integrator, Mobility, SwimmerParams, MAX_SUBSTEPS, MAX_SWIMMERS, RADIUS_RANGE};
 pub use table::{Lookup, StepTable};
 pub use task::{
