@@ -130,9 +130,15 @@ def table(policies: list[Path], trained: list[Path], counts: list[int], steps: i
                      "steps": h["steps"], "terminated": h["ended"] is not None, "gap_min": h["gap_min"], "gap_max": h["gap_max"],
                      "lag": ";".join(map(str, h["lags"])), "swimmer_ratios": ""})
         for policy in policies:
-            rows.append({"source": "one policy", **replay(policy, m, steps, checkpoint, sense_behind, pair_views)})
+            try:
+                rows.append({"source": "one policy", **replay(policy, m, steps, checkpoint, sense_behind, pair_views)})
+            except (ValueError, FileNotFoundError) as e:
+                raise ValueError(f"--policy {policy}: {e}") from None
     for run in trained:
-        rows.append({"source": "trained at M", **replay(run, None, steps, checkpoint)})
+        try:
+            rows.append({"source": "trained at M", **replay(run, None, steps, checkpoint)})
+        except (ValueError, FileNotFoundError) as e:
+            raise ValueError(f"--trained {run}: {e}") from None
     return rows
 
 
@@ -231,11 +237,16 @@ def main(argv: list[str] | None = None) -> int:
                 check_length(read_config(policy), m)
         except ValueError as e:
             ap.error(f"--policy {policy}: {e}")
+    for run in args.trained:
+        try:
+            read_config(run)
+        except ValueError as e:
+            ap.error(f"--trained {run}: {e}")
     try:
         # A policy that --compose-pair-views cannot compose is refused by its first replay.
         rows = table(args.policy, args.trained, sorted(set(args.counts)), args.steps, args.checkpoint, args.sense_behind, args.compose_pair_views)
     except ValueError as e:
-        ap.error(f"--policy {' '.join(map(str, args.policy))}: {e}")
+        ap.error(str(e))  # names the --policy or --trained run it came from
     args.out.mkdir(parents=True, exist_ok=True)
     write_csv(args.out / "transfer.csv", rows)
     print(f"{'source':>25} {'M':>3} {'ratio':>7} {'held':>6} {'steps':>6} {'ended':>6} {'gaps (last quarter)':>20}  {'lags':>8}  swimmers, rear first; run")

@@ -16,14 +16,18 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n({self.prog} --help lists every option)\n")
 
 
+MAX_SEED = 2**63 - 1
+"""Largest seed (torch's and the kernel's generators take 64-bit seeds; TrainConfig's bound)."""
+
+
 def nonnegative_int(text: str) -> int:
-    """An argparse type: an integer >= 0 (a seed)."""
+    """An argparse type: an integer in [0, 2**63) (a seed)."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected an integer in [0, 2**63), got {text!r}") from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"expected an integer in [0, 2**63), got {text!r}")
     return value
 
 

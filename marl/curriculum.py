@@ -43,6 +43,7 @@ import numpy as np
 
 from marl.io import atomic_write_text
 from marl.run_folder import CURRICULUM as FOLDER
+from marl.run_folder import check_plain
 
 RANK_STEPS = 16384
 """Steps of each chain's replay in the ranking (a whole episode)."""
@@ -168,12 +169,15 @@ def _held_pair(d: Path, pc) -> tuple[list[str], int, int] | None:
     """What the pair folder `d` holds against the candidate settings `pc`: None where it has
     no last.pt, else (the settings in which its run differs, `changed_settings`, which leaves
     out the budget; the frames its last.pt reached; the budget it was trained to)."""
-    from marl.run_folder import load_checkpoint
-    from marl.train_config import changed_settings, config_from_dict
+    from marl.run_folder import load_checkpoint, read_config
+    from marl.train_config import changed_settings
 
     if not (d / "last.pt").is_file():
         return None
-    saved = dataclasses.asdict(config_from_dict(json.loads((d / "config.json").read_text())))
+    try:
+        saved = dataclasses.asdict(read_config(d))  # a bad or missing config.json named with its file
+    except FileNotFoundError:
+        raise ValueError(f"{d} holds last.pt but no config.json: not a whole pair run (remove the folder to train it again)") from None
     return changed_settings(saved, dataclasses.asdict(pc)), load_checkpoint(d / "last.pt")["frames"], saved["total_steps"]
 
 
@@ -184,6 +188,7 @@ def _pending_pairs(configs: list, run_dirs: list) -> list[tuple[list, list, bool
     for cfg, run_dir in zip(configs, run_dirs):
         for k, pc in enumerate(pair_configs(cfg)):
             d = folder(run_dir) / f"pair-{k}"
+            check_plain(d, "folder")
             held = _held_pair(d, pc)
             if held is None:
                 fresh[0].append(pc)
@@ -241,6 +246,34 @@ def adopt_pairs(cfg, run_dir: Path, sources: list) -> Path | None:
     return None
 
 
+def read_ranking(path: Path, cfg) -> dict:
+    """A run's ranking.json, checked against the run (`cfg`): a dict for its chain length whose
+    ``chains`` are rows with a body and a head among its pair candidates and a number for the
+    ratio and the steps, best first. ValueError naming the file and what is wrong (remove it,
+    and --resume ranks the chains again)."""
+    try:
+        ranking = json.loads(Path(path).read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path} is not valid JSON ({e}): remove it and resume to rank the chains again") from None
+    problem = None
+    if not isinstance(ranking, dict) or not isinstance(ranking.get("chains"), list) or not ranking["chains"]:
+        problem = "expected a dict with a non-empty list of chains"
+    elif ranking.get("n_swimmers") != cfg.n_swimmers:
+        problem = f"a ranking of chains of {ranking.get('n_swimmers')!r} swimmers, the run's are of {cfg.n_swimmers}"
+    else:
+        index = lambda v: isinstance(v, int) and not isinstance(v, bool) and 0 <= v < cfg.pair_candidates
+        number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+        for i, row in enumerate(ranking["chains"]):
+            if not (isinstance(row, dict) and index(row.get("body")) and index(row.get("head")) and number(row.get("ratio_to_single"))
+                    and number(row.get("steps")) and number(row.get("score"))):
+                problem = (f"chain {i} is not a ranked chain of the run's {cfg.pair_candidates} pair candidates (body and head in "
+                           f"[0, {cfg.pair_candidates}), numbers for score, ratio_to_single and steps), got {row!r}"[:300])
+                break
+    if problem:
+        raise ValueError(f"{path}: {problem}: remove it and resume to rank the chains again")
+    return ranking
+
+
 def in_curriculum(cfg, run_dir: Path) -> bool:
     """The run makes its start (--pair-candidates) and has not begun its own PPO (no last.pt)."""
     return bool(cfg.pair_candidates) and not (Path(run_dir) / "last.pt").is_file()
@@ -283,12 +316,19 @@ def prepare(configs: list, run_dirs: list, progress: bool = True) -> None:
               f"{', '.join(map(str, ds))}", file=sys.stderr)
         train_replicas(cs, ds, resume, progress)
     for cfg, run_dir in zip(configs, run_dirs):
-        if student_dir(run_dir).joinpath("best.pt").is_file():
+        student = student_dir(run_dir)
+        for stage, kind in ((folder(run_dir), "folder"), (folder(run_dir) / "ranking.json", "file"), (student, "folder"),
+                            (folder(run_dir) / "student.partial", "folder")):
+            check_plain(stage, kind)  # a link in a stage's place is refused, never followed
+        if student.joinpath("best.pt").is_file():
             continue
+        if student.exists():  # a student folder without its policy: not a stage that finished
+            print(f"curriculum: {student} holds no best.pt (an incomplete stage): distilling it again", file=sys.stderr)
+            shutil.rmtree(student)
         pairs = [folder(run_dir) / f"pair-{k}" for k in range(cfg.pair_candidates)]
         ranking_file = folder(run_dir) / "ranking.json"
         if ranking_file.is_file():
-            ranking = json.loads(ranking_file.read_text())
+            ranking = read_ranking(ranking_file, cfg)
         else:
             for p in pairs:
                 find_checkpoint(p)  # FileNotFoundError naming a pair that has no policy
@@ -302,6 +342,7 @@ def prepare(configs: list, run_dirs: list, progress: bool = True) -> None:
               f"{','.join(map(str, lengths_of(cfg)))}", file=sys.stderr)
         teacher = ChainTeacher(Teacher(pairs[top["body"]]), Teacher(pairs[top["head"]]))
         partial = folder(run_dir) / "student.partial"
-        shutil.rmtree(partial, ignore_errors=True)  # an interrupted distillation is run again
+        if partial.exists():
+            shutil.rmtree(partial)  # an interrupted distillation is run again
         distill(teacher, partial, seed=cfg.seed, lengths=lengths_of(cfg), best_by="own", progress=progress, **DISTILL)
-        partial.rename(student_dir(run_dir))  # whole, or not there
+        partial.rename(student)  # whole, or not there

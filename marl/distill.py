@@ -207,8 +207,11 @@ def distill(teacher_dir, out: Path, seed: int = 0, rounds: int = 8, steps: int =
     _check_arguments(dict(rounds=rounds, steps=steps, n_envs=n_envs, episode_steps=episode_steps, epochs=epochs, minibatch=minibatch,
                           eval_steps=eval_steps), start_share, learning_rate, lengths, best_by)
     out = Path(out)
-    if (out / "best.pt").exists() or (out / "last.pt").exists():
-        raise ValueError(f"--out {out} already holds a run (best.pt or last.pt): choose another folder")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder: choose a folder for the student")
+    held = [f for f in ("best.pt", "last.pt", "config.json", "curriculum") if (out / f).exists()]
+    if held:
+        raise ValueError(f"--out {out} already holds a run ({', '.join(held)}): choose another folder, nothing in it is overwritten")
     torch.manual_seed(seed)
     teacher = teacher_dir if hasattr(teacher_dir, "act") else Teacher(Path(teacher_dir))
     lengths = tuple(int(m) for m in lengths) if lengths is not None else (teacher.n_swimmers,)

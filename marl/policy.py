@@ -45,8 +45,8 @@ def load_policy(path: Path, n_swimmers: int | None = None, sense_behind: str | N
     cfg = config_from_dict(ck["config"])
     algorithm = algorithms.get(cfg.mode)
     m = cfg.n_swimmers if n_swimmers is None else n_swimmers
-    if m != cfg.n_swimmers:
-        check_length(cfg, m)
+    if n_swimmers is not None:
+        check_length(cfg, m)  # an integer (not 3.0, not True) at which the actor acts
     cfg_m = dataclasses.replace(cfg, n_swimmers=m)
     sc = swimmer_config(cfg_m)
     if sense_behind is not None:

@@ -18,6 +18,7 @@ that is not a valid one, or weights that are not finite are ValueErrors of one l
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import json
 import os
@@ -132,7 +133,7 @@ class RunLock:
     process the lock is re-entrant (the command line holds a folder's lock while the trainer
     it calls takes it again): the file is locked once and released with its last holder."""
 
-    _held: dict = {}  # resolved path -> [descriptor, holders] of this process
+    _held: dict = {}  # resolved path -> [descriptor, holders, whether it made the folder] of this process
 
     def __init__(self, run_dir: Path):
         self.path = Path(run_dir) / ".lock"
@@ -141,13 +142,20 @@ class RunLock:
     def acquire(self) -> "RunLock":
         import fcntl
 
+        created = not self.path.parent.exists()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         key = str(self.path.resolve())
         if key in RunLock._held:
             RunLock._held[key][1] += 1
             self._key = key
             return self
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        check_plain(self.path, "file")
+        try:  # nothing is followed: a link put in the lock's place is refused, not written through
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as e:
+            if e.errno == errno.ELOOP:
+                raise ValueError(f"{self.path} is a symbolic link, not a run folder's lock: remove it") from None
+            raise
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -157,7 +165,7 @@ class RunLock:
                                 "wait for it to finish, stop it, or use another --out") from None
         os.ftruncate(fd, 0)
         os.write(fd, f"pid {os.getpid()}, since {time.strftime('%Y-%m-%dT%H:%M:%S%z')}".encode())
-        RunLock._held[key] = [fd, 1]
+        RunLock._held[key] = [fd, 1, created]
         self._key = key
         return self
 
@@ -167,6 +175,11 @@ class RunLock:
         held = RunLock._held[self._key]
         held[1] -= 1
         if held[1] == 0:
+            folder = self.path.parent
+            if held[2] and [p.name for p in folder.iterdir()] == [".lock"]:  # a start refused before it wrote anything
+                with contextlib.suppress(OSError):  # another process's lock in the meantime keeps the folder
+                    self.path.unlink()
+                    folder.rmdir()
             os.close(held[0])  # closing the descriptor releases the flock
             del RunLock._held[self._key]
         self._key = None
@@ -176,6 +189,16 @@ class RunLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def check_plain(path: Path, kind: str) -> None:
+    """`path`, where it exists, is a plain `kind` ("file" or "folder") and not a symbolic link
+    (nor a link's target: nothing a run writes is followed elsewhere); ValueError naming it."""
+    path = Path(path)
+    if path.is_symlink():
+        raise ValueError(f"{path} is a symbolic link, not a {kind} of a run: nothing is written through it (remove it, or use another folder)")
+    if path.exists() and not (path.is_dir() if kind == "folder" else path.is_file()):
+        raise ValueError(f"{path} exists and is not a {kind}: expected a run's {kind} there")
 
 
 class RunFolderBusy(ValueError):
@@ -199,6 +222,21 @@ def code_version() -> dict:
     return {"commit": commit or "unknown", "dirty": dirty}
 
 
+def read_provenance(path: Path) -> dict:
+    """A run's provenance.json, checked: {"stretches": [{"commit": ..., ...}, ...]}; ValueError
+    naming the file where it is anything else (restore it, or remove it to start a new record)."""
+    try:
+        record = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path} is not a readable provenance record ({type(e).__name__}: {str(e)[:120]}): "
+                         "restore it, or remove it to start a new record") from None
+    if not (isinstance(record, dict) and isinstance(record.get("stretches"), list)
+            and all(isinstance(x, dict) and isinstance(x.get("commit"), str) for x in record["stretches"])):
+        raise ValueError(f'{path} is not a provenance record (expected {{"stretches": [{{"commit": ...}}, ...]}}): '
+                         "restore it, or remove it to start a new record")
+    return record
+
+
 def record_provenance(run_dir: Path, frames: int) -> dict:
     """Appends this process's stretch of a run to run_dir/provenance.json: the commit, whether
     the checkout was modified, torch's and TorchRL's versions, the step it starts from and the
@@ -207,7 +245,7 @@ def record_provenance(run_dir: Path, frames: int) -> dict:
     import torchrl
 
     path = Path(run_dir) / "provenance.json"
-    record = json.loads(path.read_text()) if path.is_file() else {"stretches": []}
+    record = read_provenance(path) if path.exists() else {"stretches": []}
     record["stretches"].append({**code_version(), "torch": torch.__version__, "torchrl": torchrl.__version__,
                                 "from_frames": int(frames), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
     atomic_write_text(path, json.dumps(record, indent=2) + "\n")

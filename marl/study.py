@@ -186,8 +186,12 @@ def _train(args: list[str], log: Path, threads: int, report=None) -> tuple[int, 
 
 
 def _frames(run_dir: Path) -> int:
-    metrics = read_csv(run_dir / "metrics.csv")
-    return int(metrics[-1]["frames"]) if metrics else 0
+    """The steps of metrics.csv's last row (0 where there is none, or where it is damaged)."""
+    try:
+        metrics = read_csv(run_dir / "metrics.csv")
+        return int(metrics[-1]["frames"]) if metrics else 0
+    except DAMAGE:
+        return 0
 
 
 def _saved_frames(run_dir: Path) -> int:
@@ -324,8 +328,30 @@ def _lag(v):
     return ";".join("none" if x is None else str(x) for x in v) if isinstance(v, list) else v
 
 
+ROW_KEYS = ("run", "mode", "n_swimmers", "seed", "status", "error", "best_ratio", "best_held", "best_lag", "best_gap_min", "best_gap_max",
+            "best_switch_step", "best_steps", "best_terminated", "final_ratio", "final_lag", "final_steps", "final_terminated",
+            "first_1.05", "first_1.2", "wall_to_1.05_s", "wall_to_1.2_s", "frames", "wall_time_s", "commit", "dirty")
+"""study.csv's columns (`run_row`'s keys, in order)."""
+
+DAMAGE = (ValueError, KeyError, TypeError, IndexError, AttributeError, OSError, UnicodeDecodeError)
+"""What reading a damaged file of a run folder raises (bad JSON, a missing key, a wrong type)."""
+
+
 def run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str = "") -> dict:
-    """The study.csv row of one run, from what its folder holds."""
+    """The study.csv row of one run, from what its folder holds; a run whose evaluation.json,
+    provenance.json, eval.csv or metrics.csv is damaged is a row of status "damaged" whose
+    error names the file, and the report goes on."""
+    try:
+        return _run_row(name, cfg, run_dir, status, error)
+    except DAMAGE as e:
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
+        row = dict.fromkeys(ROW_KEYS)
+        row.update(run=name, mode=cfg.mode, n_swimmers=cfg.n_swimmers, seed=cfg.seed, status="damaged",
+                   error=f"{run_dir}: a damaged file ({type(e).__name__}: {first}): remove it to train or evaluate the run again")
+        return row
+
+
+def _run_row(name: str, cfg: TrainConfig, run_dir: Path, status: str, error: str = "") -> dict:
     ev = json.loads((run_dir / "evaluation.json").read_text()) if (run_dir / "evaluation.json").is_file() else {}
     evals, metrics = read_csv(run_dir / "eval.csv"), read_csv(run_dir / "metrics.csv")
     prov = json.loads((run_dir / "provenance.json").read_text())["stretches"] if (run_dir / "provenance.json").is_file() else []
@@ -372,7 +398,7 @@ def summarize(rows: list[dict]) -> list[dict]:
 
 
 def provenance_note(rows: list[dict]) -> str:
-    commits = sorted({c for r in rows for c in str(r["commit"]).split(";") if c})
+    commits = sorted({c for r in rows for c in str(r["commit"] or "").split(";") if c})
     dirty = [r["run"] for r in rows if r["dirty"]]
     if len(commits) > 1 or dirty:
         return (f"WARNING: the runs mix code versions: commits {commits}"
@@ -437,9 +463,13 @@ def plot_bands(folder: Path, names: list[tuple[str, TrainConfig]]) -> list[Path]
             curves = []
             for name, cfg in names:
                 if (cfg.mode, cfg.n_swimmers) == (mode, n):
-                    ev = read_csv(folder / "runs" / name / "eval.csv")
-                    if ev:
-                        curves.append({int(e["frames"]): float(e["det_ratio_to_single"]) for e in ev})
+                    try:
+                        ev = read_csv(folder / "runs" / name / "eval.csv")
+                        curve = {int(e["frames"]): float(e["det_ratio_to_single"]) for e in ev}
+                    except DAMAGE:
+                        curve = {}  # a damaged eval.csv: the run's row says so, its curve is left out
+                    if curve:
+                        curves.append(curve)
             frames = sorted(set.intersection(*(set(c) for c in curves))) if curves else []
             if frames:
                 by_mode[mode] = (curves, frames)

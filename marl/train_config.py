@@ -423,19 +423,27 @@ def run_folder_name(cfg: TrainConfig) -> str:
     return f"{cfg.mode}-n{cfg.n_swimmers}-s{cfg.seed}"
 
 
-def parse_seeds(tokens: list[str], flag: str = "--seeds") -> list[int]:
-    """Seeds from ``0-4``, ``0,2,7`` or several such tokens, in order, without repeats."""
+MAX_SEEDS = 64
+"""Most seeds one command trains (as replicas) or one study cell holds."""
+
+
+def parse_seeds(tokens: list[str], flag: str = "--seeds", limit: int = MAX_SEEDS) -> list[int]:
+    """Seeds from ``0-4``, ``0,2,7`` or several such tokens, in order, without repeats; at most
+    `limit` of them, counted before any list is built (ValueError naming the count)."""
     seeds: list[int] = []
     for tok in tokens:
         for part in str(tok).split(","):
             try:
                 lo, _, hi = part.partition("-")
-                rng = range(int(lo), int(hi) + 1) if hi else [int(lo)]
+                rng = range(int(lo), int(hi) + 1) if hi else range(int(lo), int(lo) + 1)
             except ValueError:
                 raise ValueError(f"{flag} expects integers or ranges like 0-4, got {part!r}") from None
             if hi and int(hi) < int(lo):
                 raise ValueError(f"{flag} range {part!r} is empty")
-            seeds += [s for s in rng if s not in seeds]
+            new = [s for s in rng if s not in seeds] if len(rng) <= limit else rng
+            if len(seeds) + len(new) > limit:
+                raise ValueError(f"{flag} must name 1 to {limit} seeds, got {len(seeds) + len(new)} (at {part!r})")
+            seeds += new
     return seeds
 
 
@@ -490,8 +498,6 @@ def parse_args(argv: list[str] | None, prog: str = "python -m marl.train") -> Co
                 if "seed" in given:
                     raise ValueError("--seed and --seeds: give one of them")
                 seeds = parse_seeds(args.seeds)
-                if not 1 <= len(seeds) <= 64:
-                    raise ValueError(f"--seeds must name 1 to 64 seeds, got {len(seeds)}")
                 configs = [TrainConfig(**{**base, "seed": s}) for s in seeds]
             else:
                 configs = [TrainConfig(**base)]

@@ -221,3 +221,30 @@ def test_a_studys_chain_runs_of_one_seed_train_their_pairs_once(tmp_path, run_ma
     assert (copied / "last.pt").read_bytes() == before["last.pt"], "the pair was not trained again"
     assert json.loads((d4 / "curriculum" / "ranking.json").read_text())["n_swimmers"] == 4
     assert torch.load(d4 / "last.pt", weights_only=False)["frames"] >= 1024
+
+
+@pytest.mark.parametrize("ranking, needle", [
+    ("not json", "is not valid JSON"),
+    ({}, "expected a dict with a non-empty list of chains"),
+    ({"n_swimmers": 3, "chains": []}, "expected a dict with a non-empty list of chains"),
+    ({"n_swimmers": 4, "chains": [{"body": 0, "head": 1, "score": 1.2, "ratio_to_single": 1.2, "steps": 16384}]}, "chains of 4 swimmers, the run's are of 3"),
+    ({"n_swimmers": 3, "chains": [{"body": -1, "head": 1, "score": 1.2, "ratio_to_single": 1.2, "steps": 16384}]}, "chain 0 is not a ranked chain"),
+    ({"n_swimmers": 3, "chains": [{"body": 0, "head": 4, "score": 1.2, "ratio_to_single": 1.2, "steps": 16384}]}, "body and head in [0, 4)"),
+    ({"n_swimmers": 3, "chains": [{"body": 0, "head": 1, "score": "1.2", "ratio_to_single": 1.2, "steps": 16384}]}, "chain 0 is not"),
+])
+def test_a_damaged_ranking_is_named_not_used(tmp_path, ranking, needle):
+    """ranking.json is read back checked against the run: damaged, for another chain length or
+    naming pairs the run does not have, it is a ValueError naming the file, never a traceback
+    or a silently wrong teacher."""
+    from marl import curriculum
+    from marl.train_config import parse_args
+
+    cfg = parse_args(["--mode", "ctde", "--n-swimmers", "3"]).configs[0]
+    path = tmp_path / "ranking.json"
+    path.write_text(ranking if isinstance(ranking, str) else json.dumps(ranking))
+    with pytest.raises(ValueError) as e:
+        curriculum.read_ranking(path, cfg)
+    assert str(e.value).startswith(str(path)) and needle in str(e.value) and "remove it and resume" in str(e.value), e.value
+    good = {"n_swimmers": 3, "chains": [{"body": 2, "head": 0, "score": 1.2, "ratio_to_single": 1.2, "steps": 16384}]}
+    path.write_text(json.dumps(good))
+    assert curriculum.read_ranking(path, cfg) == good

@@ -974,3 +974,22 @@ def test_the_committed_curriculum_chains_are_one_policy_for_any_length():
     assert ev["ratio_to_single"] == pytest.approx(saved["det_ratio_n4"], rel=1e-6) and ev["steps"] == 16384 == int(saved["det_steps_n4"])
     assert ev["gap_min"] > SwimmerConfig.d_lower and ev["ratio_to_single"] > 1.2
 
+
+
+@pytest.mark.slow
+def test_chain_transfer_names_the_run_whose_replay_fails(tmp_path):
+    """A --trained run whose best.pt is damaged is named as --trained (not blamed on --policy),
+    in one line, without a traceback; so is a --trained folder whose config is not a config."""
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(ROOT / "experiments" / "starts" / "centralized-pair-s0", bad)
+    (bad / "best.pt").write_bytes(b"not a checkpoint")
+    args = ["experiments/chain_transfer.py", "--policy", str(ROOT / "experiments" / "starts" / "anyn-pair-s0"), "--counts", "2",
+            "--steps", "8", "--out", str(tmp_path / "out")]
+    r = run(*args, "--trained", str(bad), check=False)
+    assert r.returncode == 2 and f"--trained {bad}: " in r.stderr and "--policy" not in r.stderr.splitlines()[0], r.stderr
+    assert "Traceback" not in r.stderr
+    (bad / "config.json").write_text("{}")
+    r = run(*args, "--trained", str(bad), check=False)
+    assert r.returncode == 2 and f"--trained {bad}: " in r.stderr and "Traceback" not in r.stderr, r.stderr

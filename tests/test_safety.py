@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import stat
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,8 @@ from marl import _kernel
 from marl.io import atomic_write_text, remove_stale_temps
 from marl.policy import load_policy
 from marl.run_folder import load_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class _Payload:
@@ -490,10 +493,11 @@ def test_an_unwritable_run_folder_is_one_clear_line(tmp_path, run_main):
 
 
 @pytest.mark.parametrize("module", ["marl.evaluate", "marl.figures"])
-def test_a_negative_seed_is_an_argument_error(finished_run, tmp_path, run_main, module):
+def test_a_seed_outside_64_bits_is_an_argument_error(finished_run, tmp_path, run_main, module):
     extra = ["--out", str(tmp_path / "f")] if module == "marl.figures" else []
-    r = run_main(module, finished_run, "--seed", "-1", *extra, check=False)
-    assert r.returncode == 2 and "expected an integer >= 0, got '-1'" in r.stderr and "Traceback" not in r.stderr
+    for seed in ("-1", str(2**64)):
+        r = run_main(module, finished_run, "--seed", seed, *extra, check=False)
+        assert r.returncode == 2 and f"expected an integer in [0, 2**63), got '{seed}'" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_a_study_refuses_a_run_folder_whose_config_is_not_a_config(tmp_path, run_main):
@@ -506,3 +510,145 @@ def test_a_study_refuses_a_run_folder_whose_config_is_not_a_config(tmp_path, run
     (run / "config.json").write_text(json.dumps({**dataclasses.asdict(TrainConfig()), "hidden": "abc"}))
     r = run_main("marl.study", "--modes", "centralized", "--seeds", "0", "--out", tmp_path / "study", check=False)
     assert r.returncode == 2 and "hidden = 'abc' is not a list of integers" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def _snapshot(folder: Path) -> dict:
+    """Every file under `folder` with its bytes (links as their targets' names)."""
+    return {str(p.relative_to(folder)): (os.readlink(p) if p.is_symlink() else p.read_bytes()) for p in sorted(folder.rglob("*"))
+            if p.is_file() or p.is_symlink()}
+
+
+def test_nothing_a_user_saved_is_written_through_a_link_or_over_a_trained_policy(finished_run, tmp_path, run_main):
+    """A symbolic link in a lock's place is refused and its target left as it was (a dangling
+    one created nowhere); a new run refuses a folder that holds a trained policy or another
+    run's config.json (a committed start, a distilled student), and so does marl.distill,
+    byte for byte; --seeds counts a range before it builds it; a policy's chain length must
+    be an integer."""
+    import shutil
+
+    from marl.policy import load
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("the user's file\n")
+    run = _copy(finished_run, tmp_path)
+    (run / ".lock").unlink(missing_ok=True)
+    (run / ".lock").symlink_to(victim)
+    r = run_main("marl.train", "--resume", run, "--total-steps", "4096", check=False)
+    assert r.returncode == 2 and f"{run / '.lock'} is a symbolic link" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert victim.read_text() == "the user's file\n"
+    (run / ".lock").unlink()
+    (run / ".lock").symlink_to(tmp_path / "nowhere")
+    assert run_main("marl.train", "--resume", run, "--total-steps", "4096", check=False).returncode == 2
+    assert not (tmp_path / "nowhere").exists()
+
+    start = tmp_path / "start"
+    shutil.copytree(ROOT / "experiments" / "starts" / "centralized-pair-s0", start)
+    before = _snapshot(start)
+    r = run_main("marl.train", "--total-steps", "1024", *TINY, "--out", start, check=False)
+    assert r.returncode == 2 and "already holds a run (best.pt)" in r.stderr, r.stderr
+    (start / "best.pt").unlink()  # a folder with another run's config.json only
+    r = run_main("marl.train", "--mode", "ctde", "--total-steps", "1024", *TINY, "--out", start, check=False)
+    assert r.returncode == 2 and "config.json of another run" in r.stderr, r.stderr
+    r = run_main("marl.distill", ROOT / "experiments" / "starts" / "centralized-pair-s0", "--out", start, "--rounds", "1", check=False)
+    assert r.returncode == 2 and "already holds a run (config.json)" in r.stderr, r.stderr
+    assert _snapshot(start) == {k: v for k, v in before.items() if k != "best.pt"}
+    r = run_main("marl.distill", ROOT / "experiments" / "starts" / "centralized-pair-s0", "--out", victim, "--rounds", "1", check=False)
+    assert r.returncode == 2 and "is a file, not a folder" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+    r = run_main("marl.train", "--seeds", "0-1000000000000", check=False)
+    assert r.returncode == 2 and "--seeds must name 1 to 64 seeds, got 1000000000001" in r.stderr, r.stderr
+    for bad in (2.0, 3.0, True):
+        with pytest.raises(ValueError, match="n_swimmers must be an integer in \\[2, 64\\]"):
+            load(finished_run, n_swimmers=bad)
+
+
+def test_a_start_refused_after_taking_the_lock_leaves_no_folder_behind(tmp_path, run_main):
+    """--init-actor naming nothing is refused once the folder's lock is taken: the folder the
+    lock made is gone again (no stray .lock), and a folder that was there stays."""
+    out = tmp_path / "new"
+    r = run_main("marl.train", "--mode", "ctde", "--init-actor", tmp_path / "none", *TINY, "--out", out, check=False)
+    assert r.returncode == 2 and "--init-actor" in r.stderr, r.stderr
+    assert not out.exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    r = run_main("marl.train", "--mode", "ctde", "--init-actor", tmp_path / "none", *TINY, "--out", kept, check=False)
+    assert r.returncode == 2 and kept.is_dir()
+
+
+FILES = ("config.json", "last.pt", "best.pt", "eval.csv", "metrics.csv", "provenance.json")
+DAMAGES = ("truncate", "wrong-json", "delete", "symlink", "foreign", "empty")
+
+
+def _damage(run: Path, name: str, how: str, rng, victim: Path) -> None:
+    """One damage to one file of a run folder."""
+    import shutil
+
+    path = run / name
+    if how == "truncate" and path.is_file():
+        data = path.read_bytes()
+        path.write_bytes(data[: int(rng.integers(0, max(1, len(data))))])
+    elif how == "wrong-json":
+        path.write_text(json.dumps([None, {"mode": 3}, "x", 1.5, {"stretches": 7}][int(rng.integers(5))]))
+    elif how == "delete":
+        path.unlink(missing_ok=True)
+    elif how == "symlink":
+        path.unlink(missing_ok=True)
+        path.symlink_to(victim)
+    elif how == "foreign":  # another task's agent (a centralized pair) or its config
+        src = ROOT / "experiments" / "starts" / "chain-curriculum-s0" / (name if name in ("config.json", "best.pt") else "config.json")
+        path.unlink(missing_ok=True)
+        shutil.copyfile(src, path)
+    elif how == "empty":
+        path.write_bytes(b"")
+
+
+@pytest.mark.slow
+def test_fuzzed_damage_to_a_run_folder_is_a_clear_error_or_a_correct_result(finished_run, tmp_path, run_main, capsys):
+    """Random damage (truncation, wrong JSON types, a missing file, a link out of the folder, a
+    foreign checkpoint or config, an empty file) to one or two files of a small run folder, then
+    evaluate, resume or a policy load: each ends in a result or in a one-line error, never a
+    traceback, and no byte outside the folder changes (a link's target included)."""
+    import shutil
+
+    rng = np.random.default_rng(58)
+    victim = tmp_path / "victim.json"
+    victim.write_text('{"the user": "file"}\n')
+    outside = _snapshot(finished_run)
+    counts = {"inputs": 0, "clean errors": 0, "results": 0}
+    for trial in range(36):
+        run = tmp_path / f"t{trial}"
+        shutil.copytree(finished_run, run)
+        damaged = []
+        for _ in range(int(rng.integers(1, 3))):
+            name, how = FILES[int(rng.integers(len(FILES)))], DAMAGES[int(rng.integers(len(DAMAGES)))]
+            _damage(run, name, how, rng, victim)
+            damaged.append(f"{how} {name}")
+        action = ["evaluate", "resume", "policy"][trial % 3]
+        counts["inputs"] += 1
+        if action == "policy":
+            from marl.policy import load
+
+            try:
+                load(run)
+                counts["results"] += 1
+            except (ValueError, FileNotFoundError) as e:
+                assert "\n" not in str(e).strip() and "Traceback" not in str(e), (damaged, e)
+                counts["clean errors"] += 1
+        else:
+            args = (["marl.evaluate", run, "--deterministic", "--steps", "32"] if action == "evaluate"
+                    else ["marl.train", "--resume", run, "--total-steps", "3072"])
+            r = run_main(*args, check=False)
+            assert r.returncode in (0, 2), (damaged, action, r.returncode, r.stderr[-2000:])
+            assert "Traceback" not in r.stderr, (damaged, action, r.stderr[-2000:])
+            if r.returncode == 2:
+                first = [line for line in r.stderr.splitlines() if "error" in line][0]
+                assert str(run) in first or "--resume" in first or "checkpoint" in first, (damaged, action, r.stderr)
+                counts["clean errors"] += 1
+            else:
+                counts["results"] += 1
+        assert victim.read_text() == '{"the user": "file"}\n', (damaged, action)
+        assert _snapshot(finished_run) == outside
+    with capsys.disabled():
+        print(f"\nrun-folder fuzz: {counts['inputs']} inputs, {counts['clean errors']} clean errors, {counts['results']} results, "
+              "0 anything else")
+    assert counts["clean errors"] + counts["results"] == counts["inputs"] and counts["clean errors"] > 0

@@ -25,14 +25,33 @@ from marl.train_config import TrainConfig, parse_args
 
 
 def check_folders(configs: list[TrainConfig], run_dirs: list[Path], resume: bool) -> str | None:
-    """What is wrong with the folders of a command line, in one line (None: nothing)."""
+    """What is wrong with the folders of a command line, in one line (None: nothing). A new run
+    never writes into a folder that holds a run or a trained policy (last.pt, best.pt, the
+    curriculum, or another run's config.json: a distilled student, a committed start, a chain
+    run stopped in its curriculum); a run stopped before its first update, whose folder holds
+    only its own config.json, starts again there."""
     for c, run_dir in zip(configs, run_dirs):
+        if run_dir.exists() and not run_dir.is_dir():
+            return f"--out {run_dir} is a file, not a run folder"
         if resume and not resumable(c, run_dir):
             return f"{run_dir} has no last.pt to resume from"
-        if not resume and ((run_dir / "last.pt").exists() or (run_dir / CURRICULUM).exists()):
-            return (f"{run_dir} already holds a run{' (its curriculum)' if not (run_dir / 'last.pt').exists() else ''}; "
-                    f"use --resume {run_dir} or another --out")
+        if resume:
+            continue
+        held = [f for f in ("last.pt", "best.pt", CURRICULUM) if (run_dir / f).exists()]
+        if not held and (run_dir / "config.json").exists() and not _own_config(run_dir, c):
+            held = ["config.json of another run"]
+        if held:
+            return (f"{run_dir} already holds a run ({', '.join(held)}); use --resume {run_dir} to continue it or another --out: "
+                    "nothing in it is overwritten")
     return None
+
+
+def _own_config(run_dir: Path, cfg: TrainConfig) -> bool:
+    """The folder's config.json is `cfg` itself (a start stopped before its first update)."""
+    try:
+        return json.loads((run_dir / "config.json").read_text()) == json.loads(json.dumps(dataclasses.asdict(cfg)))
+    except (OSError, ValueError):
+        return False
 
 
 def check_resume(run_dir: Path, cfg: TrainConfig, accept_changes: bool) -> None:
