@@ -111,6 +111,7 @@ class Trainer:
     def run(self, resume: bool, starts: list | None) -> list[dict]:
         """Trains to ``total_steps`` and returns each run's closing summary."""
         from marl.evaluate import closing_summary
+        from marl.ppo import make_schedule
 
         cfg = self.cfg
         started = bool(cfg.init_actor or starts) and not resume
@@ -122,8 +123,6 @@ class Trainer:
         else:
             for c, run_dir in zip(self.configs, self.run_dirs):
                 atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(c), indent=2) + "\n")
-        from marl.ppo import make_schedule
-
         self.schedule = make_schedule(self.optim, cfg, self.frames, self.update_frames)
         if self.frames >= cfg.total_steps:
             print(f"{', '.join(map(str, self.run_dirs))}: complete at {self.frames} steps (--total-steps {cfg.total_steps}); "
