@@ -452,7 +452,7 @@ def parse_args(argv: list[str] | None, prog: str = "python -m marl.train") -> Co
     value, under `prog`'s name (marl.study passes its training flags through here). Imports
     neither torch nor TorchRL."""
     ap = ArgumentParser(prog=prog, description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter,
-                        usage=f"{prog} [--mode M] [--seed S | --seeds 0-4] [--out DIR] [--resume RUN ...] [--SETTING V ...]")
+                        usage=f"{prog} [--mode {{{','.join(algorithms.MODES)}}}] [--seed S | --seeds 0-4] [--out DIR] [--resume RUN ...] [--SETTING V ...]")
     ap.add_argument("--out", type=Path, default=None,
                     help="run folder (default runs/<mode>-<timestamp>); with --seeds the folder of the seeds' run folders")
     ap.add_argument("--resume", type=Path, nargs="+", default=None, help="continue the run(s) in these folders (several: as replicas)")

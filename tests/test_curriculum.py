@@ -125,6 +125,40 @@ def test_the_curriculum_trains_pairs_ranks_their_chains_distils_the_best_and_sta
     assert (student / "best.pt").is_file() and not (run / "curriculum" / "student.partial").exists()
     assert torch.load(run / "last.pt", weights_only=False)["frames"] == last["frames"] > 0
 
+    # An incomplete stage (a student folder without its policy) is named and rebuilt in its own
+    # place; a link in a stage's place is refused and its target left as it was.
+    for f in ("last.pt", "best.pt"):
+        (run / f).unlink()
+    (student / "best.pt").unlink()
+    r = run_main("marl.train", "--resume", run)
+    assert "holds no best.pt (an incomplete stage)" in r.stderr and (student / "best.pt").is_file(), r.stderr
+    for f in ("last.pt", "best.pt"):
+        (run / f).unlink()
+    shutil.rmtree(student)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "config.json").write_text("another run's\n")
+    (run / "curriculum" / "student.partial").symlink_to(elsewhere)
+    r = run_main("marl.train", "--resume", run, check=False)
+    assert r.returncode == 2 and "student.partial is a symbolic link" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert [p.name for p in elsewhere.iterdir()] == ["config.json"] and (elsewhere / "config.json").read_text() == "another run's\n"
+
+
+def test_a_group_with_runs_on_both_sides_of_the_curriculum_is_refused(tmp_path):
+    """`--resume A B` with A still in its curriculum and B in its PPO: refused, naming both, before
+    anything is written (B's progress is never restarted from step 0)."""
+    from marl import curriculum
+    from marl.train_config import parse_args
+
+    cfgs = parse_args(["--mode", "ctde", "--n-swimmers", "3", "--seeds", "0,1"]).configs
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    (b / "last.pt").write_bytes(b"B's progress")
+    with pytest.raises(ValueError, match=f"{a} still in the chain curriculum, {b} past it"):
+        curriculum.run(cfgs, [a, b], resume=True, progress=False)
+    assert not any(a.iterdir()) and (b / "last.pt").read_bytes() == b"B's progress" and len(list(b.iterdir())) == 1
+
 
 def test_pair_candidates_resume_where_they_stopped_and_a_folder_of_other_settings_is_refused(tmp_path, run_main):
     """Pairs that stopped short of --pair-steps are one group to resume (at their frames), those

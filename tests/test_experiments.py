@@ -988,7 +988,8 @@ def test_chain_transfer_names_the_run_whose_replay_fails(tmp_path):
     args = ["experiments/chain_transfer.py", "--policy", str(ROOT / "experiments" / "starts" / "anyn-pair-s0"), "--counts", "2",
             "--steps", "8", "--out", str(tmp_path / "out")]
     r = run(*args, "--trained", str(bad), check=False)
-    assert r.returncode == 2 and f"--trained {bad}: " in r.stderr and "--policy" not in r.stderr.splitlines()[0], r.stderr
+    error = [line for line in r.stderr.splitlines() if ": error: " in line]
+    assert r.returncode == 2 and len(error) == 1 and error[0].startswith(f"chain_transfer.py: error: --trained {bad}: "), r.stderr
     assert "Traceback" not in r.stderr
     (bad / "config.json").write_text("{}")
     r = run(*args, "--trained", str(bad), check=False)

@@ -92,15 +92,20 @@ def test_a_tiny_study_writes_its_folder_resumes_and_reports_failures(tmp_path, r
     # Damaged files of finished runs: --report names each run's damage in its row and goes on.
     from marl import study
 
-    (out / "runs" / "centralized-n2-s0" / "evaluation.json").write_text("{not json")
-    (out / "runs" / "centralized-n2-s1" / "provenance.json").write_text("[]")
-    (out / "runs" / "ctde-n2-s0" / "metrics.csv").write_text("frames,time_s\nmany,x\n")
+    damage = {"centralized-n2-s0/evaluation.json": "{not json", "centralized-n2-s1/provenance.json": "[]",
+              "ctde-n2-s0/metrics.csv": "frames,time_s\nmany,x\n"}
+    kept = {name: (out / "runs" / name).read_bytes() for name in damage}
+    for name, text in damage.items():
+        (out / "runs" / name).write_text(text)
     r = run_main("marl.study", *args, "--report")
     assert "Traceback" not in r.stderr
     damaged = {x["run"]: x for x in _rows(out / "study.csv")}
     assert list(_rows(out / "study.csv")[0]) == list(study.ROW_KEYS)
     for name in ("centralized-n2-s0", "centralized-n2-s1", "ctde-n2-s0"):
         assert damaged[name]["status"] == "damaged" and str(out / "runs" / name) in damaged[name]["error"], damaged[name]
+    for name, data in kept.items():  # repaired: the study goes on below
+        (out / "runs" / name).write_bytes(data)
+    r = run_main("marl.study", *args, "--report")
     assert "ctde" in r.stdout
     r = run_main("marl.study", "--modes", "ctde", "--out", tmp_path / "none", "--report", check=False)
     assert r.returncode == 2 and "no study" in r.stderr and not (tmp_path / "none").exists()

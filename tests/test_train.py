@@ -592,7 +592,7 @@ def test_help_lists_every_setting(capsys):
         assert "--" + f.name.replace("_", "-") in out, f.name
     assert "--mode {centralized,ctde,ippo}" in out.split("\n\n")[0], "the usage line names the modes"
     assert out.split("\n\n")[1].startswith("Trains the swimmers with PPO"), "--help opens with what the command does"
-    assert "one each for runs side by side" in out
+    assert "one each for runs side by side" in " ".join(out.split())  # wrapped to the terminal's width
     for group in ("task:", "algorithm:", "experiment:", "start:"):
         assert f"\n{group}\n" in out, group
     assert len(out.splitlines()) < 150, "one line or two a setting"
