@@ -178,6 +178,19 @@ def test_pair_candidates_resume_where_they_stopped_and_a_folder_of_other_setting
     other = parse_args([*base, "--pair-steps", "2048", "--hidden", "64,64"]).configs[0]
     with pytest.raises(ValueError, match=r"pair-0 holds a pair of other settings .*hidden"):
         curriculum._pending_pairs([other], [run])
+    # A pair's config.json damaged or missing is named with its file (not a write failure).
+    pair = run / "curriculum" / "pair-0"
+    saved = (pair / "config.json").read_text()
+    (pair / "config.json").write_text('{"mode": 3}')
+    with pytest.raises(ValueError, match=f"{pair / 'config.json'}: "):
+        curriculum._pending_pairs([cfg], [run])
+    (pair / "config.json").unlink()
+    with pytest.raises(ValueError, match=f"{pair} holds last.pt but no config.json"):
+        curriculum._pending_pairs([cfg], [run])
+    (pair / "config.json").write_text(saved)
+    (run / "curriculum" / "pair-1").symlink_to(tmp_path)
+    with pytest.raises(ValueError, match="pair-1 is a symbolic link"):
+        curriculum._pending_pairs([cfg], [run])
 
 
 @pytest.mark.parametrize(
@@ -282,3 +295,58 @@ def test_a_damaged_ranking_is_named_not_used(tmp_path, ranking, needle):
     good = {"n_swimmers": 3, "chains": [{"body": 2, "head": 0, "score": 1.2, "ratio_to_single": 1.2, "steps": 16384}]}
     path.write_text(json.dumps(good))
     assert curriculum.read_ranking(path, cfg) == good
+
+
+@pytest.mark.slow
+def test_fuzzed_damage_to_a_curriculums_stages_is_a_clear_error_or_a_correct_result(tmp_path, run_main, small_stages, capsys):
+    """A chain run stopped in its curriculum (the pairs trained and ranked, the student made),
+    then random damage to one of its stages' files (truncated, wrong JSON, missing, a link out of
+    the folder, empty) and --resume: a resumed run, or a one-line error naming what is wrong,
+    never a traceback; nothing outside the run's folder changes (a link's target included)."""
+    import shutil
+
+    run = tmp_path / "run"
+    args = ["--mode", "ctde", "--n-swimmers", "3", "--pair-candidates", "2", "--pair-steps", "1024", "--critic-warmup-steps", "0",
+            "--total-steps", "1024", "--learning-rate", "1e-9", "--epochs", "1", *TINY]
+    run_main("marl.train", *args, "--out", run)
+    for f in ("last.pt", "best.pt", "metrics.csv", "eval.csv"):
+        (run / f).unlink()  # stopped before its PPO: --resume goes through the stages
+    pristine = tmp_path / "pristine"
+    shutil.copytree(run, pristine)
+    victim = tmp_path / "victim.json"
+    victim.write_text('{"the user": "file"}\n')
+    files = ["curriculum/ranking.json", "curriculum/pair-0/config.json", "curriculum/pair-1/last.pt", "curriculum/pair-0/best.pt",
+             "curriculum/student/best.pt", "curriculum/student/config.json", "config.json"]
+    rng = np.random.default_rng(58)
+    counts = {"inputs": 0, "clean errors": 0, "results": 0}
+    for trial in range(14):
+        case = tmp_path / f"t{trial}"
+        shutil.copytree(pristine, case, symlinks=True)
+        name, how = files[trial % len(files)], ["truncate", "wrong-json", "delete", "symlink", "empty"][int(rng.integers(5))]
+        path = case / name
+        if how == "truncate":
+            path.write_bytes(path.read_bytes()[: int(rng.integers(0, max(1, path.stat().st_size)))])
+        elif how == "wrong-json":
+            path.write_text(json.dumps([None, {"chains": 3}, "x", [1, 2], {"n_swimmers": 3, "chains": [{"body": 9}]}][int(rng.integers(5))]))
+        elif how == "delete":
+            path.unlink()
+        elif how == "symlink":
+            path.unlink()
+            path.symlink_to(victim)
+        else:
+            path.write_bytes(b"")
+        counts["inputs"] += 1
+        r = run_main("marl.train", "--resume", case, check=False)
+        assert r.returncode in (0, 2) and "Traceback" not in r.stderr, (name, how, r.returncode, r.stderr[-2500:])
+        if r.returncode == 2:
+            errors = [line for line in r.stderr.splitlines() if "error" in line]
+            assert errors and ("/" in errors[0] or "--" in errors[0]), (name, how, r.stderr[-2500:])
+            counts["clean errors"] += 1
+        else:
+            assert (case / "last.pt").is_file() and (case / "curriculum" / "student" / "best.pt").is_file(), (name, how)
+            counts["results"] += 1
+        assert victim.read_text() == '{"the user": "file"}\n', (name, how)
+    with capsys.disabled():
+        print(f"\ncurriculum fuzz: {counts['inputs']} inputs, {counts['clean errors']} clean errors, {counts['results']} results, "
+              "0 anything else")
+    assert counts["clean errors"] > 0 and counts["results"] > 0

@@ -557,6 +557,10 @@ def test_nothing_a_user_saved_is_written_through_a_link_or_over_a_trained_policy
 
     r = run_main("marl.train", "--seeds", "0-1000000000000", check=False)
     assert r.returncode == 2 and "--seeds must name 1 to 64 seeds, got 1000000000001" in r.stderr, r.stderr
+    r = run_main("marl.study", "--modes", "ctde", "--seeds", "0-100000", "--out", tmp_path / "s", "--report", check=False)
+    assert r.returncode == 2 and "--seeds must name 1 to 64 seeds, got 100001" in r.stderr and not (tmp_path / "s").exists(), r.stderr
+    r = run_main("marl.evaluate", ROOT / "experiments" / "starts" / "centralized-pair-s0", "--sense-behind", "none", check=False)
+    assert r.returncode == 2 and "reads the joint state" in r.stderr and "Traceback" not in r.stderr, r.stderr
     for bad in (2.0, 3.0, True):
         with pytest.raises(ValueError, match="n_swimmers must be an integer in \\[2, 64\\]"):
             load(finished_run, n_swimmers=bad)
