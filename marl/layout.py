@@ -1,6 +1,6 @@
 """The layout of what the swimmers sense: one swimmer's observation and the joint state, as
 the Rust core publishes them (`marl._kernel.observation_fields`), read by the env views, the
-networks and the reward shaping by name instead of by column number.
+networks and the training transforms by name instead of by column number.
 
 A swimmer's observation, in column order (every entry in [0, 1]):
 
