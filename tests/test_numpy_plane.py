@@ -178,3 +178,28 @@ def test_contact_is_refused_and_nothing_moves():
     np.testing.assert_array_equal(sw.c, before)
     with pytest.raises(ValueError, match="within 2 radii"):
         NumpyPlane(np.array([[[0.0, 0.0], [0.0, 1.5]]]), np.zeros((1, 2)), np.ones((1, 2, 2), bool))
+
+
+def _side_by_side(d: float, lag: int, cycles: int = 3) -> tuple:
+    """Two swimmers side by side (heading +x, at y = 0 and y = d) on the N-G stroke, the upper
+    one `lag` steps behind (idle until it starts): (the centroids' displacements (2, 2), the
+    turns (2,)) over `cycles` cycles of the lower one."""
+    sw = NumpyPlane(np.array([[[0.0, 0.0], [0.0, d]]]), np.zeros((1, 2)), np.ones((1, 2, 2), bool), substeps=32)
+    c0 = sw.centroids()
+    for t in range(4 * cycles):
+        sw.step(np.array([[NG[t % 4], NG[(t - lag) % 4] if t >= lag else 0]]))
+    return (sw.centroids() - c0)[0], sw.theta[0]
+
+
+def test_side_by_side_in_phase_two_swimmers_turn_towards_each_other_and_the_spin_decays_as_d_to_the_fourth():
+    """The far field of two swimmers side by side (Pooley, Alexander and Yeomans, PRL 99, 228103,
+    2007): in phase they drift and turn towards each other by equal and opposite amounts, in
+    antiphase they turn away; the in-phase turn per cycle falls as d^-4 (from d = 80 to 160 by
+    16, to 20 %)."""
+    (d_low, d_high), turn = _side_by_side(40.0, 0)
+    assert d_low[1] > 0 > d_high[1] and turn[0] > 0 > turn[1], (d_low, d_high, turn)
+    assert turn[0] == pytest.approx(-turn[1], rel=1e-9)
+    _, anti = _side_by_side(40.0, 2)
+    assert anti[0] < 0 < anti[1], anti  # the lower one turns down, away from the upper
+    ratio = _side_by_side(80.0, 0)[1][0] / _side_by_side(160.0, 0)[1][0]
+    assert 16 / 1.2 < ratio < 16 * 1.2, ratio
