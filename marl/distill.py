@@ -200,7 +200,7 @@ def distill(teacher_dir, out: Path, seed: int = 0, rounds: int = 8, steps: int =
     from marl import algorithms
     from marl.evaluate import rollout, summarize
     from marl.io import atomic_write_text, write_csv
-    from marl.run_folder import RunLock, module_state, record_provenance, save_checkpoint
+    from marl.run_folder import RunLock, held, module_state, record_provenance, save_checkpoint
     from marl.torchrl_env import SwimmerEnv
     from marl.train_config import swimmer_config
 
@@ -209,9 +209,9 @@ def distill(teacher_dir, out: Path, seed: int = 0, rounds: int = 8, steps: int =
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a folder: choose a folder for the student")
-    held = [f for f in ("best.pt", "last.pt", "config.json", "curriculum") if (out / f).exists()]
-    if held:
-        raise ValueError(f"--out {out} already holds a run ({', '.join(held)}): choose another folder, nothing in it is overwritten")
+    there = held(out)
+    if there:
+        raise ValueError(f"--out {out} already holds a run ({', '.join(there)}): choose another folder, nothing in it is overwritten")
     torch.manual_seed(seed)
     teacher = teacher_dir if hasattr(teacher_dir, "act") else Teacher(Path(teacher_dir))
     lengths = tuple(int(m) for m in lengths) if lengths is not None else (teacher.n_swimmers,)

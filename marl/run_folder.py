@@ -256,6 +256,12 @@ CURRICULUM = "curriculum"
 """The folder inside a run folder where the chain curriculum (`marl.curriculum`) keeps its stages."""
 
 
+def held(run_dir: Path) -> list[str]:
+    """What of a run the folder holds (last.pt, best.pt, the curriculum, config.json): a new run
+    or distillation writes into none that holds any."""
+    return [f for f in ("last.pt", "best.pt", CURRICULUM, "config.json") if (Path(run_dir) / f).exists()]
+
+
 def resumable(cfg, run_dir: Path) -> bool:
     """--resume has something to continue in `run_dir`: last.pt, or the run's chain curriculum
     (``cfg.pair_candidates``)."""

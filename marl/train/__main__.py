@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from marl import curriculum
-from marl.run_folder import CURRICULUM, RunFolderBusy, RunLock, resumable, stop_on_sigterm
+from marl.run_folder import RunFolderBusy, RunLock, held, resumable, stop_on_sigterm
 from marl.train import initial_actor, train_replicas
 from marl.train_config import TrainConfig, parse_args
 
@@ -37,11 +37,11 @@ def check_folders(configs: list[TrainConfig], run_dirs: list[Path], resume: bool
             return f"{run_dir} has no last.pt to resume from"
         if resume:
             continue
-        held = [f for f in ("last.pt", "best.pt", CURRICULUM) if (run_dir / f).exists()]
-        if not held and (run_dir / "config.json").exists() and not _own_config(run_dir, c):
-            held = ["config.json of another run"]
-        if held:
-            return (f"{run_dir} already holds a run ({', '.join(held)}); use --resume {run_dir} to continue it or another --out: "
+        there = [f for f in held(run_dir) if f != "config.json"]
+        if not there and (run_dir / "config.json").exists() and not _own_config(run_dir, c):
+            there = ["config.json of another run"]  # a start stopped before its first update starts again over its own
+        if there:
+            return (f"{run_dir} already holds a run ({', '.join(there)}); use --resume {run_dir} to continue it or another --out: "
                     "nothing in it is overwritten")
     return None
 
